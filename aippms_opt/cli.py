@@ -1,0 +1,131 @@
+"""The ``aippms`` command line.
+
+``aippms run``      one episode: ``DIR/episode.json`` (the record), ``DIR/episode.png`` (the picture)
+``aippms methods``  the registered planners
+``aippms bench``    the benchmark sweep (see :mod:`aippms_opt.experiments`)
+``aippms plot``     the paper's figures from a sweep folder
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from aippms_opt.errors import AippmsError
+
+__all__ = ["main", "build_parser", "parse_options"]
+
+
+def parse_options(items: Sequence[str] | None) -> dict[str, object]:
+    """Parse ``KEY=VALUE`` planner options; values are Python literals when they parse as one."""
+    out: dict[str, object] = {}
+    for item in items or ():
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise AippmsError(f"planner options are KEY=VALUE, got {item!r}.")
+        try:
+            value: object = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            value = raw
+        out[key.strip().replace("-", "_")] = value
+    return out
+
+
+def _add_world_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--budget", type=float, default=60.0, help="energy budget b (default 60)")
+    p.add_argument("--sigma", type=float, default=0.5, help="spectrometer noise sigma_s (0.5)")
+    p.add_argument("--seed", type=int, default=0, help="world seed: map, start, noise (0)")
+    p.add_argument("--n", type=int, default=11, help="lattice size n (11)")
+    p.add_argument("--map-family", default="paper", help="'paper' (SPEC 1) or 'gp' (smooth)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="aippms",
+        description="Adaptive informative path planning with multimodal sensing (GP-PTO and "
+        "baselines on the Rover Exploration benchmark).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run one episode and save its record and picture")
+    run.add_argument("--method", default="gp-pto", help="planner name (see 'aippms methods')")
+    _add_world_args(run)
+    run.add_argument("--out", default="out", help="output folder (default ./out)")
+    run.add_argument(
+        "--option", "-O", action="append", metavar="KEY=VALUE",
+        help="planner setting, repeatable (e.g. -O iterations=20)",
+    )
+    run.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    run.set_defaults(func=_cmd_run)
+
+    methods = sub.add_parser("methods", help="list the registered planners")
+    methods.set_defaults(func=_cmd_methods)
+
+    try:
+        from aippms_opt.experiments import cli as exp_cli
+    except ImportError:  # pragma: no cover - experiments are part of the package
+        exp_cli = None
+    if exp_cli is not None:
+        exp_cli.add_parsers(sub)
+    return parser
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from aippms_opt.problems import RoverProblem
+    from aippms_opt.simulate import run_episode
+
+    problem = RoverProblem(
+        budget=args.budget, sigma_s=args.sigma, seed=args.seed, n=args.n,
+        map_family=args.map_family,
+    )
+    record = run_episode(problem, args.method, planner_settings=parse_options(args.option))
+    out = Path(args.out)
+    record.save(out / "episode.json")
+    m = record.metrics
+    print(f"method {record.method}  b={args.budget:g}  sigma_s={args.sigma:g}  seed={args.seed}")
+    print(
+        f"final Tr(Sigma) {m['final_trace']:.1f} (prior {m['trace'][0]:.0f})  "
+        f"final RMSE {m['final_rmse']:.4f}  variance reduction {100 * m['variance_reduction']:.1f}%"
+    )
+    times = record.plan_times
+    print(
+        f"drills {m['n_drills']}  energy spent {m['budget_spent']:.2f}/{args.budget:g}  "
+        f"goal reached {record.goal_reached}  planning calls {len(times)}  "
+        f"median plan time {m['plan_time_median'] * 1e3:.1f} ms"
+    )
+    print(f"wrote {out / 'episode.json'}")
+    if not args.no_plot:
+        from aippms_opt.plotting import plot_episode
+
+        plot_episode(record, out / "episode.png")
+        print(f"wrote {out / 'episode.png'}")
+    return 0
+
+
+def _cmd_methods(args: argparse.Namespace) -> int:
+    from aippms_opt.planners import PLANNERS, available_planners
+
+    ok = set(available_planners())
+    for name in PLANNERS:
+        print(f"{name:16s} {'available' if name in ok else 'not importable'}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except AippmsError as exc:
+        print(f"aippms: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("aippms: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""The library's exceptions.
+
+Every exception is also a builtin (``ProblemError`` is a ``ValueError``), so callers that catch the
+builtin keep working, and every message says what was wrong and what to do next.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "AippmsError",
+    "ProblemError",
+    "BeliefError",
+    "SolverError",
+    "SolverNotAvailableError",
+    "CapabilityError",
+    "RecordError",
+    "PlannerError",
+]
+
+
+class AippmsError(Exception):
+    """Base class of every error raised by aippms_opt."""
+
+
+class ProblemError(AippmsError, ValueError):
+    """A world, case or problem was built with invalid data (a value outside its allowed range)."""
+
+
+class BeliefError(AippmsError, ValueError):
+    """The GP belief was given invalid data (non-finite values, wrong shapes, negative noise)."""
+
+
+class SolverError(AippmsError, RuntimeError):
+    """A solver backend failed or returned an unusable result."""
+
+
+class SolverNotAvailableError(SolverError, ImportError):
+    """A solver backend was requested whose package is not installed, or whose name is unknown."""
+
+
+class CapabilityError(SolverError, ValueError):
+    """A problem needs a feature (e.g. box bounds) that the chosen backend does not have."""
+
+
+class RecordError(AippmsError, ValueError):
+    """An episode record is malformed (missing keys, wrong shapes, inconsistent budget)."""
+
+
+class PlannerError(AippmsError, ValueError):
+    """A planner was configured with invalid settings or asked to plan in an invalid state."""

@@ -1,0 +1,1 @@
+"""aippms_opt.experiments."""

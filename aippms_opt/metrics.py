@@ -1,0 +1,206 @@
+"""Metrics of an episode, as SPEC 2 defines them.
+
+Evaluation replays a method's observations, in order, into a fresh GP (squared-exponential kernel,
+length scale 0.1, signal variance 1, zero prior mean) and predicts on the 101 x 101 evaluation grid
+(spacing 0.01), comparing with the true map there (nearest lattice cell). Histories have one value per
+budget unit u = 0..floor(b): the value after every observation with ``budget_spent <= u``; the last
+value is carried to b.
+
+All prefixes come from one Cholesky factorisation: with ``L L^T = K_oo + diag(noise)`` in the order
+the readings were taken, the leading j x j block of ``L`` is the factor of the first j readings, so
+with ``V = L^{-1} K_og`` and ``w = L^{-1} (y - m)`` the posterior after j readings is
+
+    var_j = diag(K_gg) - sum_{i<j} V_i^2,        mean_j = m + sum_{i<j} w_i V_i,
+
+which makes the whole history cost one triangular solve (SPEC 2's Tr(Sigma), RMSE and EI).
+
+* ``trace``: sum of posterior variances over the grid (prior value 10201 on 101 x 101);
+* ``rmse``: root-mean-square error of the posterior mean against the true map on the grid;
+* ``ei``: mean over the grid of the expected improvement (minimisation form) with ``y_min`` the
+  smallest value observed so far (the prior mean before any reading);
+* ``variance_reduction``: (max - min) / max of the trace history;
+* ``n_drills``, ``drill_positions``, plan-time statistics and ``goal_reached``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy.linalg import LinAlgError, cholesky, solve_triangular
+
+from aippms_opt.errors import RecordError
+from aippms_opt.gp import SquaredExponential, expected_improvement
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.record import EpisodeRecord
+
+__all__ = [
+    "EvaluationSettings",
+    "evaluation_grid",
+    "lattice_value",
+    "prefix_posteriors",
+    "metric_histories",
+    "variance_reduction",
+    "episode_metrics",
+]
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    """How episodes are scored (SPEC 2 defaults)."""
+
+    grid: int = 101
+    length_scale: float = 0.1
+    signal_variance: float = 1.0
+    prior_mean: float = 0.0
+    jitter: float = 1e-10
+    goal_tolerance: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.grid, (int, np.integer)) and self.grid >= 2):
+            raise RecordError(f"evaluation grid must be an integer >= 2, got {self.grid!r}.")
+        for name in ("length_scale", "signal_variance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise RecordError(f"{name} must be finite and > 0, got {v!r}.")
+
+
+def evaluation_grid(size: int = 101) -> np.ndarray:
+    """The ``size`` x ``size`` grid over the unit square, [size*size, 2], row k = (i, j) with
+    k = i*size + j at (i/(size-1), j/(size-1))."""
+    g = np.linspace(0.0, 1.0, size)
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+def lattice_value(true_map: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Value of the nearest lattice cell of ``true_map`` [n, n] at points ``X`` [k, 2].
+
+    Ties (a point exactly half-way between two cells) go to the upper cell; coordinates are rounded
+    to 9 decimals first so that 0.15 and 0.1 + 0.05 fall in the same cell.
+    """
+    true_map = np.asarray(true_map, dtype=float)
+    n = true_map.shape[0]
+    X = np.clip(np.asarray(X, dtype=float).reshape(-1, 2), 0.0, 1.0)
+    idx = np.floor(np.round(X * (n - 1), 9) + 0.5).astype(int)
+    idx = np.clip(idx, 0, n - 1)
+    return true_map[idx[:, 0], idx[:, 1]]
+
+
+def _stable_cholesky(K: np.ndarray, jitter: float) -> np.ndarray:
+    scale = max(float(np.mean(np.diag(K))), 1.0) if len(K) else 1.0
+    eps = jitter
+    for _ in range(12):
+        try:
+            return cholesky(K + eps * scale * np.eye(len(K)), lower=True, check_finite=False)
+        except LinAlgError:
+            eps = max(eps * 10.0, 1e-12)
+    raise RecordError(
+        "could not factor the observation covariance even with jitter 1e-1; the record's "
+        "observations are degenerate (check the noise variances)."
+    )
+
+
+def prefix_posteriors(
+    X: np.ndarray,
+    y: np.ndarray,
+    noise_var: np.ndarray,
+    grid: np.ndarray,
+    settings: EvaluationSettings = EvaluationSettings(),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior mean and variance on ``grid`` after each prefix of the observations.
+
+    Returns
+    -------
+    mean, var
+        Arrays [k+1, g]; row j is the posterior after the first j observations (row 0: the prior).
+    """
+    kernel = SquaredExponential(settings.length_scale, settings.signal_variance)
+    k = len(X)
+    prior_var = kernel.diag(grid)
+    mean = np.empty((k + 1, len(grid)))
+    var = np.empty((k + 1, len(grid)))
+    mean[0] = settings.prior_mean
+    var[0] = prior_var
+    if k == 0:
+        return mean, var
+    K = kernel(X, X) + np.diag(noise_var)
+    L = _stable_cholesky(K, settings.jitter)
+    V = solve_triangular(L, kernel(X, grid), lower=True, check_finite=False)
+    w = solve_triangular(L, y - settings.prior_mean, lower=True, check_finite=False)
+    mean[1:] = settings.prior_mean + np.cumsum(w[:, None] * V, axis=0)
+    var[1:] = np.maximum(prior_var - np.cumsum(V * V, axis=0), 0.0)
+    return mean, var
+
+
+def variance_reduction(trace: np.ndarray) -> float:
+    """(max - min) / max of a Tr(Sigma) history: the paper's "up to 85%" statistic."""
+    trace = np.asarray(trace, dtype=float)
+    if trace.size == 0 or trace.max() <= 0:
+        return 0.0
+    return float((trace.max() - trace.min()) / trace.max())
+
+
+def metric_histories(
+    record: EpisodeRecord, settings: EvaluationSettings = EvaluationSettings()
+) -> dict[str, np.ndarray]:
+    """Tr(Sigma), RMSE and EI per budget unit 0..floor(b) of an episode record."""
+    X, y, s, spent = record.observation_arrays()
+    if np.any(np.diff(spent) < -1e-9):
+        raise RecordError("observations' budget_spent must be non-decreasing (in execution order).")
+    budget = record.budget
+    if len(spent) and spent[-1] > budget + 1e-6:
+        raise RecordError(
+            f"the record spends {spent[-1]:.6g} energy units, more than its budget {budget:.6g}."
+        )
+    grid = evaluation_grid(settings.grid)
+    truth = lattice_value(record.true_map, grid)
+    mean, var = prefix_posteriors(X, y, s, grid, settings)
+    trace_p = var.sum(axis=1)
+    rmse_p = np.sqrt(np.mean((mean - truth) ** 2, axis=1))
+    running_min = np.minimum.accumulate(y) if len(y) else np.zeros(0)
+    y_min = np.concatenate([[settings.prior_mean], running_min])
+    ei_p = np.array(
+        [expected_improvement(mean[j], var[j], y_min[j]).mean() for j in range(len(y_min))]
+    )
+    units = np.arange(int(np.floor(budget + 1e-9)) + 1, dtype=float)
+    # number of observations taken with budget_spent <= u (tolerate float round-off)
+    counts = np.searchsorted(spent, units + 1e-9, side="right")
+    return {
+        "budget": units,
+        "trace": trace_p[counts],
+        "rmse": rmse_p[counts],
+        "ei": ei_p[counts],
+    }
+
+
+def episode_metrics(
+    record: EpisodeRecord, settings: EvaluationSettings = EvaluationSettings()
+) -> dict[str, Any]:
+    """Every metric of SPEC 2 for one record, as plain JSON-ready values."""
+    h = metric_histories(record, settings)
+    traj = record.trajectory
+    goal = np.asarray(record.case.get("goal", (1.0, 1.0)), dtype=float)
+    goal_reached = bool(len(traj) and np.linalg.norm(traj[-1] - goal) <= settings.goal_tolerance)
+    times = np.asarray(record.plan_times, dtype=float)
+    return {
+        "trace": h["trace"].tolist(),
+        "rmse": h["rmse"].tolist(),
+        "ei": h["ei"].tolist(),
+        "variance_reduction": variance_reduction(h["trace"]),
+        "final_trace": float(h["trace"][-1]),
+        "final_rmse": float(h["rmse"][-1]),
+        "final_ei": float(h["ei"][-1]),
+        "n_drills": record.n_drills,
+        "drill_positions": [traj[d].tolist() for d in record.drills],
+        "drill_fractions": [d / max(len(traj) - 1, 1) for d in record.drills],
+        "budget_spent": record.budget_spent,
+        "goal_reached": goal_reached,
+        "goal_distance": float(np.linalg.norm(traj[-1] - goal)) if len(traj) else None,
+        "plan_time_mean": float(times.mean()) if times.size else 0.0,
+        "plan_time_median": float(np.median(times)) if times.size else 0.0,
+        "plan_time_p90": float(np.percentile(times, 90)) if times.size else 0.0,
+        "plan_time_max": float(times.max()) if times.size else 0.0,
+    }

@@ -1,0 +1,124 @@
+"""Pictures of an episode: the paper's trajectory figure for one run.
+
+:func:`plot_episode` draws, side by side, the true map, the final posterior mean and the final
+posterior variance on the evaluation grid, with the executed trajectory (pink line) and the drill
+sites (green dots) over the last two, as in the paper's trajectory figure.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from aippms_opt.metrics import EvaluationSettings, evaluation_grid, lattice_value, prefix_posteriors
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from aippms_opt.record import EpisodeRecord
+
+__all__ = ["plot_episode", "draw_field", "draw_path"]
+
+PATH_COLOR = "#ff3fa4"
+DRILL_COLOR = "#1fbf3f"
+
+
+def _mpl():
+    import matplotlib
+
+    if os.environ.get("MPLBACKEND") is None:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw_field(ax: Axes, values: np.ndarray, size: int, *, title: str, cmap: str, vmin=None,
+               vmax=None):
+    """Draw grid values [size*size] (row k = i*size + j at (i, j)) with x right and y up."""
+    img = np.asarray(values).reshape(size, size).T  # [j, i]: rows are y
+    im = ax.imshow(img, origin="lower", extent=(0, 1, 0, 1), cmap=cmap, vmin=vmin, vmax=vmax,
+                   interpolation="nearest")
+    ax.set_title(title)
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.02, 1.02)
+    return im
+
+
+def draw_path(ax: Axes, record: EpisodeRecord, *, show_goal: bool = True) -> None:
+    """Overlay the executed trajectory, the drill sites, the start and the goal."""
+    traj = record.trajectory
+    if len(traj):
+        ax.plot(traj[:, 0], traj[:, 1], "-", color=PATH_COLOR, lw=2, label="trajectory")
+        ax.plot(*traj[0], "o", color="white", mec="k", ms=6, label="start")
+    if record.drills:
+        d = traj[record.drills]
+        ax.plot(d[:, 0], d[:, 1], "o", color=DRILL_COLOR, mec="k", ms=7, label="drill")
+    if show_goal:
+        goal = record.case.get("goal", (1.0, 1.0))
+        ax.plot(*goal, "*", color="gold", mec="k", ms=12, label="goal")
+
+
+def plot_episode(
+    record: EpisodeRecord,
+    path: str | os.PathLike[str] | None = None,
+    *,
+    evaluation: EvaluationSettings = EvaluationSettings(),
+    dpi: int = 110,
+) -> Figure:
+    """The trajectory figure of one episode; saved to ``path`` (PNG) when given.
+
+    Panels: true map | posterior mean with the path | posterior variance with the path | Tr(Sigma)
+    and RMSE against budget spent (when the record has metrics).
+    """
+    plt = _mpl()
+    size = evaluation.grid
+    grid = evaluation_grid(size)
+    X, y, s, _ = record.observation_arrays()
+    mean, var = prefix_posteriors(X, y, s, grid, evaluation)
+    truth = lattice_value(record.true_map, grid)
+    has_hist = bool(record.metrics.get("trace"))
+    ncols = 4 if has_hist else 3
+    fig, axes = plt.subplots(1, ncols, figsize=(4.3 * ncols, 4.2), constrained_layout=True)
+    vmax = max(float(np.max(record.true_map)), 1e-9)
+    im = draw_field(axes[0], truth, size, title="true map", cmap="viridis", vmin=0, vmax=vmax)
+    fig.colorbar(im, ax=axes[0], shrink=0.8)
+    im = draw_field(axes[1], mean[-1], size, title="posterior mean", cmap="viridis", vmin=0,
+                    vmax=vmax)
+    draw_path(axes[1], record)
+    fig.colorbar(im, ax=axes[1], shrink=0.8)
+    im = draw_field(axes[2], var[-1], size, title="posterior variance", cmap="magma", vmin=0,
+                    vmax=evaluation.signal_variance)
+    draw_path(axes[2], record)
+    fig.colorbar(im, ax=axes[2], shrink=0.8)
+    axes[2].legend(loc="upper left", fontsize=7, framealpha=0.8)
+    if has_hist:
+        ax = axes[3]
+        trace = np.asarray(record.metrics["trace"])
+        rmse = np.asarray(record.metrics["rmse"])
+        b = np.arange(len(trace))
+        ax.plot(b, trace, color="C0")
+        ax.set_xlabel("budget spent")
+        ax.set_ylabel("Tr(Sigma)", color="C0")
+        ax2 = ax.twinx()
+        ax2.plot(b, rmse, color="C3")
+        ax2.set_ylabel("RMSE", color="C3")
+        vr = record.metrics.get("variance_reduction", 0.0)
+        ax.set_title(f"variance reduction {100 * vr:.1f}%")
+    c = record.case
+    fig.suptitle(
+        f"{record.method}: b = {c['budget']:g}, sigma_s = {c['sigma_s']:g}, seed {c['seed']}, "
+        f"{record.n_drills} drills"
+    )
+    if path is not None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=dpi)
+        plt.close(fig)
+    return fig

@@ -1,0 +1,177 @@
+"""The episode loop: plan, execute, observe, update the belief, record.
+
+The simulator is the only place that touches the true map. It hands the planner the world's public
+facts and the current belief, executes the first step of the returned plan (every step when the plan
+is open-loop), takes the reading from the true map with the world's seeded noise, conditions the
+belief, and asks again, until the planner returns an empty plan or no step fits the budget left.
+
+Guarantees, whatever the planner does:
+
+* the energy spent never exceeds the budget b (a step that would overspend ends the episode with
+  ``status = "budget_stop"`` instead of being executed);
+* positions are clipped into the domain (the rover cannot leave the map);
+* a step never moves faster than the world's speed limit for the energy it costs
+  (``|dx| <= max_speed * cost / step_cost``); a planner that tries raises :class:`PlannerError`;
+* the readings come from a stream seeded by the world's seed alone, so every method sees the same
+  world and the same command gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from aippms_opt.errors import PlannerError
+from aippms_opt.gp import GPBelief, SquaredExponential
+from aippms_opt.metrics import EvaluationSettings, episode_metrics
+from aippms_opt.planners import Planner, RoverState, make_planner
+from aippms_opt.problems import RoverProblem
+from aippms_opt.record import EpisodeRecord, Observation
+
+__all__ = ["run_episode", "make_belief"]
+
+_EPS = 1e-9
+
+
+def make_belief(length_scale: float = 0.1, variance: float = 1.0, prior_mean: float = 0.0):
+    """The planning belief of SPEC 2: SE kernel (0.1, 1), zero prior mean, no readings."""
+    return GPBelief(SquaredExponential(length_scale, variance), prior_mean=prior_mean)
+
+
+def run_episode(
+    problem: RoverProblem,
+    planner: Planner | str,
+    *,
+    planner_settings: dict[str, Any] | None = None,
+    belief: GPBelief | None = None,
+    max_steps: int | None = None,
+    evaluate: bool = True,
+    evaluation: EvaluationSettings = EvaluationSettings(),
+    on_step: Callable[[RoverState, EpisodeRecord], None] | None = None,
+    single_thread: bool = True,
+) -> EpisodeRecord:
+    """Run one episode of ``planner`` on the world of ``problem`` and return its record.
+
+    Parameters
+    ----------
+    problem
+        The world's settings (budget, sigma_s, seed, ...).
+    planner
+        A planner instance or a registry name (see :func:`aippms_opt.planners.available_planners`).
+    planner_settings
+        Keyword settings for the planner when ``planner`` is a name.
+    belief
+        The initial belief (default: :func:`make_belief`). It is copied, never mutated.
+    max_steps
+        Safety limit on executed steps (default: enough for the whole budget at the cheapest step).
+    evaluate
+        Compute the metrics of SPEC 2 into ``record.metrics``.
+    on_step
+        Called after every executed step with the new state and the record so far.
+    single_thread
+        Run BLAS single-threaded (small matrices are ~20x faster so; see BENCHMARKS.md).
+    """
+    if isinstance(planner, str):
+        planner = make_planner(planner, **(planner_settings or {}))
+    elif planner_settings:
+        raise PlannerError("planner_settings apply only when the planner is given by name.")
+    world = problem.make_world()
+    facts = world.facts
+    belief = make_belief() if belief is None else belief.copy()
+    noise_rng = world.noise_rng()
+    min_cost = min(facts.step_cost, facts.drill_cost)
+    if max_steps is None:
+        max_steps = int(np.ceil(facts.budget / min_cost)) + 1
+
+    case = {"budget": facts.budget, "sigma_s": facts.sigma_s, "seed": facts.seed}
+    case.update({k: v for k, v in problem.to_dict().items() if k not in case})
+    case["goal"] = [float(v) for v in facts.goal]
+    case["start"] = [float(v) for v in facts.start]
+    record = EpisodeRecord(method=planner.name, case=case, true_map=world.true_map)
+    positions = [np.asarray(facts.start, dtype=float)]
+    spent = 0.0
+    status = "completed"
+    t_start = time.perf_counter()
+
+    limiter = threadpool_limits(1) if single_thread else _NullContext()
+    with limiter:
+        planner.reset(facts, problem.planner_rng())
+        while len(positions) - 1 < max_steps:
+            if facts.budget - spent < min_cost - _EPS:
+                break
+            state = RoverState(
+                position=positions[-1].copy(),
+                budget_spent=spent,
+                budget=facts.budget,
+                step=len(positions) - 1,
+                trajectory=np.array(positions),
+            )
+            t0 = time.perf_counter()
+            plan = planner.plan(state, belief)
+            record.plan_times.append(time.perf_counter() - t0)
+            if len(plan.steps) == 0:
+                break
+            steps = plan.steps if plan.open_loop else plan.steps[:1]
+            stop = False
+            for step in steps:
+                if spent + step.cost > facts.budget + _EPS:
+                    status = "budget_stop"
+                    stop = True
+                    break
+                _check_speed(positions[-1], step.position, step.cost, facts)
+                # the rover cannot leave the mapped domain: a plan that grazes the border (the
+                # boundary penalty is soft) is executed at the nearest point inside it
+                position = np.clip(step.position, *facts.bounds)
+                value, noise_var = world.read(position, step.sensor, noise_rng)
+                belief.add(position, value, noise_var)
+                spent += step.cost
+                positions.append(position)
+                if step.sensor == "drill":
+                    record.drills.append(len(positions) - 1)
+                record.observations.append(
+                    Observation(position, value, noise_var, step.sensor, min(spent, facts.budget))
+                )
+                if on_step is not None:
+                    record.trajectory = np.array(positions)
+                    on_step(
+                        RoverState(positions[-1], spent, facts.budget, len(positions) - 1,
+                                   np.array(positions)),
+                        record,
+                    )
+            if stop or plan.open_loop:
+                break
+        else:
+            status = "max_steps"
+
+    record.trajectory = np.array(positions)
+    record.status = status
+    record.settings = planner.settings_dict()
+    record.wall_time = time.perf_counter() - t_start
+    goal_distance = float(np.linalg.norm(record.trajectory[-1] - facts.goal))
+    record.goal_reached = goal_distance <= evaluation.goal_tolerance
+    if evaluate:
+        record.metrics = episode_metrics(record, evaluation)
+    return record
+
+
+def _check_speed(prev: np.ndarray, new: np.ndarray, cost: float, facts: Any) -> None:
+    dist = float(np.linalg.norm(np.asarray(new) - prev))
+    limit = facts.max_speed * cost / facts.step_cost
+    if dist > limit * (1 + 1e-6) + 1e-9:
+        raise PlannerError(
+            f"the planner asked to move {dist:.6g} in one step of cost {cost:.6g}, but the speed "
+            f"limit allows {limit:.6g} (max_speed {facts.max_speed} per step cost "
+            f"{facts.step_cost}); clamp the controls to the world's max_speed."
+        )
+
+
+class _NullContext:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
