@@ -32,6 +32,7 @@ from scipy.linalg import LinAlgError, cholesky, solve_triangular
 
 from aippms_opt.errors import RecordError
 from aippms_opt.gp import SquaredExponential, expected_improvement
+from aippms_opt.problems import nearest_cells
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.record import EpisodeRecord
@@ -82,10 +83,7 @@ def lattice_value(true_map: np.ndarray, X: np.ndarray) -> np.ndarray:
     to 9 decimals first so that 0.15 and 0.1 + 0.05 fall in the same cell.
     """
     true_map = np.asarray(true_map, dtype=float)
-    n = true_map.shape[0]
-    X = np.clip(np.asarray(X, dtype=float).reshape(-1, 2), 0.0, 1.0)
-    idx = np.floor(np.round(X * (n - 1), 9) + 0.5).astype(int)
-    idx = np.clip(idx, 0, n - 1)
+    idx = nearest_cells(np.asarray(X, dtype=float).reshape(-1, 2), true_map.shape[0])
     return true_map[idx[:, 0], idx[:, 1]]
 
 

@@ -1,0 +1,70 @@
+"""Worlds and benchmark cases (installed as ``aippms_opt.problems``).
+
+The Rover Exploration world of SPEC section 1: seeded maps (:func:`generate_map`, a GP family),
+settings (:class:`RoverProblem`), the planner's view (:class:`WorldFacts`), the true world
+(:class:`RoverWorld`), the grid action model (:class:`GridModel`) and the 9 benchmark cases.
+"""
+
+from .cases import (
+    BENCHMARK_CASES,
+    BUDGETS,
+    SIGMAS,
+    TRIALS,
+    BenchmarkCase,
+    case_names,
+    get_case,
+    parse_case,
+)
+from .grid import GRID_ACTIONS, MOVES, GridModel
+from .maps import (
+    MAP_FAMILIES,
+    generate_gp_map,
+    generate_map,
+    gp_sample,
+    lattice_points,
+    nearest_cells,
+)
+from .rover import (
+    START_BASE,
+    START_JITTER_STD,
+    RoverProblem,
+    RoverWorld,
+    WorldFacts,
+    jittered_start,
+)
+from .seeding import STREAMS, stream_rng, stream_seed
+from .sensors import DRILL, DRILL_NOISE_VAR, SENSOR_NAMES, SPECTROMETER, Sensor
+
+__all__ = [
+    "BENCHMARK_CASES",
+    "BUDGETS",
+    "DRILL",
+    "DRILL_NOISE_VAR",
+    "GRID_ACTIONS",
+    "MAP_FAMILIES",
+    "MOVES",
+    "SENSOR_NAMES",
+    "SIGMAS",
+    "SPECTROMETER",
+    "START_BASE",
+    "START_JITTER_STD",
+    "STREAMS",
+    "TRIALS",
+    "BenchmarkCase",
+    "GridModel",
+    "RoverProblem",
+    "RoverWorld",
+    "Sensor",
+    "WorldFacts",
+    "case_names",
+    "generate_gp_map",
+    "generate_map",
+    "get_case",
+    "gp_sample",
+    "jittered_start",
+    "lattice_points",
+    "nearest_cells",
+    "parse_case",
+    "stream_rng",
+    "stream_seed",
+]

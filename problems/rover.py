@@ -1,0 +1,405 @@
+"""The Rover Exploration world (SPEC section 1): settings, public facts and the true world.
+
+- :class:`RoverProblem` holds the settings of one world (budget, sigma_s, seed, map parameters,
+  costs) and is validated when built; :meth:`RoverProblem.make_world` draws the world.
+- :class:`WorldFacts` is everything a planner may know: start, goal, budget, sensors, lattice; never
+  the true map.
+- :class:`RoverWorld` owns the true map and answers readings; only the simulator should hold it.
+
+Seeding: see :mod:`~aippms_opt.problems.seeding`; the map, the start jitter, the reading noise and
+the planner each have their own stream of the seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from aippms_opt.errors import ProblemError
+
+from ._checks import check_float, check_int, check_point, frozen_array
+from .maps import MAP_FAMILIES, generate_gp_map, generate_map, lattice_points, nearest_cells
+from .seeding import stream_rng
+from .sensors import DRILL, DRILL_NOISE_VAR, SENSOR_NAMES, SPECTROMETER, Sensor, drill, spectrometer
+
+__all__ = [
+    "START_BASE",
+    "START_JITTER_STD",
+    "generate_map",
+    "lattice_points",
+    "jittered_start",
+    "WorldFacts",
+    "RoverProblem",
+    "RoverWorld",
+]
+
+#: Start rule (SPEC 1): x0 = START_BASE + |N(0, START_JITTER_STD^2)| per coordinate.
+START_BASE: tuple[float, float] = (0.003, 0.01)
+START_JITTER_STD = 0.01
+_BOUNDS = (0.0, 1.0)
+
+
+def jittered_start(seed: int) -> np.ndarray:
+    """The SPEC start of seed ``seed``: ``(0.003, 0.01) + |N(0, 0.01^2)|`` ("start" stream)."""
+    jitter = np.abs(stream_rng(seed, "start").normal(0.0, START_JITTER_STD, size=2))
+    return np.minimum(np.asarray(START_BASE) + jitter, _BOUNDS[1])
+
+
+@dataclass(frozen=True, eq=False)
+class WorldFacts:
+    """Everything a planner may know about a world (no true map).
+
+    Attributes
+    ----------
+    start, goal
+        ``[2]`` points in the domain.
+    budget
+        Energy budget b.
+    sigma_s
+        Spectrometer noise standard deviation.
+    spectrometer, drill
+        The two sensors (noise variance, cost on top of the step).
+    step_cost, drill_cost, max_speed
+        Energy of a step (1), extra energy of a drill (3), largest move per step (0.1).
+    n
+        Lattice size; ``lattice`` is ``lattice_points(n)``, ``[n*n, 2]``.
+    seed
+        The world seed (planners draw from ``RoverProblem.planner_rng``, not from this).
+    bounds
+        The domain is ``[bounds[0], bounds[1]]^2``.
+    """
+
+    start: np.ndarray
+    goal: np.ndarray
+    budget: float
+    sigma_s: float
+    spectrometer: Sensor
+    drill: Sensor
+    step_cost: float
+    drill_cost: float
+    max_speed: float
+    n: int
+    lattice: np.ndarray
+    seed: int
+    bounds: tuple[float, float] = _BOUNDS
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", frozen_array(check_point("start", self.start)))
+        object.__setattr__(self, "goal", frozen_array(check_point("goal", self.goal)))
+        for name in ("budget", "step_cost", "max_speed"):
+            value = check_float(name, getattr(self, name), minimum=0.0, strict_min=True)
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "sigma_s", check_float("sigma_s", self.sigma_s, minimum=0.0))
+        object.__setattr__(
+            self, "drill_cost", check_float("drill_cost", self.drill_cost, minimum=0)
+        )
+        object.__setattr__(self, "n", check_int("n", self.n, minimum=2))
+        object.__setattr__(self, "seed", check_int("seed", self.seed, minimum=0))
+        for name, kind in (("spectrometer", SPECTROMETER), ("drill", DRILL)):
+            sensor = getattr(self, name)
+            if not isinstance(sensor, Sensor) or sensor.name != kind:
+                raise ProblemError(
+                    f"WorldFacts.{name} must be a Sensor named {kind!r}, got {sensor!r}."
+                )
+        lattice = np.asarray(self.lattice, dtype=float)
+        if lattice.shape != (self.n * self.n, 2):
+            raise ProblemError(
+                f"WorldFacts.lattice must have shape [{self.n * self.n}, 2] for n = {self.n}, "
+                f"got {lattice.shape}; use lattice_points(n)."
+            )
+        object.__setattr__(self, "lattice", frozen_array(lattice))
+        if tuple(self.bounds) != _BOUNDS:
+            raise ProblemError(
+                f"only the unit square bounds {_BOUNDS} are supported, got {self.bounds}."
+            )
+        object.__setattr__(self, "bounds", _BOUNDS)
+
+    def sensor(self, name: str) -> Sensor:
+        """The sensor called ``name`` ("spectrometer" or "drill")."""
+        if name == SPECTROMETER:
+            return self.spectrometer
+        if name == DRILL:
+            return self.drill
+        raise ProblemError(f"unknown sensor {name!r}; known sensors are {SENSOR_NAMES}.")
+
+    def to_dict(self) -> dict[str, object]:
+        """A JSON-ready dictionary (the lattice is left out: it is ``lattice_points(n)``)."""
+        return {
+            "start": self.start.tolist(),
+            "goal": self.goal.tolist(),
+            "budget": self.budget,
+            "sigma_s": self.sigma_s,
+            "spectrometer": self.spectrometer.to_dict(),
+            "drill": self.drill.to_dict(),
+            "step_cost": self.step_cost,
+            "drill_cost": self.drill_cost,
+            "max_speed": self.max_speed,
+            "n": self.n,
+            "seed": self.seed,
+            "bounds": list(self.bounds),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> WorldFacts:
+        """Rebuild facts from :meth:`to_dict` output."""
+        data = dict(data)
+        try:
+            data["spectrometer"] = Sensor.from_dict(data["spectrometer"])
+            data["drill"] = Sensor.from_dict(data["drill"])
+            data["bounds"] = tuple(data.get("bounds", _BOUNDS))
+            data["lattice"] = lattice_points(data["n"])
+            return cls(**data)
+        except (KeyError, TypeError) as exc:
+            raise ProblemError(f"malformed WorldFacts dictionary: {exc}.") from exc
+
+    def __repr__(self) -> str:
+        return (
+            f"WorldFacts(start=({self.start[0]:.4f}, {self.start[1]:.4f}), "
+            f"goal=({self.goal[0]:g}, {self.goal[1]:g}), budget={self.budget:g}, "
+            f"sigma_s={self.sigma_s:g}, step_cost={self.step_cost:g}, "
+            f"drill_cost={self.drill_cost:g}, drill_noise_var={self.drill.noise_var:g}, "
+            f"max_speed={self.max_speed:g}, n={self.n}, seed={self.seed})"
+        )
+
+
+@dataclass(frozen=True)
+class RoverProblem:
+    """Settings of one Rover Exploration world (SPEC section 1 defaults), validated when built.
+
+    Parameters
+    ----------
+    budget
+        Energy budget b (finite, > 0, at least :attr:`min_budget`).
+    sigma_s
+        Spectrometer noise standard deviation (finite, >= 0).
+    seed
+        World seed (integer >= 0); trial i of a benchmark uses seed i.
+    n, beta, p_g
+        Lattice size (>= 2), number of measurement levels (>= 1), neighbour-mean probability [0, 1].
+    map_family
+        "paper" (the SPEC rule, :func:`generate_map`) or "gp" (a smooth GP draw,
+        :func:`generate_gp_map`; ``beta`` and ``p_g`` are then unused).
+    step_cost, drill_cost, max_speed, drill_noise_var
+        Energy per step (> 0), extra energy per drill (> 0), largest move per step (> 0), drill GP
+        noise variance (>= 0).
+    goal
+        Goal point in the unit square.
+    start
+        Start point in the unit square, or ``None`` for the SPEC jitter rule
+        (:func:`jittered_start`).
+    gp_length_scale
+        Length scale of the "gp" map family (> 0); the belief's 0.1 by default.
+    """
+
+    budget: float = 60.0
+    sigma_s: float = 0.5
+    seed: int = 0
+    n: int = 11
+    beta: int = 10
+    p_g: float = 0.95
+    map_family: str = "paper"
+    step_cost: float = 1.0
+    drill_cost: float = 3.0
+    max_speed: float = 0.1
+    drill_noise_var: float = DRILL_NOISE_VAR
+    goal: tuple[float, float] = (1.0, 1.0)
+    start: tuple[float, float] | None = None
+    gp_length_scale: float = 0.1
+    _start_point: tuple[float, float] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        put(self, "budget", check_float("budget", self.budget, minimum=0.0, strict_min=True))
+        put(self, "sigma_s", check_float("sigma_s", self.sigma_s, minimum=0.0))
+        put(self, "seed", check_int("seed", self.seed, minimum=0))
+        put(self, "n", check_int("n", self.n, minimum=2))
+        put(self, "beta", check_int("beta", self.beta, minimum=1))
+        put(self, "p_g", check_float("p_g", self.p_g, minimum=0.0, maximum=1.0))
+        if self.map_family not in MAP_FAMILIES:
+            raise ProblemError(
+                f"unknown map_family {self.map_family!r}; choose one of {MAP_FAMILIES}."
+            )
+        for name in ("step_cost", "drill_cost", "max_speed", "gp_length_scale"):
+            put(self, name, check_float(name, getattr(self, name), minimum=0.0, strict_min=True))
+        put(
+            self, "drill_noise_var", check_float("drill_noise_var", self.drill_noise_var, minimum=0)
+        )
+        put(self, "goal", check_point("goal", self.goal, _BOUNDS))
+        if self.start is not None:
+            put(self, "start", check_point("start", self.start, _BOUNDS))
+            put(self, "_start_point", self.start)
+        else:
+            put(self, "_start_point", tuple(float(v) for v in jittered_start(self.seed)))
+        if self.budget < self.min_budget - 1e-9:
+            dist = math.dist(self._start_point, self.goal)
+            raise ProblemError(
+                f"budget {self.budget:g} is too small to reach the goal {self.goal} from the start "
+                f"({self._start_point[0]:.4f}, {self._start_point[1]:.4f}): the distance "
+                f"{dist:.4f} needs {self.min_steps} steps of at most {self.max_speed:g} at "
+                f"{self.step_cost:g} each, so the budget must be >= {self.min_budget:g}. Raise the "
+                "budget or move the start or goal."
+            )
+
+    @property
+    def start_point(self) -> np.ndarray:
+        """The start ``[2]``: ``start`` if given, otherwise the seed's jittered start."""
+        return np.array(self._start_point)
+
+    @property
+    def start_cell(self) -> tuple[int, int]:
+        """The lattice cell of the start (set to 0.0 by the paper's map rule)."""
+        i, j = nearest_cells(self.start_point, self.n)
+        return (int(i), int(j))
+
+    @property
+    def min_steps(self) -> int:
+        """Fewest steps of length ``max_speed`` from the start to the goal."""
+        dist = math.dist(self._start_point, self.goal)
+        return max(0, math.ceil(dist / self.max_speed - 1e-9))
+
+    @property
+    def min_budget(self) -> float:
+        """Smallest budget reaching the goal: ``ceil(|goal - start| / max_speed) * step_cost``."""
+        return self.min_steps * self.step_cost
+
+    def make_map(self) -> np.ndarray:
+        """The true map ``[n, n]`` of this seed (from the seed's "map" stream).
+
+        It depends only on the seed, the map parameters and :attr:`start_cell`; the jittered start
+        lies in cell (0, 0) unless a jitter exceeds 4.7 standard deviations.
+        """
+        rng = stream_rng(self.seed, "map")
+        if self.map_family == "gp":
+            return generate_gp_map(self.n, rng, length_scale=self.gp_length_scale)
+        return generate_map(self.n, self.beta, self.p_g, rng, self.start_cell)
+
+    def make_facts(self) -> WorldFacts:
+        """The public facts of the world (cheap: no map is drawn)."""
+        return WorldFacts(
+            start=self.start_point,
+            goal=np.asarray(self.goal),
+            budget=self.budget,
+            sigma_s=self.sigma_s,
+            spectrometer=spectrometer(self.sigma_s),
+            drill=drill(self.drill_cost, self.drill_noise_var),
+            step_cost=self.step_cost,
+            drill_cost=self.drill_cost,
+            max_speed=self.max_speed,
+            n=self.n,
+            lattice=lattice_points(self.n),
+            seed=self.seed,
+        )
+
+    def make_world(self, true_map: np.ndarray | None = None) -> RoverWorld:
+        """Draw the world of this seed, or wrap a given ``true_map`` ``[n, n]`` in these settings.
+
+        A given map must be finite with shape ``[n, n]``; the start, goal and sensors are still
+        those of these settings.
+        """
+        true_map = self.make_map() if true_map is None else true_map
+        facts = self.make_facts()
+        return RoverWorld(self, true_map, facts.start, facts.goal, facts)
+
+    def planner_rng(self) -> np.random.Generator:
+        """A fresh generator of the seed's "planner" stream (independent of map, start, noise)."""
+        return stream_rng(self.seed, "planner")
+
+    def to_dict(self) -> dict[str, object]:
+        """A JSON-ready dictionary of the settings; :meth:`from_dict` inverts it."""
+        data = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
+        data["goal"] = list(self.goal)
+        data["start"] = None if self.start is None else list(self.start)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> RoverProblem:
+        """Rebuild settings from :meth:`to_dict` output; unknown keys are rejected."""
+        known = {f.name for f in fields(cls) if f.init}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ProblemError(
+                f"unknown RoverProblem keys {unknown}; known keys are {sorted(known)}."
+            )
+        data = dict(data)
+        for key in ("goal", "start"):
+            if data.get(key) is not None:
+                data[key] = tuple(data[key])
+        return cls(**data)
+
+
+@dataclass(frozen=True, eq=False)
+class RoverWorld:
+    """One drawn world: settings, true map ``[n, n]``, start ``[2]``, goal ``[2]`` and its facts."""
+
+    problem: RoverProblem
+    true_map: np.ndarray
+    start: np.ndarray
+    goal: np.ndarray
+    facts: WorldFacts
+
+    def __post_init__(self) -> None:
+        n = self.problem.n
+        true_map = np.asarray(self.true_map, dtype=float)
+        if true_map.shape != (n, n) or not np.all(np.isfinite(true_map)):
+            raise ProblemError(
+                f"true_map must be a finite [{n}, {n}] array (n = {n}), got shape {true_map.shape}."
+            )
+        object.__setattr__(self, "true_map", frozen_array(true_map))
+        object.__setattr__(self, "start", frozen_array(check_point("start", self.start)))
+        object.__setattr__(self, "goal", frozen_array(check_point("goal", self.goal)))
+        if self.facts.n != n:
+            raise ProblemError(f"facts.n = {self.facts.n} does not match problem.n = {n}.")
+
+    @property
+    def lattice(self) -> np.ndarray:
+        """``[n*n, 2]`` lattice points; ``true_map.ravel()`` lines up with them."""
+        return self.facts.lattice
+
+    @property
+    def spectrometer(self) -> Sensor:
+        return self.facts.spectrometer
+
+    @property
+    def drill(self) -> Sensor:
+        return self.facts.drill
+
+    def true_value(self, x: np.ndarray) -> float | np.ndarray:
+        """True value at ``x`` (``[2]`` -> float, ``[k, 2]`` -> ``[k]``): the nearest lattice cell.
+
+        Ties round up (``i = floor(x (n-1) + 0.5)``); points outside the domain are clamped to it.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.ndim not in (1, 2) or x.shape[-1] != 2 or not np.all(np.isfinite(x)):
+            raise ProblemError(
+                f"x must be a finite point [2] or points [k, 2], got shape {x.shape}."
+            )
+        cells = nearest_cells(x, self.problem.n)
+        values = self.true_map[cells[..., 0], cells[..., 1]]
+        return float(values) if x.ndim == 1 else values
+
+    def noise_rng(self) -> np.random.Generator:
+        """A FRESH generator of the seed's "noise" stream, for the readings of one episode."""
+        return stream_rng(self.problem.seed, "noise")
+
+    def read(self, x: np.ndarray, sensor: str, rng: np.random.Generator) -> tuple[float, float]:
+        """A reading at ``x`` [2]: ``(value, noise_var)``.
+
+        The spectrometer gives the true value plus ``N(0, sigma_s^2)`` (one ``standard_normal`` draw
+        from ``rng``, also when sigma_s = 0); the drill gives the true value exactly, with the noise
+        variance the belief should use (1e-9), and draws nothing.
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise ProblemError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
+        x = np.asarray(x, dtype=float)
+        if x.shape != (2,):
+            raise ProblemError(f"read takes one point x of shape [2], got shape {x.shape}.")
+        spec = self.facts.sensor(sensor)
+        value = self.true_value(x)
+        if sensor == SPECTROMETER:
+            value += math.sqrt(spec.noise_var) * float(rng.standard_normal())
+        return float(value), spec.noise_var
+
+    def __repr__(self) -> str:
+        return f"RoverWorld(problem={self.problem!r})"
