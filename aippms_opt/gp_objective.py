@@ -1,0 +1,301 @@
+r"""GP-PTO's variance objective (SPEC section 3), its exact gradient, and expected improvement.
+
+The objective is the summed posterior variance at query points ``Xq`` (``[q, d]``, the 121 lattice
+points) after the belief is additionally conditioned on a batch of *candidate* points ``Xc``
+(``[m, d]``, the planned trajectory and drills) with noise variances ``s`` (``[m]``). Values at the
+candidates are not needed: a GP's posterior covariance does not depend on them.
+
+Derivation
+----------
+With the belief's data ``X`` (``[k, d]``), ``A = K_XX + diag(noise) + jitter I = L L^T`` and
+
+.. math::
+
+    V_q = L^{-1} K_{Xq},\quad V_c = L^{-1} K_{Xc},\quad M_q = A^{-1} K_{Xq} = L^{-T} V_q,
+    \quad M_c = L^{-T} V_c,
+
+the current posterior covariances are ``B = Sigma_cq = K_cq - V_c^T V_q`` (``[m, q]``) and
+``Sigma_cc = K_cc - V_c^T V_c``. Let ``C = Sigma_cc + diag(s) + jitter I = L_c L_c^T``. Then
+
+.. math::
+
+    J(X_c, s) = \operatorname{tr}\Sigma_{qq} - \operatorname{tr}(B^T C^{-1} B)
+              = t_0 - \lVert L_c^{-1} B \rVert_F^2 .
+
+This equals conditioning jointly on ``[X; Xc]``: ``C`` is the Schur complement in the joint
+Cholesky factor. With ``W = C^{-1} B`` (``[m, q]``) and ``P = W W^T`` (``[m, m]``),
+
+.. math::
+
+    dJ = -2\langle W, dB\rangle + \langle P, dC\rangle,
+    \qquad \frac{\partial J}{\partial s_i} = P_{ii} = \textstyle\sum_j W_{ij}^2 \;\ge 0 .
+
+Through ``B = K_cq - K_cX M_q`` and ``C = K_cc - K_cX M_c + diag(s)``, the gradients of ``J`` with
+respect to the kernel blocks (row ``i`` of each depends only on candidate ``x_i``) are
+
+.. math::
+
+    G_{cq} = -2W,\qquad G_{cc} = P \ \text{(entering twice: row and column)},\qquad
+    G_{cX} = 2\,(W M_q^T - P M_c^T).
+
+For a block ``K_cZ`` with gradient ``G``, since ``dk(x, z)/dx = -k(x, z)(x - z)/l^2``,
+
+.. math::
+
+    \frac{\partial}{\partial x_i}\sum_j G_{ij} k(x_i, z_j)
+      = -\frac{1}{l^2}\Big(\big(\textstyle\sum_j E_{ij}\big) x_i - (E Z)_i\Big),
+    \qquad E = G\circ K_{cZ},
+
+and, writing ``D(G, K, Z)`` for that ``[m, d]`` array,
+``dJ/dXc = D(-2W, K_cq, Xq) + D(2P, K_cc, Xc) + D(G_cX, K_cX, X)``: elementwise and matrix
+products only, no loop over points (the ``K_cc`` diagonal terms cancel, as ``dk(x, x)/dx = 0``).
+
+Implementation: :class:`TraceObjective` precomputes ``V_q``, ``M_q``, ``L^{-1}`` and ``t_0``,
+which depend only on the data and ``Xq``. Per evaluation: kernel rows of the candidates against
+``[Xq; X]`` and against themselves, one ``m x m`` Cholesky and triangular inverse (in place, with
+the escalating-jitter fallback of :func:`~aippms_opt.gp.cholesky_escalating`), then matrix
+products, ``O(m q (m + k) + m k^2 + m^3)`` in all, in scratch arrays reused between calls (so an
+objective is not thread-safe: use one per thread).
+
+Performance note: these matrices are small; run them under
+``threadpoolctl.threadpool_limits(1)`` (multithreaded OpenBLAS is ~20x slower here, SPEC section 7).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import lapack
+from scipy.special import ndtr
+
+from aippms_opt.errors import BeliefError
+from aippms_opt.gp import (
+    GPBelief,
+    check_points,
+    check_vector,
+    cholesky_escalating,
+    se_kernel,
+    tri_inverse,
+    tri_solve,
+)
+
+__all__ = [
+    "TraceGradient",
+    "TraceObjective",
+    "posterior_trace",
+    "trace_and_grad",
+    "expected_improvement",
+]
+
+
+@dataclass(frozen=True)
+class TraceGradient:
+    """Value of the trace objective and its gradient w.r.t. candidate locations and noises."""
+
+    value: float
+    d_x: np.ndarray  # [mc, d]
+    d_noise: np.ndarray  # [mc]
+
+
+class TraceObjective:
+    """Precomputes everything that depends only on (belief, Xq), so repeated evaluations for new
+    candidates are fast.
+
+    The belief is snapshotted: observations added to it later do not change this objective.
+    Candidates get the belief's ``jitter`` on top of ``noise_c``, like observations. Scratch arrays
+    are reused between calls, so one objective must not be shared between threads.
+
+    Parameters
+    ----------
+    belief
+        The current GP belief (may be empty).
+    Xq
+        Query points ``[q, d]`` whose posterior variances are summed.
+    """
+
+    def __init__(self, belief: GPBelief, Xq: np.ndarray) -> None:
+        if not isinstance(belief, GPBelief):
+            raise BeliefError(f"belief must be a GPBelief, got {type(belief).__name__}.")
+        self.Xq = np.array(check_points("Xq", Xq, belief.dim))  # a private copy
+        self.Xq.flags.writeable = False
+        self.dim = belief.dim
+        self.length_scale = belief.kernel.length_scale
+        self.variance = belief.kernel.variance
+        self.jitter = belief.jitter
+        self.n_obs = k = belief.n_obs
+        q = self.Xq.shape[0]
+        var = np.full(q, self.variance)
+        # Z = [Xq; X]: every candidate's kernel row against the fixed points is one cdist + exp.
+        self._Z = np.ascontiguousarray(np.vstack([self.Xq, belief.X]))
+        if k:
+            L = np.array(belief.cholesky)
+            Kxq = se_kernel(np.asarray(belief.X), self.Xq, self.length_scale, self.variance)
+            self._Vq = np.ascontiguousarray(tri_solve(L, Kxq))  # L^{-1} K_Xq, [k, q]
+            self._Mq_T = np.ascontiguousarray(tri_solve(L, self._Vq, trans=True).T)  # [q, k]
+            self._Linv = tri_inverse(L)  # [k, k]
+            self._Linv_T = np.ascontiguousarray(self._Linv.T)
+            var -= np.einsum("kq,kq->q", self._Vq, self._Vq)
+        self.prior_trace = float(np.maximum(var, 0.0).sum())  # t_0: the trace with no candidates
+        self._workspaces: dict[int, _Workspace] = {}
+
+    @property
+    def n_query(self) -> int:
+        """Number of query points ``q``."""
+        return self.Xq.shape[0]
+
+    def _check(self, Xc: object, noise_c: object) -> tuple[np.ndarray, np.ndarray]:
+        X = check_points("Xc", Xc, self.dim)
+        return X, check_vector("noise_c", noise_c, X.shape[0], nonnegative=True)
+
+    def value(self, Xc: np.ndarray, noise_c: np.ndarray | float) -> float:
+        """``J``: the summed posterior variance at ``Xq`` after conditioning on ``Xc``."""
+        return self._evaluate(*self._check(Xc, noise_c), grad=False).value
+
+    def value_and_grad(self, Xc: np.ndarray, noise_c: np.ndarray | float) -> TraceGradient:
+        """``J`` with ``dJ/dXc`` (``[m, d]``) and ``dJ/dnoise_c`` (``[m]``), exact."""
+        return self._evaluate(*self._check(Xc, noise_c), grad=True)
+
+    def _workspace(self, m: int) -> _Workspace:
+        ws = self._workspaces.get(m)
+        if ws is None:
+            if len(self._workspaces) >= 4:  # m changes only when drills are added or dropped
+                self._workspaces.pop(next(iter(self._workspaces)))
+            ws = self._workspaces[m] = _Workspace(m, self.Xq.shape[0], self.n_obs)
+        return ws
+
+    def _evaluate(self, Xc: np.ndarray, nc: np.ndarray, *, grad: bool) -> TraceGradient:
+        m, q = Xc.shape[0], self.Xq.shape[0]
+        if m == 0:
+            return TraceGradient(self.prior_trace, np.zeros((0, self.dim)), np.zeros(0))
+        ls, s2 = self.length_scale, self.variance
+        ws = self._workspace(m)
+        Kz, Kcc, B, C, Lc, V = ws.Kz, ws.Kcc, ws.B, ws.C, ws.Lc, ws.V
+        se_kernel(Xc, self._Z, ls, s2, out=Kz)  # [m, q + k] = [K_cq | K_cX]
+        se_kernel(Xc, Xc, ls, s2, out=Kcc)
+        if self.n_obs:
+            Vc_T = np.matmul(Kz[:, q:], self._Linv_T, out=ws.Vc_T)  # (L^{-1} K_Xc)^T, [m, k]
+            np.subtract(Kz[:, :q], np.matmul(Vc_T, self._Vq, out=B), out=B)  # Sigma_cq
+            np.subtract(Kcc, np.matmul(Vc_T, Vc_T.T, out=C), out=C)  # Sigma_cc
+        else:
+            np.copyto(B, Kz)
+            np.copyto(C, Kcc)
+        C.flat[:: m + 1] += nc + self.jitter
+        # In-place Cholesky and triangular inverse on the transposed (Fortran-order) buffer.
+        np.copyto(Lc, C)
+        _, info = lapack.dpotrf(Lc.T, lower=0, clean=1, overwrite_a=1)
+        if info != 0:  # coincident candidates with tiny noise: escalate the jitter
+            what = "the candidates' posterior covariance"
+            np.copyto(Lc, cholesky_escalating(C, self.jitter, s2, what=what)[0])
+        lapack.dtrtri(Lc.T, lower=0, overwrite_c=1)  # Lc now holds L_c^{-1}
+        np.matmul(Lc, B, out=V)  # L_c^{-1} B
+        value = self.prior_trace - float(np.einsum("ij,ij->", V, V))
+        if not grad:
+            return TraceGradient(value, np.zeros((0, self.dim)), np.zeros(0))
+        W = np.matmul(Lc.T, V, out=ws.W)  # C^{-1} B, [m, q]
+        P = np.matmul(W, W.T, out=ws.P)  # [m, m]
+        # Half the block gradients: E = [-W | W M_q^T - P M_c^T] o [K_cq | K_cX], E_c = P o K_cc.
+        E, Ec = ws.E, ws.Ec
+        np.negative(W, out=E[:, :q])
+        if self.n_obs:
+            np.matmul(W, self._Mq_T, out=E[:, q:])
+            Mc_T = np.matmul(ws.Vc_T, self._Linv, out=ws.Mc_T)  # M_c^T = V_c^T L^{-1}
+            E[:, q:] -= np.matmul(P, Mc_T, out=ws.PMc_T)
+        E *= Kz
+        np.multiply(P, Kcc, out=Ec)
+        row = E.sum(axis=1)
+        row += Ec.sum(axis=1)
+        d_x = E @ self._Z
+        d_x += Ec @ Xc
+        d_x -= row[:, None] * Xc
+        d_x *= 2.0 / (ls * ls)
+        return TraceGradient(value, d_x, P.diagonal().copy())
+
+
+class _Workspace:
+    """Scratch arrays for one candidate count ``m``: reusing them avoids the page faults of
+    allocating ~100 kB arrays on every evaluation (about a third of the run time otherwise)."""
+
+    def __init__(self, m: int, q: int, k: int) -> None:
+        self.Kz, self.E = np.empty((m, q + k)), np.empty((m, q + k))
+        self.B, self.V, self.W = np.empty((m, q)), np.empty((m, q)), np.empty((m, q))
+        self.Kcc, self.C, self.Lc = np.empty((m, m)), np.empty((m, m)), np.empty((m, m))
+        self.P, self.Ec = np.empty((m, m)), np.empty((m, m))
+        self.Vc_T, self.Mc_T, self.PMc_T = np.empty((m, k)), np.empty((m, k)), np.empty((m, k))
+
+
+def trace_and_grad(
+    belief: GPBelief, Xq: np.ndarray, Xc: np.ndarray, noise_c: np.ndarray | float
+) -> TraceGradient:
+    """One-off :meth:`TraceObjective.value_and_grad` (build a :class:`TraceObjective` to reuse)."""
+    return TraceObjective(belief, Xq).value_and_grad(Xc, noise_c)
+
+
+def posterior_trace(
+    belief: GPBelief,
+    Xq: np.ndarray,
+    Xc: np.ndarray | None = None,
+    noise_c: np.ndarray | float | None = None,
+) -> float:
+    """Sum of posterior variances at ``Xq`` after additionally conditioning on candidate points
+    ``Xc`` with noise ``noise_c`` (their values are not needed). Without ``Xc``: the current trace.
+    """
+    if Xc is None:
+        if noise_c is not None:
+            raise BeliefError("noise_c was given without Xc; pass the candidate points Xc too.")
+        if not isinstance(belief, GPBelief):
+            raise BeliefError(f"belief must be a GPBelief, got {type(belief).__name__}.")
+        return belief.posterior_trace(Xq)
+    if noise_c is None:
+        raise BeliefError("Xc was given without noise_c; pass one noise variance per candidate.")
+    return TraceObjective(belief, Xq).value(Xc, noise_c)
+
+
+def expected_improvement(mean: object, var: object, y_min: float) -> np.ndarray:
+    """Expected improvement for minimisation (SPEC section 2).
+
+    ``EI = (y_min - mu) Phi(z) + sigma phi(z)`` with ``z = (y_min - mu) / sigma``. Where
+    ``sigma = 0`` the limit ``max(y_min - mu, 0)`` is returned; the result is clipped at 0 (the
+    formula can round to ``-1e-17`` deep in the lower tail). With no observations (``y_min = inf``)
+    every value is ``inf``.
+
+    Parameters
+    ----------
+    mean, var
+        Posterior mean and marginal variance at the query points, same shape. Variances down to
+        ``-1e-10`` (round-off) are treated as 0.
+    y_min
+        The smallest observed value.
+    """
+    try:
+        mu = np.asarray(mean, dtype=float)
+        v = np.asarray(var, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise BeliefError("mean and var must be arrays of numbers.") from exc
+    if mu.shape != v.shape:
+        raise BeliefError(f"mean and var must have the same shape, got {mu.shape} and {v.shape}.")
+    if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(v))):
+        raise BeliefError("mean and var must be finite; they contain NaN or inf.")
+    if np.any(v < -1e-10):
+        raise BeliefError(f"var must be >= 0 (a variance), got minimum {v.min():g}.")
+    try:
+        y_min = float(y_min)
+    except (TypeError, ValueError) as exc:
+        raise BeliefError(f"y_min must be a number, got {y_min!r}.") from exc
+    if math.isnan(y_min):
+        raise BeliefError("y_min must be a number (the smallest observed value), got nan.")
+    if y_min == math.inf:
+        return np.full(mu.shape, math.inf)
+    if y_min == -math.inf:
+        return np.zeros(mu.shape)
+    sigma = np.sqrt(np.maximum(v, 0.0))
+    diff = y_min - mu
+    ei = np.maximum(diff, 0.0)
+    pos = sigma > 0.0
+    if np.any(pos):
+        s, dd = sigma[pos], diff[pos]
+        with np.errstate(over="ignore", under="ignore"):  # z = +-inf for subnormal sigma is fine
+            z = dd / s
+            ei[pos] = dd * ndtr(z) + s * np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+    return np.maximum(ei, 0.0)

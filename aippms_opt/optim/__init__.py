@@ -1,0 +1,66 @@
+"""Projection-based trajectory optimisation: dynamics, composable objective terms, ``optimize``.
+
+>>> from aippms_opt.optim import SingleIntegrator, GoalTerm, ControlTerm, optimize
+>>> import numpy as np
+>>> dyn = SingleIntegrator()
+>>> res = optimize(dyn, GoalTerm((0.5, 0.5)) + ControlTerm(), np.zeros(2), np.zeros((10, 2)))
+>>> bool(np.linalg.norm(res.x[-1] - 0.5) < 0.05)
+True
+"""
+
+from __future__ import annotations
+
+from aippms_opt.optim.dynamics import (
+    CasadiDynamics,
+    DoubleIntegrator,
+    Dynamics,
+    SingleIntegrator,
+    Unicycle,
+    norm_clamp,
+)
+from aippms_opt.optim.gp_terms import ExpectedImprovementTerm, GPVarianceTerm
+from aippms_opt.optim.objectives import (
+    BoundaryTerm,
+    CallableTerm,
+    CasadiTerm,
+    ControlTerm,
+    GoalTerm,
+    Objective,
+    ObjectiveTerm,
+    WeightedTerm,
+    central_difference,
+)
+from aippms_opt.optim.pto import (
+    IterationRecord,
+    PTOResult,
+    PTOSettings,
+    descent_direction,
+    optimize,
+    project,
+)
+
+__all__ = [
+    "Dynamics",
+    "SingleIntegrator",
+    "DoubleIntegrator",
+    "Unicycle",
+    "CasadiDynamics",
+    "norm_clamp",
+    "ObjectiveTerm",
+    "WeightedTerm",
+    "Objective",
+    "GoalTerm",
+    "ControlTerm",
+    "BoundaryTerm",
+    "CallableTerm",
+    "CasadiTerm",
+    "central_difference",
+    "GPVarianceTerm",
+    "ExpectedImprovementTerm",
+    "PTOSettings",
+    "IterationRecord",
+    "PTOResult",
+    "descent_direction",
+    "project",
+    "optimize",
+]

@@ -1,0 +1,319 @@
+"""Objective terms on the GP belief: variance reduction (GP-PTO) and expected improvement.
+
+Both terms treat the trajectory's positions as hypothetical observations ("candidates"): every
+observed state is a spectrometer reading with noise ``noise_var``, and every state index in
+``drills`` is a drill reading with noise ``drill_var`` (SPEC 3: 1e-9). Drill positions move with
+their states, and the gradient is exact for that model (the discrete drill assignment is held
+fixed, the drill's position is not).
+
+Observed states are ``x[1:]`` (the rover reads at each new position; SPEC 1), or ``x[0:]`` with
+``include_x0=True``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from aippms_opt.errors import BeliefError, ProblemError
+from aippms_opt.gp import GPBelief, check_points, cholesky_escalating, se_kernel, tri_solve
+from aippms_opt.gp_objective import TraceObjective
+from aippms_opt.optim.objectives import ObjectiveTerm, _check_dims
+
+__all__ = ["GPVarianceTerm", "ExpectedImprovementTerm"]
+
+
+class _CandidateTerm(ObjectiveTerm):
+    """Shared mapping from a trajectory to candidate observations ``(Xc [mc, d], noise [mc])``."""
+
+    def _setup_candidates(
+        self,
+        noise_var: float | np.ndarray,
+        drills: Iterable[int],
+        drill_var: float,
+        include_x0: bool,
+        position_dims: Sequence[int],
+        dim: int,
+    ) -> None:
+        self.position_dims = _check_dims(position_dims, type(self).__name__)
+        if len(self.position_dims) != dim:
+            raise ProblemError(
+                f"{type(self).__name__}: position_dims {self.position_dims} must name {dim} state "
+                f"dims, one per dimension of the belief's domain."
+            )
+        nv = np.asarray(noise_var, dtype=float)
+        if not np.all(np.isfinite(nv)) or np.any(nv < 0) or nv.ndim > 1:
+            raise ProblemError(
+                f"{type(self).__name__}: noise_var must be a finite variance >= 0 (scalar, or one "
+                f"per observed state), got {noise_var!r}."
+            )
+        dv = float(drill_var)
+        if not math.isfinite(dv) or dv < 0:
+            raise ProblemError(f"{type(self).__name__}: drill_var must be >= 0, got {drill_var!r}.")
+        self.noise_var, self.drill_var, self.include_x0 = nv, dv, bool(include_x0)
+        self.drills = self._check_drills(drills)
+        self._start = 0 if self.include_x0 else 1
+        self._idx = list(self.position_dims)
+        self._noise_cache: dict[int, np.ndarray] = {}
+
+    def _check_drills(self, drills: Iterable[int]) -> tuple[int, ...]:
+        out = []
+        for d in drills:
+            if isinstance(d, bool) or int(d) != d:
+                raise ProblemError(
+                    f"{type(self).__name__}: drills must be state indices, got {d!r}."
+                )
+            out.append(int(d))
+        lo = 0 if self.include_x0 else 1
+        if out and min(out) < lo:
+            raise ProblemError(
+                f"{type(self).__name__}: drill index {min(out)} is not an observed state; observed "
+                f"states are x[{lo}:] (include_x0={self.include_x0})."
+            )
+        if len(set(out)) != len(out):
+            raise ProblemError(
+                f"{type(self).__name__}: drills {sorted(out)} repeat an index; merge coincident "
+                "drills (and give their budget back) before building the term."
+            )
+        return tuple(sorted(out))
+
+    def _candidates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        T1 = x.shape[0]
+        if self.drills and self.drills[-1] >= T1:
+            raise ProblemError(
+                f"{type(self).__name__}: drill index {self.drills[-1]} is beyond the trajectory's "
+                f"last state {T1 - 1}; rebuild the term with with_drills() after shortening."
+            )
+        noise = self._noise_cache.get(T1)
+        if noise is None:
+            mc = T1 - self._start
+            if self.noise_var.ndim == 1 and self.noise_var.shape[0] != mc:
+                raise ProblemError(
+                    f"{type(self).__name__}: noise_var has {self.noise_var.shape[0]} entries but "
+                    f"the trajectory has {mc} observed states; pass a scalar or one per state."
+                )
+            noise = np.broadcast_to(self.noise_var, (mc,)).copy()
+            noise[[d - self._start for d in self.drills]] = self.drill_var
+            self._noise_cache[T1] = noise
+        return x[self._start :, self._idx], noise
+
+    def _scatter(self, x: np.ndarray, d_x: np.ndarray, scale: float) -> np.ndarray:
+        gx = np.zeros_like(x)
+        gx[self._start :, self._idx] = scale * d_x
+        return gx
+
+
+class GPVarianceTerm(_CandidateTerm):
+    """``q * Tr(Sigma_post(query))`` after observing the trajectory (SPEC 3, paper eq. objective).
+
+    Minimising it maximises the variance reduction; ``q`` is the paper's weight (1). The value is
+    the posterior trace itself (not the reduction), so it is comparable across drill choices.
+
+    Parameters
+    ----------
+    belief : GPBelief
+        Current belief (snapshotted: later ``add`` calls do not change the term).
+    query : array [k, d]
+        Points whose variances are summed (the 121 lattice points).
+    q : float
+        Weight (> 0).
+    noise_var : float or array
+        Spectrometer noise variance per observed state (sigma_s^2).
+    drills : iterable of int
+        State indices read by the drill instead.
+    drill_var : float
+        Drill noise variance (1e-9).
+    include_x0 : bool
+        Also observe ``x[0]``.
+    position_dims : tuple of int
+        State dims that are the position (``(0, 1)`` for the rover).
+    """
+
+    name = "variance"
+    lower_bound = 0.0  # a trace of a covariance
+    cost = 100.0
+
+    def __init__(
+        self,
+        belief: GPBelief,
+        query: np.ndarray,
+        *,
+        q: float = 1.0,
+        noise_var: float | np.ndarray,
+        drills: Iterable[int] = (),
+        drill_var: float = 1e-9,
+        include_x0: bool = False,
+        position_dims: Sequence[int] = (0, 1),
+        _trace: TraceObjective | None = None,
+    ) -> None:
+        if not isinstance(belief, GPBelief):
+            raise ProblemError(f"GPVarianceTerm: belief must be a GPBelief, got {type(belief)!r}.")
+        self.q = float(q)
+        if not math.isfinite(self.q) or self.q <= 0:
+            raise ProblemError(f"GPVarianceTerm: q must be a finite positive weight, got {q!r}.")
+        self.belief = belief
+        self.trace = TraceObjective(belief, query) if _trace is None else _trace
+        self.query = self.trace.Xq
+        self._setup_candidates(noise_var, drills, drill_var, include_x0, position_dims, belief.dim)
+
+    def with_drills(self, drills: Iterable[int]) -> GPVarianceTerm:
+        """The same term with another drill set (shares the precomputed trace objective)."""
+        return GPVarianceTerm(
+            self.belief,
+            self.query,
+            q=self.q,
+            noise_var=self.noise_var,
+            drills=drills,
+            drill_var=self.drill_var,
+            include_x0=self.include_x0,
+            position_dims=self.position_dims,
+            _trace=self.trace,
+        )
+
+    def value(self, x: np.ndarray, u: np.ndarray) -> float:
+        return self.q * self.trace.value(*self._candidates(x))
+
+    def value_and_gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        res = self.trace.value_and_grad(*self._candidates(x))
+        return self.q * res.value, self._scatter(x, res.d_x, self.q), np.zeros_like(u)
+
+    def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, gx, gu = self.value_and_gradient(x, u)
+        return gx, gu
+
+
+class ExpectedImprovementTerm(_CandidateTerm):
+    """Expected improvement left at ``query`` after the plan: ``w * sum_j EI(mu_j, sigma_j)``.
+
+    ``EI(mu, sigma) = (y_min - mu) Phi(z) + sigma phi(z)``, ``z = (y_min - mu) / sigma``
+    (minimisation, SPEC 2). ``sigma_j`` is the posterior standard deviation at query point ``j``
+    after observing the trajectory (as in :class:`GPVarianceTerm`); ``mu_j`` is the current
+    posterior mean, which is the expectation of the future mean over the unseen readings. EI grows
+    with ``sigma``, so minimising this term sends the rover to reduce uncertainty where the map
+    could still beat ``y_min``: a variance reduction weighted by ``dEI/dvar``. The exact gradient
+    is the weighted-trace gradient with weights ``w phi(z_j) / (2 sigma_j)``.
+
+    Parameters are those of :class:`GPVarianceTerm`, with ``weight`` instead of ``q`` and
+    ``y_min`` (default: the belief's smallest observation; required when it is empty).
+    """
+
+    name = "ei"
+    lower_bound = 0.0  # EI >= 0 and weight > 0
+    cost = 100.0
+
+    def __init__(
+        self,
+        belief: GPBelief,
+        query: np.ndarray,
+        *,
+        weight: float = 1.0,
+        noise_var: float | np.ndarray,
+        drills: Iterable[int] = (),
+        drill_var: float = 1e-9,
+        include_x0: bool = False,
+        position_dims: Sequence[int] = (0, 1),
+        y_min: float | None = None,
+        min_std: float = 1e-6,
+    ) -> None:
+        if not isinstance(belief, GPBelief):
+            raise ProblemError(
+                f"ExpectedImprovementTerm: belief must be a GPBelief, got {type(belief)!r}."
+            )
+        self.weight = float(weight)
+        if not math.isfinite(self.weight) or self.weight <= 0:
+            raise ProblemError(f"ExpectedImprovementTerm: weight must be > 0, got {weight!r}.")
+        self.y_min = float(belief.y_min if y_min is None else y_min)
+        if not math.isfinite(self.y_min):
+            raise BeliefError(
+                "ExpectedImprovementTerm: y_min is not finite (the belief has no observations); "
+                "pass y_min explicitly or add an observation first."
+            )
+        self.min_std = float(min_std)
+        self.belief = belief
+        self.query = check_points("query", query, belief.dim)
+        self._post = _PosteriorVariance(belief, self.query)
+        self.mean = belief.predict(self.query)[0]
+        self._setup_candidates(noise_var, drills, drill_var, include_x0, position_dims, belief.dim)
+
+    def _ei(self, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """EI per query point and dEI/dvar."""
+        s = np.sqrt(np.maximum(var, self.min_std**2))
+        d = self.y_min - self.mean
+        z = d / s
+        pdf = np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+        from scipy.special import ndtr
+
+        ei = d * ndtr(z) + s * pdf
+        return ei, np.where(var > self.min_std**2, pdf / (2.0 * s), 0.0)
+
+    def value(self, x: np.ndarray, u: np.ndarray) -> float:
+        var, _ = self._post.evaluate(*self._candidates(x))
+        return self.weight * float(self._ei(var)[0].sum())
+
+    def value_and_gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        Xc, nc = self._candidates(x)
+        var, state = self._post.evaluate(Xc, nc)
+        ei, dvar = self._ei(var)
+        d_x = self._post.weighted_gradient(Xc, state, dvar)
+        return self.weight * float(ei.sum()), self._scatter(x, d_x, self.weight), np.zeros_like(u)
+
+    def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, gx, gu = self.value_and_gradient(x, u)
+        return gx, gu
+
+
+class _PosteriorVariance:
+    """Posterior variance at each query point after candidates, and weighted-sum gradients.
+
+    The algebra of :mod:`aippms_opt.gp_objective` (see its docstring) with a weight per query
+    column: for ``J_w = sum_j w_j var_j``, ``G_cq = -2 W diag(w)``, ``G_cc = W diag(w) W^T``.
+    """
+
+    def __init__(self, belief: GPBelief, Xq: np.ndarray) -> None:
+        self.Xq, self.ls, self.s2 = Xq, belief.kernel.length_scale, belief.kernel.variance
+        self.jitter, self.k = belief.jitter, belief.n_obs
+        self.var0 = np.full(Xq.shape[0], self.s2)
+        if self.k:
+            self.X, self.L = np.array(belief.X), np.array(belief.cholesky)
+            self.Vq = tri_solve(self.L, se_kernel(self.X, Xq, self.ls, self.s2))
+            self.Mq_T = np.ascontiguousarray(tri_solve(self.L, self.Vq, trans=True).T)
+            self.var0 -= np.einsum("kq,kq->q", self.Vq, self.Vq)
+
+    def evaluate(self, Xc: np.ndarray, nc: np.ndarray) -> tuple[np.ndarray, tuple]:
+        Kcq = se_kernel(Xc, self.Xq, self.ls, self.s2)
+        Kcc = se_kernel(Xc, Xc, self.ls, self.s2)
+        Kxc = Vc = None
+        if self.k:
+            Kxc = se_kernel(self.X, Xc, self.ls, self.s2)
+            Vc = tri_solve(self.L, Kxc)
+            B, C = Kcq - Vc.T @ self.Vq, Kcc - Vc.T @ Vc
+        else:
+            B, C = Kcq, Kcc.copy()
+        C[np.diag_indices(Xc.shape[0])] += nc + self.jitter
+        Lc, _ = cholesky_escalating(C, self.jitter, self.s2, what="the candidates' covariance")
+        V = tri_solve(Lc, B)
+        var = self.var0 - np.einsum("ij,ij->j", V, V)
+        return var, (Kcq, Kcc, Kxc, Vc, Lc, V)
+
+    def weighted_gradient(self, Xc: np.ndarray, state: tuple, w: np.ndarray) -> np.ndarray:
+        Kcq, Kcc, Kxc, Vc, Lc, V = state
+        W = tri_solve(Lc, V, trans=True)  # C^{-1} B
+        Ww = W * w[None, :]
+        P = Ww @ W.T
+        l2 = self.ls**2
+
+        def row_grad(G: np.ndarray, K: np.ndarray, Z: np.ndarray) -> np.ndarray:
+            E = G * K
+            return (E @ Z - E.sum(axis=1)[:, None] * Xc) / l2
+
+        d_x = row_grad(-2.0 * Ww, Kcq, self.Xq) + row_grad(2.0 * P, Kcc, Xc)
+        if self.k:
+            Mc_T = tri_solve(self.L, Vc, trans=True).T
+            d_x += row_grad(2.0 * (Ww @ self.Mq_T - P @ Mc_T), Kxc.T, self.X)
+        return d_x
