@@ -1,0 +1,418 @@
+"""GP-PTO, the paper's method (SPEC section 3): online (replan every step) and offline (open loop).
+
+Objective (paper eq. objective) over a trajectory ``x [T+1, 2]``, ``u [T, 2]`` from the current
+position: ``J = q Tr(Sigma_post) + (x_T - x_f)^T Q_f (x_T - x_f) + 1/2 h sum u^T R u + boundary``,
+where ``Sigma_post`` is the posterior at the 121 lattice points given the belief's data so far and
+the planned readings (every ``x_1..x_T`` a spectrometer reading, the drilled ones a drill reading
+with variance 1e-9). Minimised by the projection-based optimiser :func:`aippms_opt.optim.optimize`
+(Riccati descent directions, Armijo search from step 100, Riccati-gain projection, clamp
+``|u| <= 0.1``), keeping the best iterate.
+
+Budget accounting (exact). With ``left`` the energy left and ``k`` planned drills, the horizon is
+``T(k) = floor((left - k drill_cost) / step_cost)``, so a plan never costs more than ``left``:
+
+* initial plan: ``T(3)`` steps (``b - 9`` at the start) on the straight line to the goal at constant
+  speed, drills at fractions 0.25 / 0.5 / 0.75 of it (fewer drills when the goal would otherwise
+  be out of reach);
+* drills (paper "Sample Selection"): with probability ``p`` per accepted iteration a drill is
+  proposed at a uniformly random point, paid for by the last steps (the horizon becomes
+  ``T(k + 1)``), and kept only if the total objective drops
+  (:func:`~aippms_opt.sensing.propose_drill`, :func:`~aippms_opt.sensing.snap_drills`); after the
+  optimisation a short bounded refinement moves single drills to neighbouring points while the
+  variance drops (:func:`~aippms_opt.sensing.refine_drills`; the original ran ~20 bounded L-BFGS
+  iterations on drill fractions, ours is the discrete counterpart as drills sit on trajectory
+  points);
+* online loop: after a step the rest of the plan warm-starts the next optimisation with horizon
+  ``T(remaining drills)`` from the *actual* energy left (``b - 3 (remaining drills) - steps taken``
+  when nothing else changed); drills are given back (last first) while the goal would be out of
+  reach at full speed. With less than one step of energy left the plan is empty.
+
+Offline: one optimisation of ``max_iters = 5000`` iterations, executed open-loop.
+
+Planning runs with single-threaded BLAS (``threadpool_limits(1)``; SPEC section 7).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from aippms_opt.errors import PlannerError
+from aippms_opt.optim import (
+    BoundaryTerm,
+    ControlTerm,
+    GoalTerm,
+    GPVarianceTerm,
+    PTOSettings,
+    SingleIntegrator,
+    optimize,
+)
+from aippms_opt.optim.pto import LINE_SEARCHES
+from aippms_opt.planners.base import Plan, Planner, RoverState
+from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
+from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.gp import GPBelief
+    from aippms_opt.problems import WorldFacts
+
+__all__ = [
+    "GPPTOSettings",
+    "GPPTOPlanner",
+    "GPPTOOfflinePlanner",
+    "gp_pto_horizon",
+    "initial_plan",
+]
+
+_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class GPPTOSettings:
+    """Settings of GP-PTO; defaults are SPEC section 3 (online: 50 iterations per plan).
+
+    Attributes
+    ----------
+    max_iters : int
+        Optimiser iterations per plan (50 online; the offline planner's default is 5000).
+    q, Q_f, R : float
+        Variance weight (1), goal weight (1000, times I), control weight (0.1, times I).
+    boundary_c : float
+        Weight of the squared distance outside the domain per state and axis (1e5).
+    drill_fractions : tuple of float
+        Drills of the initial plan as fractions of its horizon, each in (0, 1) (0.25, 0.5, 0.75).
+    drill_probability : float
+        Chance of a drill proposal per accepted iteration, in [0, 1] (0.1).
+    refine_evals : int
+        Evaluation cap of the drill refinement after each optimisation (20; 0 switches it off).
+    warm_start : bool
+        Online: start each plan from the rest of the last one (True) or from a fresh straight line.
+    solver : str
+        ``solve_lq`` backend of the descent directions ("riccati").
+    line_search : str
+        Step-size search of the optimiser: "halving" (SPEC: from 100, halving), "warm" or "expand"
+        (start near the last accepted step; fewer evaluations, see ``PTOSettings``).
+    step0, armijo_c, max_halvings : float, float, int
+        Armijo search: initial step (100), sufficient decrease (1e-6), halvings (50).
+    dd_tol, stall_tol, stall_iters : float, float, int
+        Stop rules: directional derivative below 1e-6; variance unchanged by 1e-7 for 50
+        iterations.
+    time_limit : float or None
+        Wall-clock seconds per plan after which the best plan so far is used (None: no limit).
+    """
+
+    max_iters: int = 50
+    q: float = 1.0
+    Q_f: float = 1000.0
+    R: float = 0.1
+    boundary_c: float = 1e5
+    drill_fractions: tuple[float, ...] = (0.25, 0.5, 0.75)
+    drill_probability: float = 0.1
+    refine_evals: int = 20
+    warm_start: bool = True
+    solver: str = "riccati"
+    line_search: str = "halving"
+    step0: float = 100.0
+    armijo_c: float = 1e-6
+    max_halvings: int = 50
+    dd_tol: float = 1e-6
+    stall_tol: float = 1e-7
+    stall_iters: int = 50
+    time_limit: float | None = None
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        for name in ("max_iters", "refine_evals", "max_halvings", "stall_iters"):
+            put(self, name, check_int_range(name, getattr(self, name), 0))
+        for name in ("q", "Q_f", "R", "step0"):
+            put(self, name, check_positive(name, getattr(self, name)))
+        for name in ("boundary_c", "dd_tol", "stall_tol", "armijo_c"):
+            put(self, name, check_positive(name, getattr(self, name), allow_zero=True))
+        if self.armijo_c >= 1:
+            raise PlannerError(f"armijo_c must lie in [0, 1), got {self.armijo_c!r}.")
+        p = check_positive("drill_probability", self.drill_probability, allow_zero=True)
+        if p > 1:
+            raise PlannerError(f"drill_probability must lie in [0, 1], got {p!r}.")
+        put(self, "drill_probability", p)
+        try:
+            fr = tuple(self.drill_fractions)
+        except TypeError:
+            fr = (None,)
+        if any(isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1 for f in fr):
+            raise PlannerError(
+                f"drill_fractions must be numbers in (0, 1), got {self.drill_fractions!r}."
+            )
+        put(self, "drill_fractions", tuple(float(f) for f in fr))
+        if not isinstance(self.warm_start, bool):
+            raise PlannerError(f"warm_start must be True or False, got {self.warm_start!r}.")
+        if not isinstance(self.solver, str) or not self.solver:
+            raise PlannerError(f"solver must be a solve_lq backend name, got {self.solver!r}.")
+        if self.line_search not in LINE_SEARCHES:
+            raise PlannerError(
+                f"line_search must be one of {LINE_SEARCHES}, got {self.line_search!r}."
+            )
+        if self.time_limit is not None:
+            put(self, "time_limit", check_positive("time_limit", self.time_limit))
+
+    def pto(self) -> PTOSettings:
+        """The optimiser settings these imply."""
+        return PTOSettings(
+            max_iters=self.max_iters,
+            solver=self.solver,
+            step0=self.step0,
+            armijo_c=self.armijo_c,
+            max_halvings=self.max_halvings,
+            dd_tol=self.dd_tol,
+            stall_tol=self.stall_tol,
+            stall_iters=self.stall_iters,
+            stall_term="variance",
+            time_limit=self.time_limit,
+            line_search=self.line_search,
+        )
+
+
+# ----------------------------------------------------------------------------------------------
+# pure helpers
+
+
+def gp_pto_horizon(left: float, n_drills: int, step_cost: float, drill_cost: float) -> int:
+    """Steps affordable with ``n_drills`` drills: ``floor((left - n drill_cost) / step_cost)``."""
+    return max(0, math.floor((left - n_drills * drill_cost) / step_cost + _TOL))
+
+
+def _reachable(T: int, dist: float, max_speed: float) -> bool:
+    return T >= 1 and T * max_speed >= dist - _TOL
+
+
+def initial_plan(
+    x0: np.ndarray,
+    goal: np.ndarray,
+    left: float,
+    fractions: tuple[float, ...],
+    *,
+    step_cost: float,
+    drill_cost: float,
+    max_speed: float,
+) -> tuple[np.ndarray, tuple[int, ...]]:
+    """SPEC 3's initial plan: controls ``[T, 2]`` of the constant-speed line to the goal and drills.
+
+    Uses as many of the ``fractions`` drills as keep the goal reachable at full speed (all three
+    when the budget allows: ``T = left - 9``); drill ``f`` sits at state ``round(f T)`` in
+    ``1..T`` (coincident ones merged, giving their steps back). Empty when no step is affordable.
+    """
+    dist = float(np.linalg.norm(goal - x0))
+    k = len(fractions)
+    while k > 0 and not _reachable(gp_pto_horizon(left, k, step_cost, drill_cost), dist, max_speed):
+        k -= 1
+    while True:
+        T = gp_pto_horizon(left, k, step_cost, drill_cost)
+        if T < 1:
+            return np.zeros((0, 2)), ()
+        drills = snap_drills([round(f * T) for f in fractions[:k]], range(1, T + 1))
+        if len(drills) == k:
+            break
+        k = len(drills)  # merged drills give their steps back
+    u = (goal - x0) / T
+    speed = float(np.linalg.norm(u))
+    if speed > max_speed:
+        u = u * (max_speed / speed)
+    return np.tile(u, (T, 1)), drills
+
+
+# ----------------------------------------------------------------------------------------------
+# planners
+
+
+class GPPTOPlanner(Planner):
+    """GP-PTO online: replan after every step (50 iterations, warm start from the last plan).
+
+    Parameters
+    ----------
+    settings
+        A :class:`GPPTOSettings` (default: SPEC 3).
+    **overrides
+        Individual settings, e.g. ``GPPTOPlanner(max_iters=20)``; unknown names raise
+        :class:`~aippms_opt.errors.PlannerError` listing the valid ones.
+    """
+
+    name = "gp-pto"
+    open_loop = False
+    default_settings = GPPTOSettings()
+
+    def __init__(self, settings: GPPTOSettings | None = None, **overrides: Any) -> None:
+        base = self.default_settings if settings is None else settings
+        self.settings: GPPTOSettings = build_settings(GPPTOSettings, base, overrides)
+        self._facts: WorldFacts | None = None
+        self._rng: np.random.Generator | None = None
+
+    def reset(self, facts: WorldFacts, rng: np.random.Generator) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise PlannerError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
+        self._facts, self._rng = facts, rng
+        self._goal = np.asarray(facts.goal, dtype=float)
+        self._dyn = SingleIntegrator(h=1.0, max_speed=facts.max_speed)
+        self._u: np.ndarray | None = None  # controls of the last plan
+        self._drills: tuple[int, ...] = ()
+        self._last_step = -1
+        self._done = False
+
+    # -- the two starting points --------------------------------------------------------------
+
+    def _start(self, state: RoverState, x0: np.ndarray) -> tuple[np.ndarray, tuple[int, ...], str]:
+        """Controls ``[T, 2]`` and drills to start from, and which start it is."""
+        f, s = self._facts, self.settings
+        left = state.budget_left
+        warm = (
+            s.warm_start
+            and self._u is not None
+            and state.step == self._last_step + 1
+            and len(self._u) >= 2
+        )
+        if not warm:
+            u, drills = initial_plan(
+                x0,
+                self._goal,
+                left,
+                s.drill_fractions,
+                step_cost=f.step_cost,
+                drill_cost=f.drill_cost,
+                max_speed=f.max_speed,
+            )
+            return u, drills, "initial"
+        u = self._u[1:]  # type: ignore[index]
+        drills = tuple(d - 1 for d in self._drills if d >= 2)  # a drill at 1 was just executed
+        dist = float(np.linalg.norm(self._goal - x0))
+        T = gp_pto_horizon(left, len(drills), f.step_cost, f.drill_cost)
+        while drills and not _reachable(T, dist, f.max_speed):
+            drills = drills[:-1]  # too tight: give drills back until the goal is reachable
+            T = gp_pto_horizon(left, len(drills), f.step_cost, f.drill_cost)
+        if T < 1:
+            return np.zeros((0, 2)), (), "warm"
+        u = u[:T] if T <= len(u) else np.vstack([u, np.zeros((T - len(u), 2))])
+        drills = snap_drills(drills, range(1, T + 1))
+        # snapping may merge drills: their energy buys steps back
+        T2 = gp_pto_horizon(left, len(drills), f.step_cost, f.drill_cost)
+        if T2 > T:
+            u = np.vstack([u, np.zeros((T2 - T, 2))])
+        return u, drills, "warm"
+
+    # -- planning -----------------------------------------------------------------------------
+
+    def plan(self, state: RoverState, belief: GPBelief) -> Plan:
+        if self._facts is None or self._rng is None:
+            raise PlannerError("call reset(facts, rng) before plan(); the planner has no world.")
+        t0 = time.perf_counter()
+        with threadpool_limits(1):
+            plan = self._plan(state, belief)
+        plan.info["plan_time"] = time.perf_counter() - t0
+        return plan
+
+    def _plan(self, state: RoverState, belief: GPBelief) -> Plan:
+        f, s, rng = self._facts, self.settings, self._rng
+        assert f is not None and rng is not None  # checked in plan()
+        x0 = np.asarray(state.position, dtype=float)
+        left = state.budget_left
+        if self._done or left < f.step_cost - _TOL:
+            return Plan((), open_loop=self.open_loop, info={"reason": "budget spent"})
+        u_init, drills, start = self._start(state, x0)
+        if len(u_init) == 0:
+            self._u = None
+            return Plan((), open_loop=self.open_loop, info={"reason": "no affordable step"})
+        lo, hi = f.bounds
+        variance = GPVarianceTerm(
+            belief,
+            f.lattice,
+            q=s.q,
+            noise_var=f.spectrometer.noise_var,
+            drills=drills,
+            drill_var=f.drill.noise_var,
+        )
+        objective = (
+            variance
+            + GoalTerm(self._goal, Q_f=s.Q_f)
+            + ControlTerm(R=s.R, h=1.0)
+            + BoundaryTerm(lo, hi, c=s.boundary_c)
+        )
+        dyn = self._dyn
+        proposals = {"proposed": 0, "accepted": 0}
+
+        def perturb(it, x, u, obj):
+            if s.drill_probability == 0.0 or rng.random() >= s.drill_probability:
+                return None
+            d = obj["variance"].drills
+            T_new = gp_pto_horizon(left, len(d) + 1, f.step_cost, f.drill_cost)
+            if T_new < 1:
+                return None
+            allowed = range(1, min(T_new, len(u)) + 1)
+            proposals["proposed"] += 1
+            trial = snap_drills((*d, propose_drill(allowed, rng)), allowed)
+            if len(trial) != len(d) + 1:
+                return None  # merged into an existing drill: nothing changes
+            u_new = u[:T_new]
+            x_new = dyn.rollout(x0, u_new)
+            obj_new = obj.replace("variance", obj["variance"].with_drills(trial))
+            if obj_new.value(x_new, u_new) < obj.value(x, u):
+                proposals["accepted"] += 1
+                return x_new, u_new, obj_new
+            return None
+
+        res = optimize(dyn, objective, x0, u_init, s.pto(), perturb=perturb)
+        x, u, obj = res.x, res.u, res.objective
+        drills = obj["variance"].drills
+        refined = 0
+        if s.refine_evals and drills:
+            term = obj["variance"]
+            v0 = term.value(x, u)
+            drills, _, refined = refine_drills(
+                drills,
+                v0,
+                range(1, len(u) + 1),
+                lambda d: term.with_drills(d).value(x, u),
+                max_evals=s.refine_evals,
+            )
+        cost = len(u) * f.step_cost + len(drills) * f.drill_cost
+        if cost > left + _TOL:  # pragma: no cover - guaranteed by the horizon rule
+            raise PlannerError(f"internal error: plan costs {cost} > energy left {left}.")
+        self._u, self._drills, self._last_step = u, drills, state.step
+        if self.open_loop:
+            self._done = True
+        info = {
+            "trajectory": x.tolist(),
+            "drills": list(drills),
+            "history": [r.value for r in res.history],
+            "variance": [r.terms.get("variance", math.nan) for r in res.history],
+            "status": res.status,
+            "iterations": res.iterations,
+            "best_iteration": res.best_iteration,
+            "terms": dict(res.terms),
+            "start": start,
+            "drill_proposals": proposals["proposed"],
+            "drills_accepted": proposals["accepted"],
+            "refine_evaluations": refined,
+            "planned_cost": cost,
+            "planned_goal_distance": float(np.linalg.norm(x[-1] - self._goal)),
+        }
+        return Plan.from_trajectory(
+            x,
+            drills,
+            step_cost=f.step_cost,
+            drill_cost=f.drill_cost,
+            open_loop=self.open_loop,
+            info=info,
+        )
+
+
+class GPPTOOfflinePlanner(GPPTOPlanner):
+    """GP-PTO offline: one optimisation of 5000 iterations, the best plan executed open-loop.
+
+    Same settings as :class:`GPPTOPlanner` (``max_iters`` defaults to 5000 here).
+    """
+
+    name = "gp-pto-offline"
+    open_loop = True
+    default_settings = GPPTOSettings(max_iters=5000)
