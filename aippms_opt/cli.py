@@ -1,6 +1,6 @@
 """The ``aippms`` command line.
 
-``aippms run``      one episode: ``DIR/episode.json`` (the record), ``DIR/episode.png`` (the picture)
+``aippms run``      one episode: ``DIR/episode.json`` (record), ``DIR/episode.png`` (picture)
 ``aippms methods``  the registered planners
 ``aippms bench``    the benchmark sweep (see :mod:`aippms_opt.experiments`)
 ``aippms plot``     the paper's figures from a sweep folder
@@ -19,17 +19,28 @@ from aippms_opt.errors import AippmsError
 __all__ = ["main", "build_parser", "parse_options"]
 
 
+_WORDS = {"true": True, "false": False, "none": None, "null": None}
+
+
 def parse_options(items: Sequence[str] | None) -> dict[str, object]:
-    """Parse ``KEY=VALUE`` planner options; values are Python literals when they parse as one."""
+    """Parse ``KEY=VALUE`` planner options.
+
+    Values are Python literals when they parse as one (``20``, ``0.5``, ``(0.3, 0.6)``), the words
+    true/false/none in any case, and plain strings otherwise (``solver=osqp``).
+    """
     out: dict[str, object] = {}
     for item in items or ():
         key, sep, raw = item.partition("=")
         if not sep or not key:
             raise AippmsError(f"planner options are KEY=VALUE, got {item!r}.")
-        try:
-            value: object = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            value = raw
+        lowered = raw.strip().lower()
+        if lowered in _WORDS:
+            value: object = _WORDS[lowered]
+        else:
+            try:
+                value = ast.literal_eval(raw)
+            except (ValueError, SyntaxError):
+                value = raw
         out[key.strip().replace("-", "_")] = value
     return out
 
@@ -55,7 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_world_args(run)
     run.add_argument("--out", default="out", help="output folder (default ./out)")
     run.add_argument(
-        "--option", "-O", action="append", metavar="KEY=VALUE",
+        "--option",
+        "-O",
+        action="append",
+        metavar="KEY=VALUE",
         help="planner setting, repeatable (e.g. -O iterations=20)",
     )
     run.add_argument("--no-plot", action="store_true", help="skip the PNG")
@@ -78,7 +92,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from aippms_opt.simulate import run_episode
 
     problem = RoverProblem(
-        budget=args.budget, sigma_s=args.sigma, seed=args.seed, n=args.n,
+        budget=args.budget,
+        sigma_s=args.sigma,
+        seed=args.seed,
+        n=args.n,
         map_family=args.map_family,
     )
     record = run_episode(problem, args.method, planner_settings=parse_options(args.option))

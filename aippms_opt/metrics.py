@@ -2,9 +2,9 @@
 
 Evaluation replays a method's observations, in order, into a fresh GP (squared-exponential kernel,
 length scale 0.1, signal variance 1, zero prior mean) and predicts on the 101 x 101 evaluation grid
-(spacing 0.01), comparing with the true map there (nearest lattice cell). Histories have one value per
-budget unit u = 0..floor(b): the value after every observation with ``budget_spent <= u``; the last
-value is carried to b.
+(spacing 0.01), comparing with the true map there (nearest lattice cell). Histories have one
+value per budget unit u = 0..floor(b): the value after every observation with
+``budget_spent <= u``; the last value is carried to b.
 
 All prefixes come from one Cholesky factorisation: with ``L L^T = K_oo + diag(noise)`` in the order
 the readings were taken, the leading j x j block of ``L`` is the factor of the first j readings, so
@@ -39,6 +39,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "EvaluationSettings",
+    "DEFAULT_EVALUATION",
     "evaluation_grid",
     "lattice_value",
     "prefix_posteriors",
@@ -66,6 +67,9 @@ class EvaluationSettings:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise RecordError(f"{name} must be finite and > 0, got {v!r}.")
+
+
+DEFAULT_EVALUATION = EvaluationSettings()
 
 
 def evaluation_grid(size: int = 101) -> np.ndarray:
@@ -106,7 +110,7 @@ def prefix_posteriors(
     y: np.ndarray,
     noise_var: np.ndarray,
     grid: np.ndarray,
-    settings: EvaluationSettings = EvaluationSettings(),
+    settings: EvaluationSettings = DEFAULT_EVALUATION,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Posterior mean and variance on ``grid`` after each prefix of the observations.
 
@@ -142,7 +146,7 @@ def variance_reduction(trace: np.ndarray) -> float:
 
 
 def metric_histories(
-    record: EpisodeRecord, settings: EvaluationSettings = EvaluationSettings()
+    record: EpisodeRecord, settings: EvaluationSettings = DEFAULT_EVALUATION
 ) -> dict[str, np.ndarray]:
     """Tr(Sigma), RMSE and EI per budget unit 0..floor(b) of an episode record."""
     X, y, s, spent = record.observation_arrays()
@@ -175,7 +179,7 @@ def metric_histories(
 
 
 def episode_metrics(
-    record: EpisodeRecord, settings: EvaluationSettings = EvaluationSettings()
+    record: EpisodeRecord, settings: EvaluationSettings = DEFAULT_EVALUATION
 ) -> dict[str, Any]:
     """Every metric of SPEC 2 for one record, as plain JSON-ready values."""
     h = metric_histories(record, settings)

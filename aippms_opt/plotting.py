@@ -13,7 +13,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from aippms_opt.metrics import EvaluationSettings, evaluation_grid, lattice_value, prefix_posteriors
+from aippms_opt.metrics import (
+    DEFAULT_EVALUATION,
+    EvaluationSettings,
+    evaluation_grid,
+    lattice_value,
+    prefix_posteriors,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
@@ -37,12 +43,20 @@ def _mpl():
     return plt
 
 
-def draw_field(ax: Axes, values: np.ndarray, size: int, *, title: str, cmap: str, vmin=None,
-               vmax=None):
+def draw_field(
+    ax: Axes, values: np.ndarray, size: int, *, title: str, cmap: str, vmin=None, vmax=None
+):
     """Draw grid values [size*size] (row k = i*size + j at (i, j)) with x right and y up."""
     img = np.asarray(values).reshape(size, size).T  # [j, i]: rows are y
-    im = ax.imshow(img, origin="lower", extent=(0, 1, 0, 1), cmap=cmap, vmin=vmin, vmax=vmax,
-                   interpolation="nearest")
+    im = ax.imshow(
+        img,
+        origin="lower",
+        extent=(0, 1, 0, 1),
+        cmap=cmap,
+        vmin=vmin,
+        vmax=vmax,
+        interpolation="nearest",
+    )
     ax.set_title(title)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
@@ -69,7 +83,7 @@ def plot_episode(
     record: EpisodeRecord,
     path: str | os.PathLike[str] | None = None,
     *,
-    evaluation: EvaluationSettings = EvaluationSettings(),
+    evaluation: EvaluationSettings = DEFAULT_EVALUATION,
     dpi: int = 110,
 ) -> Figure:
     """The trajectory figure of one episode; saved to ``path`` (PNG) when given.
@@ -89,12 +103,20 @@ def plot_episode(
     vmax = max(float(np.max(record.true_map)), 1e-9)
     im = draw_field(axes[0], truth, size, title="true map", cmap="viridis", vmin=0, vmax=vmax)
     fig.colorbar(im, ax=axes[0], shrink=0.8)
-    im = draw_field(axes[1], mean[-1], size, title="posterior mean", cmap="viridis", vmin=0,
-                    vmax=vmax)
+    im = draw_field(
+        axes[1], mean[-1], size, title="posterior mean", cmap="viridis", vmin=0, vmax=vmax
+    )
     draw_path(axes[1], record)
     fig.colorbar(im, ax=axes[1], shrink=0.8)
-    im = draw_field(axes[2], var[-1], size, title="posterior variance", cmap="magma", vmin=0,
-                    vmax=evaluation.signal_variance)
+    im = draw_field(
+        axes[2],
+        var[-1],
+        size,
+        title="posterior variance",
+        cmap="magma",
+        vmin=0,
+        vmax=evaluation.signal_variance,
+    )
     draw_path(axes[2], record)
     fig.colorbar(im, ax=axes[2], shrink=0.8)
     axes[2].legend(loc="upper left", fontsize=7, framealpha=0.8)

@@ -7,7 +7,8 @@ The JSON form is a contract that outside tools read; its keys are fixed:
 ``case``
     ``{"budget": b, "sigma_s": s, "seed": i, ...}`` (extra world parameters may follow).
 ``true_map``
-    A list of n lists; ``true_map[i][j]`` is the value at the lattice point (x = i/(n-1), y = j/(n-1)).
+    A list of n lists; ``true_map[i][j]`` is the value at the lattice point
+    (x = i/(n-1), y = j/(n-1)).
 ``observations``
     In order, each ``{"x": [x, y], "value": v, "noise_var": s2, "sensor": "spectrometer" | "drill",
     "budget_spent": e}`` where ``e`` is the energy spent once that reading had been taken.
@@ -19,8 +20,8 @@ The JSON form is a contract that outside tools read; its keys are fixed:
 ``plan_times``
     Seconds per planning call.
 ``metrics``
-    ``{"trace": [...], "rmse": [...], "ei": [...], "variance_reduction": r, ...}``, histories with one
-    value per budget unit 0..b (see :mod:`aippms_opt.metrics`).
+    ``{"trace": [...], "rmse": [...], "ei": [...], "variance_reduction": r, ...}``, histories with
+    one value per budget unit 0..b (see :mod:`aippms_opt.metrics`).
 
 Further keys (``goal_reached``, ``status``, ``settings``, ``wall_time``, ``error``, ``version``) are
 additions that readers may ignore.

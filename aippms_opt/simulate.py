@@ -27,7 +27,7 @@ from threadpoolctl import threadpool_limits
 
 from aippms_opt.errors import PlannerError
 from aippms_opt.gp import GPBelief, SquaredExponential
-from aippms_opt.metrics import EvaluationSettings, episode_metrics
+from aippms_opt.metrics import DEFAULT_EVALUATION, EvaluationSettings, episode_metrics
 from aippms_opt.planners import Planner, RoverState, make_planner
 from aippms_opt.problems import RoverProblem
 from aippms_opt.record import EpisodeRecord, Observation
@@ -50,7 +50,7 @@ def run_episode(
     belief: GPBelief | None = None,
     max_steps: int | None = None,
     evaluate: bool = True,
-    evaluation: EvaluationSettings = EvaluationSettings(),
+    evaluation: EvaluationSettings = DEFAULT_EVALUATION,
     on_step: Callable[[RoverState, EpisodeRecord], None] | None = None,
     single_thread: bool = True,
 ) -> EpisodeRecord:
@@ -138,8 +138,13 @@ def run_episode(
                 if on_step is not None:
                     record.trajectory = np.array(positions)
                     on_step(
-                        RoverState(positions[-1], spent, facts.budget, len(positions) - 1,
-                                   np.array(positions)),
+                        RoverState(
+                            positions[-1],
+                            spent,
+                            facts.budget,
+                            len(positions) - 1,
+                            np.array(positions),
+                        ),
                         record,
                     )
             if stop or plan.open_loop:

@@ -22,12 +22,12 @@ import subprocess
 import time
 
 import numpy as np
-from aippms_opt.problems import RoverProblem
 from threadpoolctl import threadpool_limits
 
 from aippms_opt.gp import GPBelief
 from aippms_opt.planners.base import RoverState
 from aippms_opt.planners.gp_pto import GPPTOOfflinePlanner, GPPTOPlanner
+from aippms_opt.problems import RoverProblem
 from aippms_opt.simulate import run_episode
 
 

@@ -22,7 +22,6 @@ import statistics
 import time
 
 import numpy as np
-from aippms_opt.solvers import available_solvers
 from threadpoolctl import threadpool_limits
 
 from aippms_opt.gp import GPBelief
@@ -35,6 +34,7 @@ from aippms_opt.optim import (
     SingleIntegrator,
     optimize,
 )
+from aippms_opt.solvers import available_solvers
 
 LATTICE = np.array([(a, b) for a in np.linspace(0, 1, 11) for b in np.linspace(0, 1, 11)])
 

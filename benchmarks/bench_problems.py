@@ -10,8 +10,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from aippms_opt.problems import BENCHMARK_CASES, GridModel, RoverProblem, generate_gp_map
 from threadpoolctl import threadpool_limits
+
+from aippms_opt.problems import BENCHMARK_CASES, GridModel, RoverProblem, generate_gp_map
 
 
 def per_call(fn, repeats: int) -> float:

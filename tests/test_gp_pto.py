@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from aippms_opt.problems import RoverProblem
 
 from aippms_opt.errors import PlannerError
 from aippms_opt.gp import GPBelief
@@ -17,6 +16,7 @@ from aippms_opt.planners.gp_pto import (
     gp_pto_horizon,
     initial_plan,
 )
+from aippms_opt.problems import RoverProblem
 from aippms_opt.simulate import run_episode
 
 FAST = {"max_iters": 15}

@@ -8,7 +8,6 @@ import time
 import casadi as ca
 import numpy as np
 import pytest
-from aippms_opt.solvers import available_solvers
 
 from aippms_opt.errors import PlannerError, ProblemError, SolverNotAvailableError
 from aippms_opt.gp import GPBelief
@@ -27,6 +26,7 @@ from aippms_opt.optim import (
     descent_direction,
     optimize,
 )
+from aippms_opt.solvers import available_solvers
 
 LATTICE = np.array([(a, b) for a in np.linspace(0, 1, 11) for b in np.linspace(0, 1, 11)])
 BACKENDS = [s for s in available_solvers()]

@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+
+from aippms_opt.errors import ProblemError
 from aippms_opt.problems import (
     BENCHMARK_CASES,
     BenchmarkCase,
@@ -14,8 +16,6 @@ from aippms_opt.problems import (
     get_case,
     parse_case,
 )
-
-from aippms_opt.errors import ProblemError
 
 
 def test_the_nine_cases():

@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from aippms_opt.problems import GRID_ACTIONS, GridModel, RoverProblem
 
 from aippms_opt.errors import ProblemError
+from aippms_opt.problems import GRID_ACTIONS, GridModel, RoverProblem
 
 OFFSETS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
 

@@ -6,6 +6,8 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+
+from aippms_opt.errors import ProblemError
 from aippms_opt.problems import (
     RoverProblem,
     generate_gp_map,
@@ -15,8 +17,6 @@ from aippms_opt.problems import (
     nearest_cells,
     stream_rng,
 )
-
-from aippms_opt.errors import ProblemError
 
 
 def reference_map(drawn: np.ndarray, coin: np.ndarray, p_g: float, start: tuple[int, int]):

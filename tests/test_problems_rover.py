@@ -9,6 +9,9 @@ import pickle
 
 import numpy as np
 import pytest
+from scipy import stats
+
+from aippms_opt.errors import ProblemError
 from aippms_opt.problems import (
     DRILL,
     SPECTROMETER,
@@ -20,9 +23,6 @@ from aippms_opt.problems import (
     lattice_points,
     stream_seed,
 )
-from scipy import stats
-
-from aippms_opt.errors import ProblemError
 
 
 def test_defaults_follow_spec():

@@ -140,8 +140,16 @@ def test_json_round_trip_keeps_contract_keys(tmp_path):
     rec.metrics = episode_metrics(rec)
     path = rec.save(tmp_path / "sub" / "episode.json")
     data = json.loads(path.read_text())
-    for key in ("method", "case", "true_map", "observations", "trajectory", "drills",
-                "plan_times", "metrics"):
+    for key in (
+        "method",
+        "case",
+        "true_map",
+        "observations",
+        "trajectory",
+        "drills",
+        "plan_times",
+        "metrics",
+    ):
         assert key in data
     assert set(data["case"]) >= {"budget", "sigma_s", "seed"}
     assert data["true_map"][2][5] == tm[2, 5]

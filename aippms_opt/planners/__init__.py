@@ -69,6 +69,6 @@ def available_planners() -> list[str]:
 
 
 def make_planner(name: str, **settings: Any) -> Planner:
-    """Build the planner registered as ``name`` with keyword ``settings`` (unknown ones rejected)."""
+    """Build the planner registered as ``name`` with keyword ``settings`` (unknown: rejected)."""
     cls = _load(name)
     return cls(**settings)

@@ -5,9 +5,9 @@ belief, never the true map; it returns a :class:`Plan`, a sequence of :class:`St
 (:mod:`aippms_opt.simulate`) executes the first step (or all of them when ``plan.open_loop``), takes
 the reading, conditions the belief and asks again.
 
-Energy model of a step (SPEC 1): a step moves the rover to ``position`` and takes a reading there with
-``sensor``; it costs ``cost`` energy units. A GP-PTO step costs 1 (+3 with the drill); a grid move
-costs 1 or sqrt(2), a grid drill 3 (no motion). The simulator enforces the speed limit as
+Energy model of a step (SPEC 1): a step moves the rover to ``position`` and takes a reading there
+with ``sensor``; it costs ``cost`` energy units. A GP-PTO step costs 1 (+3 with the drill); a grid
+move costs 1 or sqrt(2), a grid drill 3 (no motion). The simulator enforces the speed limit as
 ``|position - previous| <= max_speed * cost / step_cost``.
 """
 
@@ -156,7 +156,7 @@ class Planner(abc.ABC):
 
     @abc.abstractmethod
     def reset(self, facts: WorldFacts, rng: np.random.Generator) -> None:
-        """Start a new episode in a world with these public facts, using ``rng`` for every choice."""
+        """Start an episode in a world with these public facts, using ``rng`` for every choice."""
 
     @abc.abstractmethod
     def plan(self, state: RoverState, belief: GPBelief) -> Plan:

@@ -67,9 +67,12 @@ __all__ = [
     "GPPTOOfflinePlanner",
     "gp_pto_horizon",
     "initial_plan",
+    "pay_steps",
+    "DRILL_PAYMENTS",
 ]
 
 _TOL = 1e-9
+DRILL_PAYMENTS = ("end", "slack")
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,13 @@ class GPPTOSettings:
         iterations.
     time_limit : float or None
         Wall-clock seconds per plan after which the best plan so far is used (None: no limit).
+    drill_payment : str
+        How a proposed drill pays its ``drill_cost / step_cost`` steps. ``"end"`` (SPEC 3, the
+        default): the last steps go, which moves the end away from the goal, so with Q_f = 1000 the
+        proposal is almost never kept. ``"slack"``: steps are paid where the path has slack: two
+        consecutive steps whose sum still respects the speed limit merge into one (every other
+        state stays where it was), the slowest pairs first; whatever cannot be paid so comes off
+        the end. See :func:`pay_steps`.
     """
 
     max_iters: int = 50
@@ -124,9 +134,14 @@ class GPPTOSettings:
     stall_tol: float = 1e-7
     stall_iters: int = 50
     time_limit: float | None = None
+    drill_payment: str = "end"
 
     def __post_init__(self) -> None:
         put = object.__setattr__
+        if self.drill_payment not in DRILL_PAYMENTS:
+            raise PlannerError(
+                f"drill_payment must be one of {DRILL_PAYMENTS}, got {self.drill_payment!r}."
+            )
         for name in ("max_iters", "refine_evals", "max_halvings", "stall_iters"):
             put(self, name, check_int_range(name, getattr(self, name), 0))
         for name in ("q", "Q_f", "R", "step0"):
@@ -183,6 +198,37 @@ class GPPTOSettings:
 def gp_pto_horizon(left: float, n_drills: int, step_cost: float, drill_cost: float) -> int:
     """Steps affordable with ``n_drills`` drills: ``floor((left - n drill_cost) / step_cost)``."""
     return max(0, math.floor((left - n_drills * drill_cost) / step_cost + _TOL))
+
+
+def pay_steps(
+    u: np.ndarray, drills: tuple[int, ...], n_steps: int, max_speed: float, *, mode: str = "end"
+) -> tuple[np.ndarray, tuple[int, ...]]:
+    """Remove ``n_steps`` controls from ``u`` [T, m] to pay for a drill; re-index ``drills``.
+
+    ``mode="end"`` drops the last ``n_steps`` controls (drills beyond the new end are dropped by
+    the caller's snapping). ``mode="slack"`` first merges consecutive controls ``u_i + u_{i+1}``
+    whose sum respects ``max_speed`` (the slowest pair first, never removing a drilled state), so
+    that every remaining state of the single integrator stays exactly where it was, and drops from
+    the end only what cannot be paid so. Drill indices are state indices (1..T).
+    """
+    u = np.array(u, dtype=float)
+    drills = tuple(int(d) for d in drills)
+    left = int(n_steps)
+    if mode == "slack":
+        while left > 0 and len(u) >= 2:
+            pair = np.linalg.norm(u[:-1] + u[1:], axis=1)  # pair i merges u_i and u_{i+1}
+            blocked = [d - 1 for d in drills if 1 <= d <= len(u) - 1]  # state i+1 is drilled
+            pair[blocked] = np.inf
+            i = int(np.argmin(pair))
+            if pair[i] > max_speed * (1 + 1e-9):
+                break
+            u[i] = u[i] + u[i + 1]
+            u = np.delete(u, i + 1, axis=0)
+            drills = tuple(d - 1 if d > i + 1 else d for d in drills)
+            left -= 1
+    if left > 0:
+        u = u[: max(len(u) - left, 0)]
+    return u, drills
 
 
 def _reachable(T: int, dist: float, max_speed: float) -> bool:
@@ -348,12 +394,19 @@ class GPPTOPlanner(Planner):
             T_new = gp_pto_horizon(left, len(d) + 1, f.step_cost, f.drill_cost)
             if T_new < 1:
                 return None
-            allowed = range(1, min(T_new, len(u)) + 1)
             proposals["proposed"] += 1
-            trial = snap_drills((*d, propose_drill(allowed, rng)), allowed)
+            if s.drill_payment == "end":
+                allowed = range(1, min(T_new, len(u)) + 1)
+                trial = snap_drills((*d, propose_drill(allowed, rng)), allowed)
+                u_new = u[:T_new]
+            else:
+                allowed = range(1, len(u) + 1)
+                trial = snap_drills((*d, propose_drill(allowed, rng)), allowed)
+                n_pay = len(u) - T_new
+                u_new, trial = pay_steps(u, trial, n_pay, f.max_speed, mode="slack")
+                trial = snap_drills(trial, range(1, len(u_new) + 1))
             if len(trial) != len(d) + 1:
                 return None  # merged into an existing drill: nothing changes
-            u_new = u[:T_new]
             x_new = dyn.rollout(x0, u_new)
             obj_new = obj.replace("variance", obj["variance"].with_drills(trial))
             if obj_new.value(x_new, u_new) < obj.value(x, u):

@@ -1,0 +1,417 @@
+"""The ergodic baselines (SPEC section 4): Ergodic (open-loop) and Ergodic-GP (replanning).
+
+Both optimise ``q E(x) + (x_T - x_f)^T Q_f (x_T - x_f) + 1/2 h sum u^T R u + boundary`` with the
+projection-based optimiser of :mod:`aippms_opt.optim` (:func:`~aippms_opt.optim.optimize`), where
+``E`` is the Fourier ergodic metric (:class:`~aippms_opt.optim.ergodic.ErgodicTerm`, wave numbers
+0..5 per axis). Both start from the straight line to the goal at constant speed (the authors'
+``CornerInitializer`` always picks the goal corner).
+
+Ergodic (Miller; Dressel's ErgodicControl.jl as run by the authors)
+    Target: the uniform density (the prior variance). Horizon ``b - 9`` with 3 drills at fractions
+    0.25 / 0.5 / 0.75 of it (the metric knows nothing of sensors). ``Q_f = I``, ``R = 0.1 I``,
+    boundary weight 1000, 500 iterations, dynamics *without* the speed clamp; when the optimum
+    moves faster than ``max_speed`` anywhere, ``R`` is doubled and the problem re-solved from the
+    straight line (the original's rule). Executed open-loop.
+
+Ergodic-GP
+    Target: the current posterior variance on the lattice, re-decomposed at every step (the
+    original also pins the goal cell's target to the prior variance, ``pin_goal_cell``). Drills
+    by the GP perturbation rule: with probability 0.1 per accepted iteration a drill is proposed at
+    a uniformly random point of the trajectory, paid for by its last 3 steps, and kept only if the
+    GP objective (summed lattice variance after the planned readings) drops. ``Q_f = 20 I``, 50
+    iterations per step, the clamped single integrator, warm start from the rest of the last plan.
+
+Goal guarantee (our addition; the paper does not say what happens otherwise)
+    A plan must end within ``goal_tolerance`` (0.05, the evaluation's goal region) of the goal.
+    Ergodic re-solves with ``Q_f`` ten times larger up to ``goal_retries`` times (with the paper's
+    ``Q_f = 1`` the b = 30 optimum ends about 0.17 short). If a plan still misses, it is replaced
+    by the straight line to the goal at full speed (then resting there), which keeps the goal
+    reachable at every step; ``Plan.info["fallback"]`` says so. Plans are clipped into the domain
+    (1-Lipschitz, so the speed limit still holds); the boundary penalty is soft.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from aippms_opt.errors import PlannerError
+from aippms_opt.optim import (
+    BoundaryTerm,
+    ControlTerm,
+    GoalTerm,
+    GPVarianceTerm,
+    PTOSettings,
+    SingleIntegrator,
+    optimize,
+)
+from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficients
+from aippms_opt.planners.base import Plan, Planner, RoverState
+from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
+from aippms_opt.problems import nearest_cells
+from aippms_opt.sensing import propose_drill, snap_drills
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.gp import GPBelief
+    from aippms_opt.problems import WorldFacts
+
+__all__ = ["ErgodicSettings", "ErgodicGPSettings", "ErgodicPlanner", "ErgodicGPPlanner"]
+
+_TOL = 1e-9
+
+
+def _check_common(s: Any) -> None:
+    put = object.__setattr__
+    put(s, "K", check_int_range("K", s.K, 0, 50))
+    put(s, "max_iters", check_int_range("max_iters", s.max_iters, 0))
+    for name in ("Q_f", "R", "goal_tolerance"):
+        put(s, name, check_positive(name, getattr(s, name)))
+    put(s, "boundary_c", check_positive("boundary_c", s.boundary_c, allow_zero=True))
+    fr = tuple(s.drill_fractions)
+    if any(not isinstance(f, (int, float)) or not 0 < f < 1 for f in fr):
+        raise PlannerError(f"drill_fractions must be numbers in (0, 1), got {s.drill_fractions!r}.")
+    put(s, "drill_fractions", tuple(float(f) for f in fr))
+    if not isinstance(s.solver, str) or not s.solver:
+        raise PlannerError(f"solver must be a solve_lq backend name, got {s.solver!r}.")
+
+
+@dataclass(frozen=True)
+class ErgodicSettings:
+    """Settings of the open-loop Ergodic baseline (SPEC 4 defaults).
+
+    Attributes
+    ----------
+    K : int
+        Largest wave number per axis (5).
+    Q_f, R : float
+        Goal weight (1) and initial control weight (0.1), times the identity.
+    boundary_c : float
+        Weight of the squared distance outside the domain (1000, the authors' ``barrier_cost``).
+    max_iters : int
+        Optimiser iterations per solve (500).
+    drill_fractions : tuple of float
+        Drill positions as fractions of the horizon (0.25, 0.5, 0.75).
+    max_R_doublings : int
+        Re-solves with doubled ``R`` before the controls are clamped instead (20).
+    goal_tolerance : float
+        Largest planned distance of the end from the goal (0.05).
+    goal_retries : int
+        Re-solves with 10x ``Q_f`` when the end misses the goal region (3; 0 is the paper's rule).
+    solver : str
+        ``solve_lq`` backend of the descent directions ("riccati").
+    """
+
+    K: int = DEFAULT_K
+    Q_f: float = 1.0
+    R: float = 0.1
+    boundary_c: float = 1000.0
+    max_iters: int = 500
+    drill_fractions: tuple[float, ...] = (0.25, 0.5, 0.75)
+    max_R_doublings: int = 20
+    goal_tolerance: float = 0.05
+    goal_retries: int = 3
+    solver: str = "riccati"
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        for name in ("max_R_doublings", "goal_retries"):
+            object.__setattr__(self, name, check_int_range(name, getattr(self, name), 0))
+
+
+@dataclass(frozen=True)
+class ErgodicGPSettings:
+    """Settings of the Ergodic-GP baseline (SPEC 4 defaults).
+
+    Attributes
+    ----------
+    K, Q_f, R, boundary_c, max_iters, drill_fractions, goal_tolerance, solver
+        As in :class:`ErgodicSettings`, with ``Q_f = 20`` and 50 iterations per step; the
+        fractions place the initial drills of the first plan.
+    drill_probability : float
+        Chance of a drill proposal per accepted iteration, in [0, 1] (0.1).
+    pin_goal_cell : bool
+        Set the target at the goal cell to the prior variance, as the original does (True).
+    """
+
+    K: int = DEFAULT_K
+    Q_f: float = 20.0
+    R: float = 0.1
+    boundary_c: float = 1000.0
+    max_iters: int = 50
+    drill_fractions: tuple[float, ...] = (0.25, 0.5, 0.75)
+    drill_probability: float = 0.1
+    pin_goal_cell: bool = True
+    goal_tolerance: float = 0.05
+    solver: str = "riccati"
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        p = check_positive("drill_probability", self.drill_probability, allow_zero=True)
+        if p > 1:
+            raise PlannerError(f"drill_probability must lie in [0, 1], got {p!r}.")
+        object.__setattr__(self, "drill_probability", p)
+        if not isinstance(self.pin_goal_cell, bool):
+            raise PlannerError(f"pin_goal_cell must be True or False, got {self.pin_goal_cell!r}.")
+
+
+# ----------------------------------------------------------------------------------------------
+# pure helpers
+
+
+def horizon(budget_left: float, n_drills: int, step_cost: float, drill_cost: float) -> int:
+    """Steps affordable with ``n_drills`` drills: ``floor((left - n drill_cost) / step_cost)``."""
+    return max(0, math.floor((budget_left - n_drills * drill_cost) / step_cost + _TOL))
+
+
+def straight_controls(x0: np.ndarray, goal: np.ndarray, T: int, max_speed: float) -> np.ndarray:
+    """Constant controls ``(goal - x0) / T`` (clamped to ``max_speed``), ``[T, 2]``."""
+    u = (np.asarray(goal, dtype=float) - x0) / T
+    norm = float(np.linalg.norm(u))
+    if norm > max_speed:
+        u *= max_speed / norm
+    return np.tile(u, (T, 1))
+
+
+def goal_line(x0: np.ndarray, goal: np.ndarray, T: int, max_speed: float) -> np.ndarray:
+    """States ``[T+1, 2]`` of the full-speed line to ``goal``, resting there once reached."""
+    x = np.empty((T + 1, 2))
+    x[0] = x0
+    for t in range(T):
+        d = goal - x[t]
+        dist = float(np.linalg.norm(d))
+        x[t + 1] = goal if dist <= max_speed else x[t] + d * (max_speed / dist)
+    return x
+
+
+def drill_indices(fractions: tuple[float, ...], T: int) -> tuple[int, ...]:
+    """State indices ``round(f T)`` in ``1..T`` of drills at fractions ``f`` (duplicates merged)."""
+    return tuple(sorted({min(T, max(1, round(f * T))) for f in fractions})) if T >= 1 else ()
+
+
+def _fit_drills(x0, goal, left, n_drills, facts) -> tuple[int, int]:
+    """Largest drill count <= ``n_drills`` whose horizon still reaches the goal; (count, T)."""
+    dist = float(np.linalg.norm(goal - x0))
+    for k in range(n_drills, -1, -1):
+        T = horizon(left, k, facts.step_cost, facts.drill_cost)
+        if T >= 1 and T * facts.max_speed >= dist - _TOL:
+            return k, T
+    return 0, horizon(left, 0, facts.step_cost, facts.drill_cost)
+
+
+class _ErgodicBase(Planner):
+    settings: Any
+
+    def __init__(self, settings_cls: type, settings: Any, overrides: dict[str, Any]) -> None:
+        self.settings = build_settings(settings_cls, settings, overrides)
+        self._facts: WorldFacts | None = None
+        self._rng: np.random.Generator | None = None
+
+    def reset(self, facts: WorldFacts, rng: np.random.Generator) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise PlannerError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
+        self._facts, self._rng = facts, rng
+        self._goal = np.asarray(facts.goal, dtype=float)
+        self._goal_cell = tuple(int(v) for v in nearest_cells(self._goal, facts.n))
+
+    def _facts_or_raise(self) -> WorldFacts:
+        if self._facts is None or self._rng is None:
+            raise PlannerError("call reset(facts, rng) before plan(); the planner has no world.")
+        return self._facts
+
+    def _objective(self, term: ErgodicTerm, Q_f: float, R: float):
+        s = self.settings
+        lo, hi = self._facts.bounds  # type: ignore[union-attr]
+        return (
+            term
+            + GoalTerm(self._goal, Q_f=Q_f)
+            + ControlTerm(R=R)
+            + BoundaryTerm(lo, hi, c=s.boundary_c)
+        )
+
+    def _finish(
+        self,
+        x: np.ndarray,
+        drills: tuple[int, ...],
+        x0: np.ndarray,
+        term: ErgodicTerm,
+        *,
+        open_loop: bool,
+        info: dict[str, Any],
+    ) -> tuple[np.ndarray, Plan]:
+        """Clip into the domain; fall back to the goal line when the end misses the goal.
+
+        ``info["ergodic"]`` is the metric of the returned plan's states (after any fallback).
+        """
+        f = self._facts_or_raise()
+        x = np.clip(x, *f.bounds)
+        miss = float(np.linalg.norm(x[-1] - self._goal))
+        info = dict(info, planned_goal_distance=miss, fallback=None)
+        if miss > self.settings.goal_tolerance:
+            x = goal_line(x0, self._goal, len(x) - 1, f.max_speed)
+            info.update(
+                fallback="goal_line",
+                planned_goal_distance=float(np.linalg.norm(x[-1] - self._goal)),
+            )
+        info["goal_reachable"] = info["planned_goal_distance"] <= self.settings.goal_tolerance
+        info["ergodic"] = term.value(x, np.zeros((len(x) - 1, 2)))
+        info["trajectory"] = x.tolist()
+        info["drills"] = list(drills)
+        plan = Plan.from_trajectory(
+            x,
+            drills,
+            step_cost=f.step_cost,
+            drill_cost=f.drill_cost,
+            open_loop=open_loop,
+            info=info,
+        )
+        return x, plan
+
+
+# ----------------------------------------------------------------------------------------------
+# the planners
+
+
+class ErgodicPlanner(_ErgodicBase):
+    """The open-loop Ergodic baseline: an ergodic trajectory for the uniform target, 3 drills.
+
+    Parameters
+    ----------
+    settings
+        An :class:`ErgodicSettings` (default: the paper's).
+    **overrides
+        Individual settings, e.g. ``ErgodicPlanner(max_iters=100)``.
+    """
+
+    name = "ergodic"
+
+    def __init__(self, settings: ErgodicSettings | None = None, **overrides: Any) -> None:
+        super().__init__(ErgodicSettings, settings, overrides)
+
+    def plan(self, state: RoverState, belief: GPBelief) -> Plan:
+        f, s = self._facts_or_raise(), self.settings
+        x0 = np.asarray(state.position, dtype=float)
+        n_drills, T = _fit_drills(x0, self._goal, state.budget_left, len(s.drill_fractions), f)
+        if T < 1:
+            return Plan((), info={"goal_reachable": False})
+        drills = drill_indices(s.drill_fractions[:n_drills], T)
+        term = ErgodicTerm(K=s.K, bounds=f.bounds)
+        dyn = SingleIntegrator(h=1.0, max_speed=None)  # the original optimises unclamped
+        u_init = straight_controls(x0, self._goal, T, f.max_speed)
+        pto = PTOSettings(max_iters=s.max_iters, solver=s.solver, stall_term=term.name)
+        Q_f, R, solves, res = s.Q_f, s.R, 0, None
+        clamped = SingleIntegrator(h=1.0, max_speed=f.max_speed)
+        for retry in range(s.goal_retries + 1):
+            if retry:
+                Q_f *= 10.0  # the end missed the goal region: weigh the goal more (R is kept)
+            for _ in range(s.max_R_doublings + 1):
+                res = optimize(dyn, self._objective(term, Q_f, R), x0, u_init, pto)
+                solves += 1
+                if np.linalg.norm(res.u, axis=1).max() <= f.max_speed * (1 + 1e-9):
+                    break
+                R *= 2.0  # the original's rule: double the control penalty and re-solve
+            x = clamped.rollout(x0, res.u)  # the clamp only acts if the doublings ran out
+            if np.linalg.norm(x[-1] - self._goal) <= s.goal_tolerance:
+                break
+        info = {"R": R, "Q_f": Q_f, "solves": solves, "status": res.status}  # type: ignore
+        return self._finish(x, drills, x0, term, open_loop=True, info=info)[1]
+
+
+class ErgodicGPPlanner(_ErgodicBase):
+    """Ergodic-GP: an ergodic trajectory towards the posterior variance, GP-chosen drills, replanned
+    every step.
+
+    Parameters
+    ----------
+    settings
+        An :class:`ErgodicGPSettings` (default: the paper's).
+    **overrides
+        Individual settings, e.g. ``ErgodicGPPlanner(max_iters=20)``.
+    """
+
+    name = "ergodic-gp"
+
+    def __init__(self, settings: ErgodicGPSettings | None = None, **overrides: Any) -> None:
+        super().__init__(ErgodicGPSettings, settings, overrides)
+
+    def reset(self, facts: WorldFacts, rng: np.random.Generator) -> None:
+        super().reset(facts, rng)
+        self._u: np.ndarray | None = None  # the rest of the last plan (warm start)
+        self._drills: tuple[int, ...] = ()
+        self._last_step = -1
+
+    def _warm_start(self, state: RoverState, x0: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
+        """Controls and drills to start from: the rest of the last plan, or the initial plan."""
+        f, s = self._facts_or_raise(), self.settings
+        if self._u is None or state.step != self._last_step + 1 or len(self._u) < 2:
+            k, T = _fit_drills(x0, self._goal, state.budget_left, len(s.drill_fractions), f)
+            if T < 1:
+                return np.zeros((0, 2)), ()
+            return straight_controls(x0, self._goal, T, f.max_speed), drill_indices(
+                s.drill_fractions[:k], T
+            )
+        u = self._u[1:]
+        drills = tuple(d - 1 for d in self._drills if d >= 2)  # a drill at 1 was just executed
+        T = horizon(state.budget_left, len(drills), f.step_cost, f.drill_cost)
+        while drills and T * f.max_speed < np.linalg.norm(self._goal - x0) - _TOL:
+            drills = drills[:-1]  # too tight: give drills back until the goal is reachable
+            T = horizon(state.budget_left, len(drills), f.step_cost, f.drill_cost)
+        if T < len(u):
+            u = u[:T]
+        elif T > len(u):
+            u = np.vstack([u, np.zeros((T - len(u), 2))])
+        return u, snap_drills(drills, range(1, T + 1)) if T >= 1 else ()
+
+    def plan(self, state: RoverState, belief: GPBelief) -> Plan:
+        f, s = self._facts_or_raise(), self.settings
+        rng = self._rng
+        x0 = np.asarray(state.position, dtype=float)
+        u_init, drills = self._warm_start(state, x0)
+        if len(u_init) == 0:
+            self._u = None
+            return Plan(
+                (),
+                info={"goal_reachable": bool(np.linalg.norm(x0 - self._goal) <= s.goal_tolerance)},
+            )
+        # target: the posterior variance over the lattice (re-decomposed at every step)
+        var = belief.predict(f.lattice)[1].reshape(f.n, f.n)
+        if s.pin_goal_cell:
+            var[self._goal_cell] = belief.kernel.variance
+        term = ErgodicTerm(lattice_coefficients(var, s.K, f.bounds), K=s.K, bounds=f.bounds)
+        dyn = SingleIntegrator(h=1.0, max_speed=f.max_speed)
+        gp = GPVarianceTerm(
+            belief, f.lattice, noise_var=f.spectrometer.noise_var, drill_var=f.drill.noise_var
+        )
+        ratio = max(1, math.ceil(f.drill_cost / f.step_cost - _TOL))  # steps that pay a drill
+        # drills are only ever added during one optimisation, each shortening the plan by `ratio`
+        # steps, so the horizon identifies the drill set of any iterate the optimiser returns
+        drills_by_T: dict[int, tuple[int, ...]] = {len(u_init): drills}
+        reach = float(np.linalg.norm(self._goal - x0)) + s.goal_tolerance
+        current = {"drills": drills}
+
+        def perturb(it, x, u, objective):
+            d = current["drills"]
+            keep = len(u) - ratio  # a new drill is paid for by the last steps ...
+            if rng.random() < s.drill_probability and keep * f.max_speed >= reach:
+                # ... and only proposed while the shorter plan can still reach the goal
+                allowed = range(1, keep + 1)
+                trial = snap_drills((*d, propose_drill(allowed, rng)), allowed)
+                if len(trial) == len(d) + 1:
+                    u_new = u[:keep]
+                    x_new = dyn.rollout(x0, u_new)
+                    if gp.with_drills(trial).value(x_new, u_new) < gp.with_drills(d).value(x, u):
+                        current["drills"] = drills_by_T[keep] = trial
+                        return x_new, u_new, objective
+            return None
+
+        pto = PTOSettings(max_iters=s.max_iters, solver=s.solver, stall_term=term.name)
+        res = optimize(dyn, self._objective(term, s.Q_f, s.R), x0, u_init, pto, perturb=perturb)
+        drills = drills_by_T[len(res.u)]
+        info = {"status": res.status, "iterations": res.iterations}
+        x, plan = self._finish(res.x, drills, x0, term, open_loop=False, info=info)
+        self._u = np.diff(x, axis=0)
+        self._drills = drills
+        self._last_step = state.step
+        return plan

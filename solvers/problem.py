@@ -1,0 +1,254 @@
+"""The time-varying linear-quadratic problem that every descent direction solves.
+
+Notation (ARCHITECTURE.md): T controls, states ``z_0 .. z_T``; n states, m controls.
+
+    minimise    sum_{t=0}^{T}   (1/2 z_t' Q_t z_t + q_t' z_t)
+              + sum_{t=0}^{T-1} (1/2 v_t' R_t v_t + r_t' v_t)
+    subject to  z_{t+1} = A_t z_t + B_t v_t,   z_0 = z0,   v_min <= v_t <= v_max.
+
+The descent direction of projection-based trajectory optimisation (GP-PTO, SPEC section 3) is this
+problem with ``Q_t = R_t = I``, ``q_t = a_t = dJ/dx_t``, ``r_t = b_t = dJ/du_t`` and ``z0 = 0``;
+:func:`descent_problem` builds it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from aippms_opt.errors import ProblemError
+
+__all__ = ["LQProblem", "descent_problem"]
+
+# Relative tolerances of the construction checks (scaled by the largest entry of each matrix).
+SYMMETRY_RTOL = 1e-9
+PSD_RTOL = 1e-10
+
+
+def _as_array(name: str, value: object, shape: tuple[int, ...], *, allow_inf: bool = False):
+    """A read-only float64 copy of ``value`` with exactly ``shape``, or a ProblemError."""
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"LQProblem.{name} must be a real array, got {type(value)!r}") from exc
+    if arr.shape != shape:
+        raise ProblemError(
+            f"LQProblem.{name} has shape {arr.shape}; expected {shape} from B's shape [T, n, m] "
+            "(see the notation block in ARCHITECTURE.md)"
+        )
+    ok = not np.isnan(arr).any() if allow_inf else np.isfinite(arr).all()
+    if not ok:
+        bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        kind = "NaN" if allow_inf else "non-finite"
+        raise ProblemError(f"LQProblem.{name} has a {kind} entry at index {idx}: {arr[idx]!r}")
+    arr.flags.writeable = False
+    return arr
+
+
+def _check_symmetric(name: str, M: np.ndarray) -> None:
+    scale = max(1.0, float(np.abs(M).max(initial=0.0)))
+    asym = np.abs(M - np.swapaxes(M, -1, -2))
+    if asym.max(initial=0.0) > SYMMETRY_RTOL * scale:
+        worst = int(np.argmax(asym.max(axis=(-2, -1))))
+        raise ProblemError(
+            f"LQProblem.{name}[{worst}] is not symmetric (max |M - M'| = {asym[worst].max():.3g}); "
+            f"pass 0.5 * (M + M') if the asymmetry is round-off"
+        )
+
+
+def _extreme_eigenvalues(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest eigenvalue of each symmetric matrix in ``M [T, k, k]``.
+
+    Closed form for k <= 2 (the rover's case, where ``eigvalsh`` would dominate construction).
+    """
+    k = M.shape[-1]
+    if k == 1:
+        return M[:, 0, 0], M[:, 0, 0]
+    if k == 2:
+        mean = 0.5 * (M[:, 0, 0] + M[:, 1, 1])
+        radius = np.hypot(0.5 * (M[:, 0, 0] - M[:, 1, 1]), M[:, 0, 1])
+        return mean - radius, mean + radius
+    eig = np.linalg.eigvalsh(M)
+    return eig[:, 0], eig[:, -1]
+
+
+def _check_definite(name: str, M: np.ndarray, *, strict: bool) -> None:
+    low, high = _extreme_eigenvalues(M)
+    scale = max(1.0, float(np.abs(high).max()), float(np.abs(low).max()))
+    worst = int(np.argmin(low))
+    limit = PSD_RTOL * scale
+    if (strict and low[worst] <= limit) or (not strict and low[worst] < -limit):
+        need = "positive definite" if strict else "positive semidefinite"
+        raise ProblemError(
+            f"LQProblem.{name}[{worst}] must be {need}; its smallest eigenvalue is "
+            f"{low[worst]:.6g} (largest in magnitude {scale:.6g}). "
+            + ("Add a small multiple of the identity." if strict else "Check the cost Hessian.")
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class LQProblem:
+    """A time-varying LQ problem over horizon T with optional box bounds on the controls.
+
+    Parameters
+    ----------
+    A : array ``[T, n, n]``
+        State matrices of ``z_{t+1} = A_t z_t + B_t v_t``.
+    B : array ``[T, n, m]``
+        Control matrices.
+    Q : array ``[T+1, n, n]``
+        State cost Hessians, symmetric positive semidefinite (``Q[T]`` is the terminal cost).
+    q : array ``[T+1, n]``
+        State cost linear terms.
+    R : array ``[T, m, m]``
+        Control cost Hessians, symmetric positive definite.
+    r : array ``[T, m]``
+        Control cost linear terms.
+    z0 : array ``[n]``, optional
+        Initial state (zero for a descent direction, the default).
+    v_min, v_max : array ``[T, m]``, optional
+        Box bounds on the controls; ``-inf`` / ``+inf`` entries mean no bound on that entry.
+
+    Raises
+    ------
+    ProblemError
+        On a wrong shape, a non-finite entry, an asymmetric or indefinite Hessian, or
+        ``v_min > v_max``.
+
+    Notes
+    -----
+    Every array is copied to a read-only float64 array, so a problem never changes after it is
+    built. ``has_bounds`` is True only when some bound entry is finite.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    q: np.ndarray
+    R: np.ndarray
+    r: np.ndarray
+    z0: np.ndarray | None = None
+    v_min: np.ndarray | None = None
+    v_max: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        B = np.asarray(self.B)
+        if B.ndim != 3 or min(B.shape) < 1:
+            raise ProblemError(
+                f"LQProblem.B must have shape [T, n, m] with T, n, m >= 1; got {B.shape}"
+            )
+        T, n, m = B.shape
+        put = object.__setattr__
+        put(self, "A", _as_array("A", self.A, (T, n, n)))
+        put(self, "B", _as_array("B", self.B, (T, n, m)))
+        put(self, "Q", _as_array("Q", self.Q, (T + 1, n, n)))
+        put(self, "q", _as_array("q", self.q, (T + 1, n)))
+        put(self, "R", _as_array("R", self.R, (T, m, m)))
+        put(self, "r", _as_array("r", self.r, (T, m)))
+        put(self, "z0", _as_array("z0", np.zeros(n) if self.z0 is None else self.z0, (n,)))
+        _check_symmetric("Q", self.Q)
+        _check_symmetric("R", self.R)
+        _check_definite("Q", self.Q, strict=False)
+        _check_definite("R", self.R, strict=True)
+        lo = None if self.v_min is None else _as_array("v_min", self.v_min, (T, m), allow_inf=True)
+        hi = None if self.v_max is None else _as_array("v_max", self.v_max, (T, m), allow_inf=True)
+        if lo is not None and np.isposinf(lo).any():
+            raise ProblemError("LQProblem.v_min has a +inf entry: no control could satisfy it")
+        if hi is not None and np.isneginf(hi).any():
+            raise ProblemError("LQProblem.v_max has a -inf entry: no control could satisfy it")
+        if lo is not None and hi is not None and (lo > hi).any():
+            idx = tuple(int(i) for i in np.argwhere(lo > hi)[0])
+            raise ProblemError(
+                f"LQProblem.v_min[{idx}] = {lo[idx]} exceeds v_max[{idx}] = {hi[idx]}: "
+                "the bounds are infeasible"
+            )
+        put(self, "v_min", lo)
+        put(self, "v_max", hi)
+
+    # --- sizes -------------------------------------------------------------------------------
+    @property
+    def T(self) -> int:
+        """Horizon: the number of controls."""
+        return self.B.shape[0]
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.B.shape[1]
+
+    @property
+    def m(self) -> int:
+        """Control dimension."""
+        return self.B.shape[2]
+
+    @property
+    def has_bounds(self) -> bool:
+        """Whether any control bound entry is finite (an inequality constraint is present)."""
+        return bool(
+            (self.v_min is not None and np.isfinite(self.v_min).any())
+            or (self.v_max is not None and np.isfinite(self.v_max).any())
+        )
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds as two ``[T, m]`` arrays, with ``-inf`` / ``+inf`` where absent."""
+        lo = np.full((self.T, self.m), -np.inf) if self.v_min is None else self.v_min
+        hi = np.full((self.T, self.m), np.inf) if self.v_max is None else self.v_max
+        return lo, hi
+
+    def objective(self, z: np.ndarray, v: np.ndarray) -> float:
+        """The cost of states ``z [T+1, n]`` and controls ``v [T, m]`` (dynamics not checked)."""
+        z = np.asarray(z, dtype=np.float64)
+        v = np.asarray(v, dtype=np.float64)
+        quad_z = np.einsum("ti,tij,tj->", z, self.Q, z)
+        quad_v = np.einsum("ti,tij,tj->", v, self.R, v)
+        return float(0.5 * (quad_z + quad_v) + np.vdot(self.q, z) + np.vdot(self.r, v))
+
+
+def descent_problem(
+    a: np.ndarray,
+    b: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    *,
+    Q_n: float = 1.0,
+    R_n: float = 1.0,
+    v_min: np.ndarray | None = None,
+    v_max: np.ndarray | None = None,
+) -> LQProblem:
+    """The GP-PTO descent-direction problem (SPEC section 3).
+
+    ``min sum a_t' z_t + b_t' v_t + 1/2 Q_n |z_t|^2 + 1/2 R_n |v_t|^2`` subject to
+    ``z_{t+1} = A_t z_t + B_t v_t``, ``z_0 = 0``.
+
+    Parameters
+    ----------
+    a : array ``[T+1, n]``
+        Gradient of the objective with respect to the states.
+    b : array ``[T, m]``
+        Gradient of the objective with respect to the controls.
+    A, B : arrays ``[T, n, n]``, ``[T, n, m]``
+        Linearised dynamics (for the single integrator ``A_t = I``, ``B_t = h I``).
+    Q_n, R_n : float, default 1.0
+        Scalar weights of the identity Hessians (SPEC: ``Q_n = R_n = I``); must be > 0.
+    v_min, v_max : arrays ``[T, m]``, optional
+        Box bounds on the control direction.
+    """
+    B = np.asarray(B, dtype=np.float64)
+    if B.ndim != 3:
+        raise ProblemError(f"descent_problem: B must have shape [T, n, m]; got {B.shape}")
+    if not (np.isfinite(Q_n) and Q_n > 0 and np.isfinite(R_n) and R_n > 0):
+        raise ProblemError(f"descent_problem: Q_n and R_n must be finite and > 0; got {Q_n}, {R_n}")
+    T, n, m = B.shape
+    return LQProblem(
+        A=A,
+        B=B,
+        Q=np.broadcast_to(Q_n * np.eye(n), (T + 1, n, n)),
+        q=a,
+        R=np.broadcast_to(R_n * np.eye(m), (T, m, m)),
+        r=b,
+        z0=np.zeros(n),
+        v_min=v_min,
+        v_max=v_max,
+    )

@@ -1,0 +1,220 @@
+"""One function, many backends: the solver registry and :func:`solve_lq`.
+
+Every backend is a module with ``check_options(options) -> dict`` (unknown names raise
+:class:`CapabilityError`) and ``solve(problem, warm_start, settings) -> LQSolution``. The registry
+below declares each backend's capabilities; which backends are *available* is derived from what
+imports, never kept by hand.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from aippms_opt.errors import CapabilityError, ProblemError, SolverNotAvailableError
+
+from .problem import LQProblem
+from .solution import LQSolution, LQSolveError
+
+__all__ = ["BackendInfo", "available_solvers", "solver_info", "solve_lq"]
+
+
+@dataclass(frozen=True)
+class BackendInfo:
+    """What a backend can do.
+
+    Attributes
+    ----------
+    name : str
+        Registry name (lowercase), the ``solver=`` argument of :func:`solve_lq`.
+    module : str
+        Module implementing it, relative to this package.
+    requires : tuple of str
+        Packages it imports (install hint on failure).
+    bounds : bool
+        Handles box bounds on the controls.
+    warm_start : bool
+        Uses a warm start (other backends ignore one).
+    native_gains : bool
+        Produces the feedback gains itself; otherwise they come from a Riccati pass on the same
+        ``A, B, Q, R``.
+    description : str
+        One line for listings.
+    """
+
+    name: str
+    module: str
+    requires: tuple[str, ...]
+    bounds: bool
+    warm_start: bool
+    native_gains: bool
+    description: str
+
+
+_REGISTRY: dict[str, BackendInfo] = {
+    info.name: info
+    for info in (
+        BackendInfo(
+            "riccati", ".riccati", ("scipy",), False, False, True,
+            "backward Riccati sweep and banded forward rollout (numpy/LAPACK); no bounds",
+        ),
+        BackendInfo(
+            "osqp", ".osqp_backend", ("osqp",), True, True, False,
+            "sparse QP through OSQP's own API, set up once per pattern, updated, warm-started",
+        ),
+        BackendInfo(
+            "clarabel", ".clarabel_backend", ("clarabel",), True, False, False,
+            "sparse QP through Clarabel (interior point), set up once per pattern, updated",
+        ),
+        BackendInfo(
+            "cvxpy", ".cvxpy_backend", ("cvxpy",), True, True, False,
+            "DPP-parametrised cvxpy problem built once per shape; inner solver selectable",
+        ),
+        BackendInfo(
+            "casadi", ".casadi_backend", ("casadi",), True, True, False,
+            "CasADi conic (qpsol) Function built once per pattern; plugin selectable",
+        ),
+    )
+}  # fmt: skip
+
+_loaded: dict[str, ModuleType | Exception] = {}
+
+
+def _load(name: str) -> ModuleType:
+    """Import a backend module once; raise SolverNotAvailableError if its package is missing."""
+    info = solver_info(name)
+    if name not in _loaded:
+        try:
+            _loaded[name] = importlib.import_module(info.module, __package__)
+        except ImportError as exc:
+            _loaded[name] = exc
+    mod = _loaded[name]
+    if isinstance(mod, Exception):
+        others = ", ".join(n for n in available_solvers() if n != name) or "none"
+        raise SolverNotAvailableError(
+            f"solver {name!r} needs the package(s) {', '.join(info.requires)}, which do not import "
+            f"here ({mod}). Install with `pip install {' '.join(info.requires)}`, or use one of "
+            f"the available solvers: {others}"
+        ) from mod
+    return mod
+
+
+def solver_info(name: str) -> BackendInfo:
+    """The declared capabilities of a backend.
+
+    Raises
+    ------
+    SolverNotAvailableError
+        If ``name`` is not a registered backend (the message lists the known names).
+    """
+    if not isinstance(name, str) or name.lower() not in _REGISTRY:
+        raise SolverNotAvailableError(
+            f"unknown solver {name!r}; known solvers are {', '.join(_REGISTRY)} "
+            f"(installed here: {', '.join(available_solvers())})"
+        )
+    return _REGISTRY[name.lower()]
+
+
+def available_solvers() -> tuple[str, ...]:
+    """Names of the registered backends whose packages import, in registry order."""
+    names = []
+    for name, info in _REGISTRY.items():
+        if name not in _loaded:
+            try:
+                _loaded[name] = importlib.import_module(info.module, __package__)
+            except ImportError as exc:
+                _loaded[name] = exc
+        if not isinstance(_loaded[name], Exception):
+            names.append(name)
+    return tuple(names)
+
+
+def _warm_start_arrays(problem: LQProblem, warm_start: Any) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(warm_start, LQSolution):
+        z, v = warm_start.z, warm_start.v
+    elif isinstance(warm_start, tuple | list) and len(warm_start) == 2:
+        z, v = (np.asarray(x, dtype=np.float64) for x in warm_start)
+    else:
+        raise ProblemError(
+            "warm_start must be an LQSolution or a pair (z [T+1, n], v [T, m]); "
+            f"got {type(warm_start).__name__}"
+        )
+    T, n, m = problem.T, problem.n, problem.m
+    if z.shape != (T + 1, n) or v.shape != (T, m):
+        raise ProblemError(
+            f"warm_start has shapes z {z.shape}, v {v.shape}; this problem needs "
+            f"z {(T + 1, n)} and v {(T, m)}"
+        )
+    if not (np.isfinite(z).all() and np.isfinite(v).all()):
+        raise ProblemError("warm_start has non-finite entries")
+    return z, v
+
+
+def solve_lq(
+    problem: LQProblem,
+    *,
+    solver: str = "riccati",
+    warm_start: LQSolution | tuple[np.ndarray, np.ndarray] | None = None,
+    raise_on_failure: bool = True,
+    **options: Any,
+) -> LQSolution:
+    """Solve an LQ problem with the named backend.
+
+    Parameters
+    ----------
+    problem : LQProblem
+        The problem (validated when it was built).
+    solver : str, default "riccati"
+        A name from :func:`available_solvers`.
+    warm_start : LQSolution or (z, v), optional
+        A starting point, used by backends that declare ``warm_start`` and ignored by the others
+        (Riccati is direct; Clarabel is an interior-point method).
+    raise_on_failure : bool, default True
+        Raise :class:`LQSolveError` when the status is infeasible, max iterations or solver
+        error. With False the solution is returned with its status (``z``, ``v`` may be NaN).
+        An ``INACCURATE`` solution is always returned, flagged as such.
+    **options
+        Backend settings (e.g. ``eps_abs`` for OSQP, ``inner`` for cvxpy, ``plugin`` for CasADi);
+        unknown names raise :class:`CapabilityError` listing the accepted ones.
+
+    Returns
+    -------
+    LQSolution
+
+    Raises
+    ------
+    ProblemError
+        If ``problem`` is not an LQProblem or ``warm_start`` does not fit it.
+    SolverNotAvailableError
+        For an unknown name or a backend whose package is missing.
+    CapabilityError
+        For bounds on a backend without inequality support, or unknown options.
+    LQSolveError
+        If the backend returned no usable solution (and ``raise_on_failure``).
+    """
+    if not isinstance(problem, LQProblem):
+        raise ProblemError(f"solve_lq needs an LQProblem; got {type(problem).__name__}")
+    info = solver_info(solver)
+    if problem.has_bounds and not info.bounds:
+        capable = [n for n in available_solvers() if _REGISTRY[n].bounds]
+        raise CapabilityError(
+            f"solver {info.name!r} handles no inequality constraints, and this problem has "
+            f"finite bounds on v; use one of {', '.join(capable)}, or drop v_min/v_max"
+        )
+    backend = _load(info.name)
+    settings = backend.check_options(options)
+    ws = None if warm_start is None else _warm_start_arrays(problem, warm_start)
+    solution = backend.solve(problem, ws, settings)
+    if raise_on_failure and not solution.ok:
+        others = ", ".join(n for n in available_solvers() if n != info.name)
+        raise LQSolveError(
+            f"solver {info.name!r} returned status {solution.status.value!r} after "
+            f"{solution.iterations} iterations; loosen or raise its limits (e.g. max_iter), or "
+            f"try another solver ({others}). Pass raise_on_failure=False to inspect the result.",
+            solution=solution,
+        )
+    return solution
