@@ -75,6 +75,7 @@ def run_episode(
     single_thread
         Run BLAS single-threaded (small matrices are ~20x faster so; see BENCHMARKS.md).
     """
+    method = planner if isinstance(planner, str) else None
     if isinstance(planner, str):
         planner = make_planner(planner, **(planner_settings or {}))
     elif planner_settings:
@@ -91,7 +92,7 @@ def run_episode(
     case.update({k: v for k, v in problem.to_dict().items() if k not in case})
     case["goal"] = [float(v) for v in facts.goal]
     case["start"] = [float(v) for v in facts.start]
-    record = EpisodeRecord(method=planner.name, case=case, true_map=world.true_map)
+    record = EpisodeRecord(method=method or planner.name, case=case, true_map=world.true_map)
     positions = [np.asarray(facts.start, dtype=float)]
     spent = 0.0
     status = "completed"

@@ -1,0 +1,267 @@
+"""``aippms bench``, ``aippms plot`` and ``aippms report`` (hooked into :mod:`aippms_opt.cli`).
+
+Examples::
+
+    aippms bench --out runs/paper --workers 2                      # the paper's 2700 runs
+    aippms bench --methods random,mcts-dpw --budgets 30 --sigmas 0.5 --trials 5 --out runs/try \\
+        -O mcts-dpw:n_iterations=20
+    aippms bench --out runs/paper --scheduler tcp://10.0.0.5:8786  # on a Dask cluster
+    aippms plot runs/paper                                         # figures + runs/paper/report.md
+    aippms report runs/paper --out REPRODUCTION.md
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from aippms_opt.errors import AippmsError, PlannerError, ProblemError
+
+__all__ = ["add_parsers", "parse_method_options", "parse_list", "parse_example"]
+
+
+def parse_list(text: str, label: str, kind: type = float) -> tuple:
+    """``"30,60,100"`` -> ``(30.0, 60.0, 100.0)`` (``kind`` float or str)."""
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise ProblemError(f"--{label} needs a comma-separated list, got {text!r}.")
+    if kind is str:
+        return tuple(items)
+    try:
+        return tuple(kind(t) for t in items)
+    except ValueError as exc:
+        raise ProblemError(f"--{label} must be numbers separated by commas, got {text!r}.") from exc
+
+
+def parse_method_options(items: list[str] | None, methods: tuple[str, ...]) -> dict[str, dict]:
+    """``["mcts-dpw:n_iterations=20", ...]`` -> ``{"mcts-dpw": {"n_iterations": 20}}``."""
+    from aippms_opt.cli import parse_options
+
+    out: dict[str, dict[str, Any]] = {}
+    for item in items or ():
+        method, sep, rest = item.partition(":")
+        if not sep or "=" not in rest or "=" in method:
+            raise PlannerError(
+                f"--option takes METHOD:KEY=VALUE (e.g. mcts-dpw:n_iterations=20), got {item!r}."
+            )
+        method = method.strip()
+        if method not in methods:
+            raise PlannerError(
+                f"--option {item!r} names method {method!r}, which is not in --methods "
+                f"{','.join(methods)}."
+            )
+        out.setdefault(method, {}).update(parse_options([rest]))
+    return out
+
+
+def parse_example(text: str | None) -> tuple[float, float, int] | None:
+    """``"b60_s1.0:3"`` -> ``(60.0, 1.0, 3)``; ``"b60_s1.0"`` means seed 0."""
+    if text is None:
+        return None
+    import re
+
+    m = re.fullmatch(r"b([0-9.]+)_s([0-9.]+)(?::([0-9]+))?", text.strip())
+    if m is None:
+        raise ProblemError(f"--example takes CASE[:SEED], e.g. b60_s1.0:0, got {text!r}.")
+    try:
+        return float(m[1]), float(m[2]), int(m[3] or 0)
+    except ValueError as exc:
+        raise ProblemError(f"--example {text!r}: {exc}.") from exc
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Add the ``bench``, ``plot`` and ``report`` subcommands to the ``aippms`` parser."""
+    from aippms_opt.experiments.spec import PAPER_METHODS
+
+    bench = sub.add_parser(
+        "bench",
+        help="run the benchmark sweep (resumable, parallel)",
+        description="Run every (method, case, seed) on identical worlds; one record per run under "
+        "OUT/records, a table per run in OUT/table.csv and OUT/table.parquet. Rerunning the same "
+        "command skips finished runs.",
+    )
+    bench.add_argument(
+        "--methods",
+        default=",".join(PAPER_METHODS),
+        help=f"comma-separated planner names (default {','.join(PAPER_METHODS)})",
+    )
+    bench.add_argument("--budgets", default="30,60,100", help="budgets b (default 30,60,100)")
+    bench.add_argument("--sigmas", default="0.1,0.5,1.0", help="sigma_s values (0.1,0.5,1.0)")
+    bench.add_argument("--trials", type=int, default=50, help="seeds 0..trials-1 per case (50)")
+    bench.add_argument("--out", required=True, help="sweep folder (created or resumed)")
+    bench.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    bench.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask scheduler address (tcp://host:port); needs aippms_opt[dask]",
+    )
+    bench.add_argument(
+        "--retry-failed",
+        action="store_true",
+        help="rerun runs that ended in an error (default: keep them)",
+    )
+    bench.add_argument(
+        "--option",
+        "-O",
+        action="append",
+        metavar="METHOD:KEY=VALUE",
+        help="planner setting, repeatable (e.g. -O mcts-dpw:n_iterations=20)",
+    )
+    bench.add_argument("--n", type=int, default=None, help="lattice size n of every world (11)")
+    bench.add_argument("--map-family", default=None, help="'paper' (default) or 'gp'")
+    bench.add_argument(
+        "--world",
+        action="append",
+        metavar="KEY=VALUE",
+        help="other RoverProblem setting, repeatable (e.g. --world p_g=0.9)",
+    )
+    bench.add_argument(
+        "--register",
+        action="append",
+        metavar="NAME=MODULE:CLASS",
+        help="register your own planner class for this sweep, repeatable",
+    )
+    bench.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bench.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print what would run and what is already done, then stop",
+    )
+    bench.set_defaults(func=cmd_bench)
+
+    plot = sub.add_parser("plot", help="the paper's figures and a Markdown report of a sweep")
+    plot.add_argument("dir", help="sweep folder (the --out of 'aippms bench')")
+    plot.add_argument("--figures", default=None, help="figure folder (default DIR/figures)")
+    plot.add_argument("--report", default=None, help="report path (default DIR/report.md)")
+    plot.add_argument(
+        "--example",
+        default=None,
+        metavar="CASE[:SEED]",
+        help="world of the example-trajectory figure (default b60_s1.0:0)",
+    )
+    plot.add_argument(
+        "--reference", default=None, help="method the paired comparison is against (default gp-pto)"
+    )
+    plot.add_argument("--dpi", type=int, default=110, help="PNG resolution (110)")
+    plot.set_defaults(func=cmd_plot)
+
+    report = sub.add_parser("report", help="only the Markdown report (links existing figures)")
+    report.add_argument("dir", help="sweep folder")
+    report.add_argument("--out", default=None, help="report path (default DIR/report.md)")
+    report.add_argument("--reference", default=None, help="paired-comparison reference method")
+    report.add_argument("--title", default="Benchmark sweep", help="report title")
+    report.set_defaults(func=cmd_report)
+
+
+def _world(args: argparse.Namespace) -> dict[str, Any]:
+    from aippms_opt.cli import parse_options
+
+    world = parse_options(args.world)
+    if args.n is not None:
+        world["n"] = args.n
+    if args.map_family is not None:
+        world["map_family"] = args.map_family
+    return world
+
+
+def _register(items: list[str] | None) -> None:
+    from aippms_opt.planners import register_planner
+
+    for item in items or ():
+        name, sep, target = item.partition("=")
+        if not sep or ":" not in target:
+            raise PlannerError(f"--register takes NAME=MODULE:CLASS, got {item!r}.")
+        register_planner(name.strip(), target.strip())
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """``aippms bench``: build the sweep, run what is missing, report where things are."""
+    from aippms_opt.experiments.spec import SweepSpec
+    from aippms_opt.experiments.store import record_state
+    from aippms_opt.experiments.sweep import run_sweep
+
+    _register(args.register)
+    methods = parse_list(args.methods, "methods", str)
+    spec = SweepSpec(
+        methods=methods,
+        budgets=parse_list(args.budgets, "budgets"),
+        sigmas=parse_list(args.sigmas, "sigmas"),
+        trials=args.trials,
+        options=parse_method_options(args.option, methods),
+        world=_world(args),
+    )
+    out = Path(args.out)
+    if args.dry_run:
+        targets = spec.check_planners()
+        states = [record_state(out, t) for t in spec.tasks(targets)]
+        done, failed = states.count("done"), states.count("failed")
+        todo = states.count("missing") + (failed if args.retry_failed else 0)
+        print(
+            f"{spec.n_tasks} runs: {done} done, {failed} failed, {todo} to run "
+            f"({len(methods)} methods x {len(spec.budgets)} budgets x {len(spec.sigmas)} sigmas "
+            f"x {spec.trials} seeds)."
+        )
+        return 0
+    try:
+        summary = run_sweep(
+            spec,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            retry_failed=args.retry_failed,
+            progress=not args.no_progress,
+        )
+    except KeyboardInterrupt:
+        states = [record_state(out, t) for t in spec.tasks()]
+        saved = len(states) - states.count("missing")
+        print(
+            f"\naippms: interrupted; {saved} of {spec.n_tasks} runs are saved in {out}. Rerun the "
+            "same command to finish the rest."
+        )
+        return 130
+    print(
+        f"{summary.ran} runs done in {summary.elapsed:.1f} s ({len(summary.failed)} failed), "
+        f"{summary.skipped} already there; {summary.total} in the sweep."
+    )
+    if summary.failed:
+        shown = ", ".join(summary.failed[:5]) + (" ..." if len(summary.failed) > 5 else "")
+        print(
+            f"failed: {shown}\n  (errors in table.csv and each record; after a fix, rerun with "
+            "--retry-failed)"
+        )
+    print(f"table: {out / 'table.csv'}  (and table.parquet); figures: aippms plot {out}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """``aippms plot``: every figure as PNG and the Markdown report that embeds them."""
+    from aippms_opt.experiments.figures import plot_sweep
+    from aippms_opt.experiments.report import write_report
+    from aippms_opt.experiments.table import load_tables
+
+    if not Path(args.dir).is_dir():
+        raise AippmsError(f"no sweep folder at {args.dir}; run 'aippms bench --out {args.dir}'.")
+    tables = load_tables(args.dir)
+    paths = plot_sweep(
+        args.dir, args.figures, tables=tables, example=parse_example(args.example), dpi=args.dpi
+    )
+    report = write_report(
+        args.dir, args.report, tables=tables, figures=paths, reference=args.reference
+    )
+    for p in paths.values():
+        print(f"wrote {p}")
+    print(f"wrote {report}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """``aippms report``: the Markdown report alone (tables, and links to existing figures)."""
+    from aippms_opt.experiments.report import write_report
+
+    if not Path(args.dir).is_dir():
+        raise AippmsError(f"no sweep folder at {args.dir}; run 'aippms bench --out {args.dir}'.")
+    path = write_report(args.dir, args.out, reference=args.reference, title=args.title)
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,207 @@
+"""The sweep folder: its description (``sweep.json``), the records and what is already done.
+
+Layout of a sweep folder ``DIR``::
+
+    DIR/sweep.json                               what was asked (methods, cases, options, world)
+    DIR/records/<method>/<case>/seed<k>.json     one episode record per run (the source of truth)
+    DIR/table.csv, DIR/table.parquet             one row per run, rebuilt from the records
+    DIR/histories.parquet, DIR/plan_times.parquet, DIR/drills.parquet
+
+Every file is written atomically (temporary file + rename), so an interrupted sweep leaves only
+whole files. A rerun with the same settings skips the runs whose record exists; a rerun with
+*different* planner options or world settings for a method already in the folder is refused, because
+it would mix two experiments in one table.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from pathlib import Path
+from typing import Any
+
+from aippms_opt.errors import AippmsError
+from aippms_opt.experiments.spec import SweepSpec, Task, record_path
+from aippms_opt.record import atomic_write_text
+
+__all__ = [
+    "SWEEP_FILE",
+    "SweepFolderError",
+    "load_manifest",
+    "prepare_folder",
+    "add_session",
+    "record_state",
+]
+
+SWEEP_FILE = "sweep.json"
+MANIFEST_VERSION = 1
+
+
+class SweepFolderError(AippmsError, ValueError):
+    """A sweep folder holds something inconsistent with the command (or is not a sweep folder)."""
+
+
+def load_manifest(out: str | Path) -> dict[str, Any] | None:
+    """The parsed ``sweep.json`` of ``out``, or ``None`` when there is none."""
+    path = Path(out) / SWEEP_FILE
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise SweepFolderError(
+            f"{path} is not valid JSON ({exc}); restore it or start a new --out folder."
+        ) from exc
+    if not isinstance(data, dict) or "spec" not in data:
+        raise SweepFolderError(f"{path} is not an aippms sweep description.")
+    return data
+
+
+def _write_manifest(out: Path, data: dict[str, Any]) -> None:
+    atomic_write_text(out / SWEEP_FILE, json.dumps(data, indent=2, allow_nan=False))
+
+
+def prepare_folder(out: str | Path, spec: SweepSpec, targets: dict[str, str]) -> SweepSpec:
+    """Create or extend the sweep folder ``out`` for ``spec``; returns the merged description.
+
+    Extending is allowed (more methods, cases or trials); changing the options, the planner class
+    or the world settings of what is already there is not.
+
+    Raises
+    ------
+    SweepFolderError
+        When ``out`` was made with other settings for a method of ``spec`` or other world settings.
+    """
+    out = Path(out)
+    old = load_manifest(out)
+    if old is None:
+        if out.exists() and (out / "records").exists():
+            raise SweepFolderError(
+                f"{out} holds records but no {SWEEP_FILE}; it was not made by 'aippms bench' "
+                "(or the file was deleted). Use a new --out folder."
+            )
+        merged = spec
+        stored_targets: dict[str, str] = {}
+        sessions: list[dict[str, Any]] = []
+    else:
+        stored_targets = dict(old.get("targets", {}))
+        sessions = list(old.get("sessions", []))
+        raw = old["spec"]
+        if dict(raw.get("world", {})) != dict(spec.world):
+            raise SweepFolderError(
+                f"{out} was run with world settings {raw.get('world', {})}, this command asks for "
+                f"{dict(spec.world)}; use a new --out folder to compare worlds."
+            )
+        for m in spec.methods:
+            if m in raw.get("options", {}) and dict(raw["options"][m]) != dict(spec.options[m]):
+                raise SweepFolderError(
+                    f"{out} holds runs of {m!r} with options {raw['options'][m]}, this command "
+                    f"asks for {dict(spec.options[m])}; use a new --out folder (or delete "
+                    f"{out / 'records' / m}) to run other settings."
+                )
+            if m in stored_targets and stored_targets[m] != targets[m]:
+                raise SweepFolderError(
+                    f"{out} holds runs of {m!r} made by {stored_targets[m]}, but {m!r} is now "
+                    f"{targets[m]}; use a new --out folder."
+                )
+        merged = _merge(raw, spec)
+    data = {
+        "version": MANIFEST_VERSION,
+        "spec": merged.to_dict(),
+        "targets": {**stored_targets, **targets},
+        "sessions": sessions,
+    }
+    _write_manifest(out, data)
+    (out / "records").mkdir(exist_ok=True)
+    return merged
+
+
+def _merge(raw: dict[str, Any], spec: SweepSpec) -> SweepSpec:
+    if not raw.get("methods"):
+        return spec
+    methods = list(raw["methods"]) + [m for m in spec.methods if m not in raw["methods"]]
+    options = {m: dict(raw.get("options", {}).get(m, {})) for m in raw["methods"]}
+    options.update({m: dict(spec.options[m]) for m in spec.methods})
+    return SweepSpec(
+        methods=tuple(methods),
+        budgets=tuple(sorted(set(raw["budgets"]) | set(spec.budgets))),
+        sigmas=tuple(sorted(set(raw["sigmas"]) | set(spec.sigmas))),
+        trials=max(int(raw["trials"]), spec.trials),
+        options=options,
+        world=dict(spec.world),
+    )
+
+
+def add_session(out: str | Path, session: dict[str, Any]) -> None:
+    """Append one invocation's summary (elapsed time, runs, workers, machine) to ``sweep.json``."""
+    out = Path(out)
+    data = load_manifest(out)
+    if data is None:
+        return
+    session = {**session, "machine": machine_info()}
+    data.setdefault("sessions", []).append(session)
+    _write_manifest(out, data)
+
+
+def machine_info() -> dict[str, Any]:
+    """Where the sweep ran: platform, CPU count, Python and numpy versions."""
+    import os
+
+    import numpy as np
+
+    return {
+        "platform": platform.platform(),
+        "processor": _cpu_model(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+    }
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def record_state(out: str | Path, task: Task) -> str:
+    """``"missing"``, ``"done"`` or ``"failed"`` (an error record) for ``task`` in ``out``.
+
+    A file that does not parse (impossible with atomic writes, but a user may have edited one)
+    counts as missing and will be rerun.
+
+    Raises
+    ------
+    SweepFolderError
+        When the file at the task's path belongs to another method or world.
+    """
+    path = record_path(out, task)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        return "missing"
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return "missing"
+    if not isinstance(data, dict):
+        return "missing"
+    case = data.get("case", {})
+    same = (
+        data.get("method") == task.method
+        and _close(case.get("budget"), task.budget)
+        and _close(case.get("sigma_s"), task.sigma_s)
+        and case.get("seed") == task.seed
+    )
+    if not same:
+        raise SweepFolderError(
+            f"{path} is the record of {data.get('method')!r} on {case}, not of {task.key}; the "
+            "folder was edited by hand. Move the file away and rerun."
+        )
+    return "failed" if data.get("status") == "error" else "done"
+
+
+def _close(a: object, b: float) -> bool:
+    return isinstance(a, (int, float)) and abs(float(a) - b) <= 1e-12 * max(1.0, abs(b))

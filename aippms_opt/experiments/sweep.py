@@ -1,0 +1,367 @@
+"""The benchmark sweep: resumable, parallel (processes or a Dask cluster), with a progress bar.
+
+:func:`run_sweep` expands a :class:`~aippms_opt.experiments.spec.SweepSpec` into tasks, skips those
+whose record is already in the folder, runs the rest and rebuilds the tables from the records.
+
+Guarantees
+----------
+* **Nothing finished is lost.** Each record is written (atomically) by this process as soon as its
+  run returns. Ctrl-C cancels what is pending, stops the workers and re-raises ``KeyboardInterrupt``
+  after writing the tables of what is done; rerunning the same command completes the rest.
+* **A failing run does not stop the sweep.** An exception inside a run becomes an error record
+  (``status = "error"``); a worker process that dies (killed, out of memory, a crash in native
+  code) is replaced, the runs it took down are retried one at a time, and a run that kills its
+  worker again is recorded as an error. Reruns skip error records unless ``retry_failed=True``.
+* **Same results serially, with processes or on Dask.** A run's randomness comes only from its seed
+  (the world's streams), every worker runs BLAS single-threaded, and the tables are sorted, so only
+  the timing columns differ between executions.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from aippms_opt.errors import AippmsError
+from aippms_opt.experiments.spec import SweepSpec, Task, record_path
+from aippms_opt.experiments.store import add_session, prepare_folder, record_state
+from aippms_opt.experiments.worker import error_record, execute_task, init_worker
+from aippms_opt.record import atomic_write_text
+
+__all__ = ["SweepSummary", "run_sweep", "DaskNotAvailableError", "WORKER_DIED"]
+
+#: The error message of a run whose worker process died twice while running it.
+WORKER_DIED = (
+    "WorkerDied: the worker process running this run died twice (killed, out of memory, or a "
+    "crash in native code); the run was recorded as failed. Fix the cause, then rerun with "
+    "--retry-failed."
+)
+
+ResultHandler = Callable[[Task, dict[str, Any]], None]
+
+
+class DaskNotAvailableError(AippmsError, ImportError):
+    """``--scheduler`` was given but dask.distributed is not installed."""
+
+
+@dataclass
+class SweepSummary:
+    """What one call of :func:`run_sweep` did.
+
+    Attributes
+    ----------
+    out
+        The sweep folder.
+    total
+        Tasks in the sweep.
+    skipped
+        Tasks whose record was already there.
+    ran
+        Tasks run by this call (including failures).
+    failed
+        Keys (``method/case/seedK``) of the runs of this call that ended in an error record.
+    elapsed
+        Seconds this call took.
+    """
+
+    out: Path
+    total: int
+    skipped: int
+    ran: int = 0
+    failed: list[str] = field(default_factory=list)
+    elapsed: float = 0.0
+    interrupted: bool = False
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    scheduler: Any = None,
+    retry_failed: bool = False,
+    progress: bool = True,
+    write_tables: bool = True,
+    on_result: ResultHandler | None = None,
+    mp_context: str | None = None,
+) -> SweepSummary:
+    """Run every task of ``spec`` whose record is not yet in ``out``.
+
+    Parameters
+    ----------
+    spec
+        What to run.
+    out
+        The sweep folder (created if needed; see :mod:`aippms_opt.experiments.store`).
+    workers
+        Worker processes on this machine (1 = run in this process).
+    scheduler
+        A Dask scheduler address (``"tcp://host:8786"``) or a ``dask.distributed.Client``; when
+        given, ``workers`` is ignored and the cluster runs the tasks.
+    retry_failed
+        Rerun the runs that ended in an error record (default: keep them).
+    progress
+        Show a progress bar with an ETA (tqdm, on stderr).
+    write_tables
+        Rebuild ``table.csv`` / ``table.parquet`` and the long tables at the end.
+    on_result
+        Called in this process after each record is written, with the task and the record dict.
+    mp_context
+        Multiprocessing start method for ``workers > 1`` (default ``"forkserver"`` where available,
+        else ``"spawn"``; never ``"fork"``, which is unsafe with threads).
+
+    Raises
+    ------
+    KeyboardInterrupt
+        After Ctrl-C, once the finished records are safe and the tables written.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise AippmsError(f"workers must be an integer >= 1, got {workers!r}.")
+    out = Path(out)
+    targets = spec.check_planners()
+    client, own_client = _connect(scheduler) if scheduler is not None else (None, False)
+    try:
+        return _sweep(
+            spec,
+            out,
+            targets,
+            workers=workers,
+            client=client,
+            retry_failed=retry_failed,
+            progress=progress,
+            write_tables=write_tables,
+            on_result=on_result,
+            mp_context=mp_context,
+        )
+    finally:
+        if own_client:
+            client.close()
+
+
+def _sweep(
+    spec: SweepSpec,
+    out: Path,
+    targets: dict[str, str],
+    *,
+    workers: int,
+    client: Any,
+    retry_failed: bool,
+    progress: bool,
+    write_tables: bool,
+    on_result: ResultHandler | None,
+    mp_context: str | None,
+) -> SweepSummary:
+    prepare_folder(out, spec, targets)
+    started = time.perf_counter()
+    todo, skipped = [], 0
+    for task in spec.tasks(targets):
+        state = record_state(out, task)
+        if state == "missing" or (state == "failed" and retry_failed):
+            todo.append(task)
+        else:
+            skipped += 1
+    summary = SweepSummary(out=out, total=spec.n_tasks, skipped=skipped)
+    bar = _progress_bar(summary, enabled=progress and bool(todo))
+
+    def handle(task: Task, record: dict[str, Any]) -> None:
+        atomic_write_text(record_path(out, task), json.dumps(record, allow_nan=False))
+        summary.ran += 1
+        if record.get("status") == "error":
+            summary.failed.append(task.key)
+        if bar is not None:
+            if record.get("status") == "error":
+                bar.set_postfix_str(f"failed {len(summary.failed)}", refresh=False)
+            bar.update(1)
+        if on_result is not None:
+            on_result(task, record)
+
+    def finish(tables: bool) -> None:
+        if bar is not None:
+            bar.close()
+        summary.elapsed = time.perf_counter() - started
+        add_session(out, _session(summary, workers, client))
+        if tables:
+            from aippms_opt.experiments.table import write_tables as _write
+
+            _write(out)
+
+    try:
+        if client is not None:
+            _run_dask(todo, client, handle)
+        elif workers == 1 or len(todo) <= 1:
+            for task in todo:
+                handle(task, execute_task(task))
+        else:
+            _run_processes(todo, workers, handle, mp_context)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+        finish(write_tables)  # the tables of what is done
+        raise
+    except BaseException:
+        finish(False)
+        raise
+    finish(write_tables)
+    return summary
+
+
+def _session(summary: SweepSummary, workers: int, scheduler: Any) -> dict[str, Any]:
+    return {
+        "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "elapsed": summary.elapsed,
+        "ran": summary.ran,
+        "skipped": summary.skipped,
+        "failed": len(summary.failed),
+        "interrupted": summary.interrupted,
+        "workers": workers if scheduler is None else None,
+        "scheduler": None
+        if scheduler is None
+        else str(getattr(scheduler.scheduler, "address", "")),
+    }
+
+
+def _progress_bar(summary: SweepSummary, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=summary.total,
+        initial=summary.skipped,
+        desc="runs",
+        unit="run",
+        dynamic_ncols=True,
+        smoothing=0.05,
+    )
+
+
+# ------------------------------------------------------------------------------------ processes
+def _context(name: str | None):
+    if name is None:
+        methods = multiprocessing.get_all_start_methods()
+        name = "forkserver" if "forkserver" in methods else "spawn"
+    if name == "fork":
+        raise AippmsError(
+            "the 'fork' start method is unsafe with threads; use spawn or forkserver."
+        )
+    return multiprocessing.get_context(name)
+
+
+def _run_processes(
+    tasks: Iterable[Task], workers: int, handle: ResultHandler, mp_context: str | None
+) -> None:
+    """Run ``tasks`` on ``workers`` processes, surviving worker deaths (see module docstring).
+
+    At most ``workers`` tasks are in flight, so a dying worker takes down at most that many; those
+    become suspects and are rerun alone, and a suspect that kills its worker alone is recorded.
+    """
+    ctx = _context(mp_context)
+    queue: deque[Task] = deque(tasks)
+    suspects: deque[Task] = deque()
+    while queue or suspects:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker)
+        inflight: dict[Future, Task] = {}
+        isolated = False
+        died: list[Task] = []
+        try:
+            while (queue or suspects or inflight) and not died:
+                if suspects:
+                    if not inflight:
+                        task = suspects.popleft()
+                        inflight[pool.submit(execute_task, task)] = task
+                        isolated = True
+                else:
+                    while queue and len(inflight) < workers:
+                        task = queue.popleft()
+                        inflight[pool.submit(execute_task, task)] = task
+                        isolated = False
+                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    task = inflight.pop(fut)
+                    try:
+                        result = fut.result()
+                    except BrokenProcessPool:
+                        died.append(task)
+                        continue
+                    handle(task, result)
+            if died:
+                died.extend(inflight.values())
+                inflight.clear()
+        except BaseException:
+            for fut in inflight:
+                fut.cancel()
+            _terminate(pool)
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        if died and isolated and len(died) == 1:
+            handle(died[0], error_record(died[0], WORKER_DIED))
+        else:
+            suspects.extend(died)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop the pool's workers now (Ctrl-C must not wait for long runs to finish)."""
+    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        if proc.is_alive():
+            proc.terminate()
+
+
+# ----------------------------------------------------------------------------------------- dask
+def _import_dask():
+    try:
+        import dask.distributed as dd
+    except ImportError as exc:
+        raise DaskNotAvailableError(
+            f"--scheduler needs dask.distributed, which is not installed ({exc}); install it with "
+            'pip install "aippms_opt[dask]".'
+        ) from exc
+    return dd
+
+
+def _connect(scheduler: Any, timeout: float = 10.0):
+    """``(client, owned)`` for a scheduler address or an existing ``Client``."""
+    dd = _import_dask()
+    if isinstance(scheduler, dd.Client):
+        return scheduler, False
+    try:
+        return dd.Client(scheduler, set_as_default=False, timeout=timeout), True
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise AippmsError(
+            f"could not connect to the Dask scheduler at {scheduler!r} ({exc}); check the address "
+            "(tcp://HOST:PORT) and that the scheduler is running."
+        ) from exc
+
+
+def _run_dask(tasks: list[Task], client: Any, handle: ResultHandler) -> None:
+    """Run ``tasks`` on a Dask cluster (its workers need aippms_opt and any custom planner)."""
+    dd = _import_dask()
+    futures: dict[Any, Task] = {}
+    try:
+        stamp = f"{time.time_ns():x}"
+        for task in tasks:
+            key = f"aippms-{task.key.replace('/', '-')}-{stamp}"
+            futures[client.submit(execute_task, task, key=key, pure=False, retries=1)] = task
+        for fut in dd.as_completed(list(futures), loop=client.loop):
+            task = futures.pop(fut)
+            try:
+                result = fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: record, go on
+                result = error_record(task, f"{type(exc).__name__} on the Dask cluster: {exc}")
+            handle(task, result)
+    except BaseException:
+        if futures:
+            client.cancel(list(futures))
+        raise
