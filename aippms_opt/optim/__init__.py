@@ -18,6 +18,7 @@ from aippms_opt.optim.dynamics import (
     Unicycle,
     norm_clamp,
 )
+from aippms_opt.optim.ergodic import ErgodicTerm, ergodic_metric
 from aippms_opt.optim.gp_terms import ExpectedImprovementTerm, GPVarianceTerm
 from aippms_opt.optim.objectives import (
     BoundaryTerm,
@@ -56,6 +57,8 @@ __all__ = [
     "CasadiTerm",
     "central_difference",
     "GPVarianceTerm",
+    "ErgodicTerm",
+    "ergodic_metric",
     "ExpectedImprovementTerm",
     "PTOSettings",
     "IterationRecord",
