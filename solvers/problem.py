@@ -238,8 +238,14 @@ def descent_problem(
     B = np.asarray(B, dtype=np.float64)
     if B.ndim != 3:
         raise ProblemError(f"descent_problem: B must have shape [T, n, m]; got {B.shape}")
-    if not (np.isfinite(Q_n) and Q_n > 0 and np.isfinite(R_n) and R_n > 0):
-        raise ProblemError(f"descent_problem: Q_n and R_n must be finite and > 0; got {Q_n}, {R_n}")
+    try:
+        ok = bool(np.isfinite(Q_n) and Q_n > 0 and np.isfinite(R_n) and R_n > 0)
+    except TypeError:  # e.g. a string: numpy's ufunc error would say nothing about the argument
+        ok = False
+    if not ok:
+        raise ProblemError(
+            f"descent_problem: Q_n and R_n must be finite and > 0; got {Q_n!r}, {R_n!r}"
+        )
     T, n, m = B.shape
     return LQProblem(
         A=A,

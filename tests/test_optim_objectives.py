@@ -152,7 +152,8 @@ def test_with_drills_shares_the_precomputation_and_changes_the_value():
     assert drilled.trace is base.trace and drilled.drills == (4,)
     assert drilled.value(x, u) < base.value(x, u)  # an exact reading reduces more variance
     weighted = 2.0 * base
-    assert weighted.with_drills((4,)).value(x, u) == pytest.approx(drilled.value(x, u))
+    # the builder keeps the weight: swapping drills never changes what the term means
+    assert weighted.with_drills((4,)).value(x, u) == pytest.approx(2.0 * drilled.value(x, u))
 
 
 def test_composition_sum_weight_replace_and_lookup():

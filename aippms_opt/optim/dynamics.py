@@ -47,10 +47,27 @@ def norm_clamp(u: np.ndarray, max_norm: float) -> np.ndarray:
 
 
 def _positive(name: str, value: float, what: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0.0:
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(
+            f"{what}: {name} must be a finite positive number, got {value!r}."
+        ) from exc
+    if not np.isfinite(out) or out <= 0.0:
         raise ProblemError(f"{what}: {name} must be a finite positive number, got {value!r}.")
-    return value
+    return out
+
+
+def _dimension(name: str, value: object, what: str) -> int:
+    """``value`` as an integer >= 1, or a :class:`ProblemError` (never a bare TypeError)."""
+    try:
+        out = int(value)  # type: ignore[call-overload]
+        ok = not isinstance(value, bool) and out == value and out >= 1
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ProblemError(f"{what}: {name} must be a positive integer, got {value!r}.")
+    return out
 
 
 class Dynamics(abc.ABC):
@@ -136,8 +153,16 @@ class Dynamics(abc.ABC):
         return x, u
 
     # ------------------------------------------------------------------ validation
+    def _as_float_array(self, name: str, value: object) -> np.ndarray:
+        try:
+            return np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(
+                f"{type(self).__name__}: {name} must be an array of numbers, got {value!r}."
+            ) from exc
+
     def _check_state(self, x0: np.ndarray) -> np.ndarray:
-        x0 = np.asarray(x0, dtype=float)
+        x0 = self._as_float_array("x0", x0)
         if x0.shape != (self.n,) or not np.all(np.isfinite(x0)):
             raise ProblemError(
                 f"{type(self).__name__}: x0 must be a finite vector of shape ({self.n},), "
@@ -146,7 +171,7 @@ class Dynamics(abc.ABC):
         return x0
 
     def _check_controls(self, u: np.ndarray) -> np.ndarray:
-        u = np.asarray(u, dtype=float)
+        u = self._as_float_array("controls", u)
         if u.ndim != 2 or u.shape[1] != self.m or not np.all(np.isfinite(u)):
             raise ProblemError(
                 f"{type(self).__name__}: controls must be a finite array of shape [T, {self.m}], "
@@ -155,7 +180,7 @@ class Dynamics(abc.ABC):
         return u
 
     def _check_batch(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x = np.asarray(x, dtype=float)
+        x = self._as_float_array("x", x)
         u = self._check_controls(u)
         if x.shape != (u.shape[0], self.n):
             raise ProblemError(
@@ -219,9 +244,7 @@ class SingleIntegrator(Dynamics):
         self.max_speed = (
             None if max_speed is None else _positive("max_speed", max_speed, "SingleIntegrator")
         )
-        if int(dim) != dim or dim < 1:
-            raise ProblemError(f"SingleIntegrator: dim must be a positive integer, got {dim!r}.")
-        self.n = self.m = int(dim)
+        self.n = self.m = _dimension("dim", dim, "SingleIntegrator")
 
     def __repr__(self) -> str:
         return f"SingleIntegrator(h={self.h}, max_speed={self.max_speed}, dim={self.n})"
@@ -332,9 +355,7 @@ class DoubleIntegrator(Dynamics):
         self.max_accel = (
             None if max_accel is None else _positive("max_accel", max_accel, "DoubleIntegrator")
         )
-        if int(dim) != dim or dim < 1:
-            raise ProblemError(f"DoubleIntegrator: dim must be a positive integer, got {dim!r}.")
-        d = int(dim)
+        d = _dimension("dim", dim, "DoubleIntegrator")
         self.dim, self.n, self.m = d, 2 * d, d
         eye = np.eye(d)
         self._A = np.block([[eye, self.h * eye], [np.zeros((d, d)), eye]])
@@ -476,12 +497,8 @@ class CasadiDynamics(Dynamics):
 
         if not callable(builder):
             raise ProblemError(f"CasadiDynamics: builder must be callable, got {type(builder)!r}.")
-        for name, val in (("n", n), ("m", m)):
-            if int(val) != val or val < 1:
-                raise ProblemError(
-                    f"CasadiDynamics: {name} must be a positive integer, got {val!r}."
-                )
-        self.n, self.m = int(n), int(m)
+        self.n = _dimension("n", n, "CasadiDynamics")
+        self.m = _dimension("m", m, "CasadiDynamics")
         self.h = _positive("h", h, "CasadiDynamics")
         self._clamp = clamp
         hstep = self.h

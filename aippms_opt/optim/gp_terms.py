@@ -20,7 +20,12 @@ import numpy as np
 from aippms_opt.errors import BeliefError, ProblemError
 from aippms_opt.gp import GPBelief, check_points, cholesky_escalating, se_kernel, tri_solve
 from aippms_opt.gp_objective import TraceObjective
-from aippms_opt.optim.objectives import ObjectiveTerm, _check_dims
+from aippms_opt.optim.objectives import (
+    ObjectiveTerm,
+    _check_dims,
+    _check_state_dims,
+    _finite_float,
+)
 
 __all__ = ["GPVarianceTerm", "ExpectedImprovementTerm"]
 
@@ -43,14 +48,22 @@ class _CandidateTerm(ObjectiveTerm):
                 f"{type(self).__name__}: position_dims {self.position_dims} must name {dim} state "
                 f"dims, one per dimension of the belief's domain."
             )
-        nv = np.asarray(noise_var, dtype=float)
+        what = type(self).__name__
+        try:
+            nv = np.array(noise_var, dtype=float)  # a copy: the caller's array may change later
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(
+                f"{what}: noise_var must be a variance >= 0 (scalar, or one per observed state), "
+                f"got {noise_var!r}."
+            ) from exc
         if not np.all(np.isfinite(nv)) or np.any(nv < 0) or nv.ndim > 1:
             raise ProblemError(
                 f"{type(self).__name__}: noise_var must be a finite variance >= 0 (scalar, or one "
                 f"per observed state), got {noise_var!r}."
             )
-        dv = float(drill_var)
-        if not math.isfinite(dv) or dv < 0:
+        nv.flags.writeable = False
+        dv = _finite_float("drill_var", drill_var, what)
+        if dv < 0:
             raise ProblemError(f"{type(self).__name__}: drill_var must be >= 0, got {drill_var!r}.")
         self.noise_var, self.drill_var, self.include_x0 = nv, dv, bool(include_x0)
         self.drills = self._check_drills(drills)
@@ -60,8 +73,19 @@ class _CandidateTerm(ObjectiveTerm):
 
     def _check_drills(self, drills: Iterable[int]) -> tuple[int, ...]:
         out = []
+        try:
+            drills = list(drills)
+        except TypeError as exc:
+            raise ProblemError(
+                f"{type(self).__name__}: drills must be an iterable of state indices, got "
+                f"{drills!r}."
+            ) from exc
         for d in drills:
-            if isinstance(d, bool) or int(d) != d:
+            try:
+                bad = isinstance(d, bool) or int(d) != d
+            except (TypeError, ValueError):
+                bad = True
+            if bad:
                 raise ProblemError(
                     f"{type(self).__name__}: drills must be state indices, got {d!r}."
                 )
@@ -80,6 +104,7 @@ class _CandidateTerm(ObjectiveTerm):
         return tuple(sorted(out))
 
     def _candidates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _check_state_dims(x, self.position_dims, type(self).__name__)
         T1 = x.shape[0]
         if self.drills and self.drills[-1] >= T1:
             raise ProblemError(
@@ -150,8 +175,8 @@ class GPVarianceTerm(_CandidateTerm):
     ) -> None:
         if not isinstance(belief, GPBelief):
             raise ProblemError(f"GPVarianceTerm: belief must be a GPBelief, got {type(belief)!r}.")
-        self.q = float(q)
-        if not math.isfinite(self.q) or self.q <= 0:
+        self.q = _finite_float("q", q, "GPVarianceTerm")
+        if self.q <= 0:
             raise ProblemError(f"GPVarianceTerm: q must be a finite positive weight, got {q!r}.")
         self.belief = belief
         self.trace = TraceObjective(belief, query) if _trace is None else _trace
@@ -223,18 +248,29 @@ class ExpectedImprovementTerm(_CandidateTerm):
             raise ProblemError(
                 f"ExpectedImprovementTerm: belief must be a GPBelief, got {type(belief)!r}."
             )
-        self.weight = float(weight)
-        if not math.isfinite(self.weight) or self.weight <= 0:
+        self.weight = _finite_float("weight", weight, "ExpectedImprovementTerm")
+        if self.weight <= 0:
             raise ProblemError(f"ExpectedImprovementTerm: weight must be > 0, got {weight!r}.")
-        self.y_min = float(belief.y_min if y_min is None else y_min)
+        try:
+            self.y_min = float(belief.y_min if y_min is None else y_min)  # type: ignore[arg-type]
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(
+                f"ExpectedImprovementTerm: y_min must be a number, got {y_min!r}."
+            ) from exc
         if not math.isfinite(self.y_min):
             raise BeliefError(
                 "ExpectedImprovementTerm: y_min is not finite (the belief has no observations); "
                 "pass y_min explicitly or add an observation first."
             )
-        self.min_std = float(min_std)
+        self.min_std = _finite_float("min_std", min_std, "ExpectedImprovementTerm")
+        if self.min_std <= 0:
+            raise ProblemError(
+                f"ExpectedImprovementTerm: min_std must be > 0 (the floor on the posterior "
+                f"standard deviation, default 1e-6), got {min_std!r}."
+            )
         self.belief = belief
-        self.query = check_points("query", query, belief.dim)
+        self.query = np.array(check_points("query", query, belief.dim))  # a private copy
+        self.query.flags.writeable = False
         self._post = _PosteriorVariance(belief, self.query)
         self.mean = belief.predict(self.query)[0]
         self._setup_candidates(noise_var, drills, drill_var, include_x0, position_dims, belief.dim)

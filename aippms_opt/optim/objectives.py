@@ -39,9 +39,34 @@ __all__ = [
 ]
 
 
+def _finite_float(name: str, value: object, what: str) -> float:
+    """``value`` as a finite float, or a :class:`ProblemError` naming it (not a bare ValueError)."""
+    try:
+        out = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{what}: {name} must be a finite number, got {value!r}.") from exc
+    if not math.isfinite(out):
+        raise ProblemError(f"{what}: {name} must be a finite number, got {value!r}.")
+    return out
+
+
+def _psd_lower_bound(W: np.ndarray) -> float:
+    """0 for a positive semidefinite weight (the quadratic form is >= 0), ``-inf`` otherwise."""
+    scale = max(1.0, float(np.abs(W).max(initial=0.0)))
+    return 0.0 if np.linalg.eigvalsh(W).min(initial=0.0) >= -1e-12 * scale else -math.inf
+
+
 def as_weight_matrix(W: float | np.ndarray, d: int, what: str) -> np.ndarray:
-    """A scalar or ``[d, d]`` weight as a symmetric ``[d, d]`` matrix (validated, finite)."""
-    W = np.asarray(W, dtype=float)
+    """A scalar or ``[d, d]`` weight as a symmetric ``[d, d]`` matrix (validated, finite, copied).
+
+    The result is a new array: later changes to the caller's array do not reach the term.
+    """
+    try:
+        W = np.array(W, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(
+            f"{what} must be a finite scalar or a [{d}, {d}] matrix, got {W!r}."
+        ) from exc
     if W.ndim == 0:
         W = float(W) * np.eye(d)
     if W.shape != (d, d) or not np.all(np.isfinite(W)):
@@ -55,8 +80,20 @@ def as_weight_matrix(W: float | np.ndarray, d: int, what: str) -> np.ndarray:
     return W
 
 
+def _check_state_dims(x: np.ndarray, dims: tuple[int, ...], what: str) -> None:
+    """Raise a :class:`ProblemError` when a term's state ``dims`` do not exist in ``x [T+1, n]``."""
+    if x.ndim != 2 or max(dims) >= x.shape[1]:
+        raise ProblemError(
+            f"{what} reads state dims {dims} but the states have shape {x.shape}; pass dims that "
+            "index the position inside the state vector."
+        )
+
+
 def _check_dims(dims: Sequence[int], what: str) -> tuple[int, ...]:
-    dims = tuple(int(d) for d in dims)
+    try:
+        dims = tuple(int(d) for d in dims)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{what}: dims must be state indices (integers), got {dims!r}.") from exc
     if not dims or len(set(dims)) != len(dims) or min(dims) < 0:
         raise ProblemError(f"{what}: dims must be distinct non-negative state indices, got {dims}.")
     return dims
@@ -114,10 +151,8 @@ class WeightedTerm(ObjectiveTerm):
     def __init__(self, term: ObjectiveTerm, w: float, name: str | None = None) -> None:
         if not isinstance(term, ObjectiveTerm):
             raise ProblemError(f"WeightedTerm: term must be an ObjectiveTerm, got {type(term)!r}.")
-        w = float(w)
-        if not np.isfinite(w):
-            raise ProblemError(f"WeightedTerm: weight must be finite, got {w!r}.")
-        self.term, self.w = term, w
+        self.term, self.w = term, _finite_float("weight", w, "WeightedTerm")
+        self._name = name
         self.name = term.name if name is None else str(name)
 
     @property
@@ -144,10 +179,21 @@ class WeightedTerm(ObjectiveTerm):
         v, gx, gu = self.term.value_and_gradient(x, u)
         return self.w * v, self.w * gx, self.w * gu
 
-    def __getattr__(self, attr: str) -> Any:  # e.g. .with_drills of a weighted variance term
-        if attr.startswith("__") or attr == "term":
+    def __getattr__(self, attr: str) -> Any:  # e.g. .drills of a weighted variance term
+        if attr.startswith("__") or attr in ("term", "w", "_name"):
             raise AttributeError(attr)
-        return getattr(self.term, attr)
+        value = getattr(self.term, attr)
+        if attr.startswith("with_") and callable(value):
+            # Builders such as GPVarianceTerm.with_drills return a new term: keep it weighted, or
+            # w * term would silently lose its weight when a planner swaps the drill set.
+            def rebuilt(*args: Any, **kwargs: Any) -> Any:
+                out = value(*args, **kwargs)
+                return (
+                    WeightedTerm(out, self.w, self._name) if isinstance(out, ObjectiveTerm) else out
+                )
+
+            return rebuilt
+        return value
 
 
 class Objective:
@@ -284,19 +330,28 @@ class GoalTerm(ObjectiveTerm):
         self, goal: Sequence[float], Q_f: float | np.ndarray = 1000.0, dims: Sequence[int] = (0, 1)
     ) -> None:
         self.dims = _check_dims(dims, "GoalTerm")
-        self.goal = np.asarray(goal, dtype=float).reshape(-1)
+        try:
+            self.goal = np.array(goal, dtype=float).reshape(-1)  # a copy of the caller's goal
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(f"GoalTerm: goal must be numbers, got {goal!r}.") from exc
         if self.goal.shape != (len(self.dims),) or not np.all(np.isfinite(self.goal)):
             raise ProblemError(
                 f"GoalTerm: goal must be finite with one entry per dim {self.dims}, got {goal!r}."
             )
+        self.goal.flags.writeable = False
         self.Q_f = as_weight_matrix(Q_f, len(self.dims), "GoalTerm: Q_f")
+        self.Q_f.flags.writeable = False
+        # The early rejection of the line search trusts this bound: an indefinite Q_f has none.
+        self.lower_bound = _psd_lower_bound(self.Q_f)
         self._idx = list(self.dims)
 
     def value(self, x: np.ndarray, u: np.ndarray) -> float:
+        _check_state_dims(x, self.dims, "GoalTerm")
         e = x[-1, self._idx] - self.goal
         return float(e @ self.Q_f @ e)
 
     def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _check_state_dims(x, self.dims, "GoalTerm")
         gx = np.zeros_like(x)
         gx[-1, self._idx] = 2.0 * self.Q_f @ (x[-1, self._idx] - self.goal)
         return gx, np.zeros_like(u)
@@ -309,10 +364,23 @@ class ControlTerm(ObjectiveTerm):
     lower_bound = 0.0
 
     def __init__(self, R: float | np.ndarray = 0.1, h: float = 1.0) -> None:
-        self._R_in = R
-        self.h = float(h)
-        if not np.isfinite(self.h) or self.h <= 0:
+        self.h = _finite_float("h", h, "ControlTerm")
+        if self.h <= 0:
             raise ProblemError(f"ControlTerm: h must be a finite positive number, got {h!r}.")
+        try:
+            R_in = np.array(R, dtype=float)  # a copy of the caller's weight
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(
+                f"ControlTerm: R must be a scalar or an [m, m] matrix, got {R!r}."
+            ) from exc
+        if R_in.ndim not in (0, 2) or (R_in.ndim == 2 and R_in.shape[0] != R_in.shape[1]):
+            raise ProblemError(f"ControlTerm: R must be a scalar or an [m, m] matrix, got {R!r}.")
+        # validated now (finite, symmetric), not at the first evaluation
+        d = 1 if R_in.ndim == 0 else R_in.shape[0]
+        checked = as_weight_matrix(R_in, d, "ControlTerm: R")
+        self._R_in = R_in
+        # The early rejection of the line search trusts this bound: an indefinite R has none.
+        self.lower_bound = _psd_lower_bound(checked)
         self._R: dict[int, np.ndarray] = {}
 
     def R(self, m: int) -> np.ndarray:
@@ -336,8 +404,10 @@ class BoundaryTerm(ObjectiveTerm):
     def __init__(
         self, lo: float = 0.0, hi: float = 1.0, c: float = 1e5, dims: Sequence[int] = (0, 1)
     ) -> None:
-        self.lo, self.hi, self.c = float(lo), float(hi), float(c)
-        if not (np.isfinite(self.lo) and np.isfinite(self.hi) and self.lo < self.hi):
+        what = "BoundaryTerm"
+        self.lo, self.hi = _finite_float("lo", lo, what), _finite_float("hi", hi, what)
+        self.c = _finite_float("c", c, what)
+        if not self.lo < self.hi:
             raise ProblemError(f"BoundaryTerm: need finite lo < hi, got lo={lo!r}, hi={hi!r}.")
         if not np.isfinite(self.c) or self.c < 0:
             raise ProblemError(f"BoundaryTerm: c must be finite and >= 0, got {c!r}.")
@@ -345,6 +415,7 @@ class BoundaryTerm(ObjectiveTerm):
         self._idx = list(self.dims)
 
     def _excess(self, x: np.ndarray) -> np.ndarray:
+        _check_state_dims(x, self.dims, "BoundaryTerm")
         p = x[:, self._idx]
         return np.maximum(p - self.hi, 0.0) - np.maximum(self.lo - p, 0.0)
 
@@ -374,9 +445,10 @@ class CallableTerm(ObjectiveTerm):
     ) -> None:
         if not callable(fn) or (grad is not None and not callable(grad)):
             raise ProblemError("CallableTerm: fn (and grad if given) must be callable.")
-        if not np.isfinite(fd_step) or fd_step <= 0:
+        step = _finite_float("fd_step", fd_step, "CallableTerm")
+        if step <= 0:
             raise ProblemError(f"CallableTerm: fd_step must be positive, got {fd_step!r}.")
-        self.fn, self.grad, self.name, self.fd_step = fn, grad, str(name), float(fd_step)
+        self.fn, self.grad, self.name, self.fd_step = fn, grad, str(name), step
 
     def value(self, x: np.ndarray, u: np.ndarray) -> float:
         return float(self.fn(x, u))

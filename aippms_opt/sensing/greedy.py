@@ -53,6 +53,10 @@ def snap_drills(drills: Iterable[int], allowed: Sequence[int]) -> tuple[int, ...
 
 def propose_drill(allowed: Sequence[int], rng: np.random.Generator) -> int:
     """A drill at a uniformly random fraction of the span of ``allowed``, snapped to it."""
+    if len(allowed) == 0:
+        raise ProblemError("propose_drill needs at least one allowed index; got none.")
+    if not isinstance(rng, np.random.Generator):
+        raise ProblemError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
     lo, hi = int(allowed[0]), int(allowed[-1])
     target = lo + rng.random() * (hi - lo)
     return snap_drills([int(round(target))], allowed)[0]

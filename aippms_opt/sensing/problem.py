@@ -73,7 +73,10 @@ def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
 
 
 def _points(name: str, value: object, dim: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name} must be an array of points [k, {dim}], got {value!r}.") from exc
     if arr.ndim != 2 or arr.shape[1] != dim or arr.shape[0] == 0:
         raise ProblemError(
             f"{name} must be a non-empty array of points [k, {dim}], got shape {arr.shape}."
@@ -85,7 +88,20 @@ def _points(name: str, value: object, dim: int) -> np.ndarray:
     return arr
 
 
-@dataclass(frozen=True)
+def _indices(drills: Iterable[int]) -> list[int]:
+    """Drill indices as Python ints, or a :class:`ProblemError` (never a bare ValueError)."""
+    try:
+        out = [int(i) for i in drills]
+        bad = [i for i, o in zip(drills, out, strict=True) if isinstance(i, bool) or o != i]
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"drills must be integer point indices, got {drills!r}.") from exc
+    if bad:
+        raise ProblemError(f"drills must be integer point indices, got {bad!r}.")
+    return out
+
+
+# eq=False: the generated __eq__/__hash__ would compare or hash numpy arrays and raise.
+@dataclass(frozen=True, eq=False)
 class DrillProblem:
     """Which points of a fixed trajectory get the drill (see the module docstring).
 
@@ -185,7 +201,7 @@ class DrillProblem:
 
     def is_feasible(self, drills: Iterable[int]) -> bool:
         """Whether distinct candidate ``drills`` fit the budget (and lie in the kept prefix)."""
-        d = [int(i) for i in drills]
+        d = _indices(list(drills))
         if len(set(d)) != len(d) or not set(d) <= set(self.candidates):
             return False
         keep = self.n_keep(len(d))
@@ -203,12 +219,12 @@ class DrillProblem:
 
     def energy(self, drills: Iterable[int]) -> float:
         """Energy spent by a selection: kept steps plus drills."""
-        k = len(set(int(i) for i in drills))
+        k = len(set(_indices(list(drills))))
         return self.n_keep(k) * self.step_cost + k * self.drill_cost
 
     def check(self, drills: Iterable[int]) -> tuple[int, ...]:
         """Sorted drills, or :class:`ProblemError` saying why they are infeasible."""
-        d = tuple(sorted(int(i) for i in drills))
+        d = tuple(sorted(_indices(list(drills))))
         if not self.is_feasible(d):
             raise ProblemError(
                 f"drills {list(d)} are infeasible: they must be distinct candidates, at most "
