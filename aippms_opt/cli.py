@@ -87,7 +87,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _writable_folder(out: Path) -> None:
+    """Create ``out`` and check that files can be written there (before any work is done)."""
+    import tempfile
+
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryFile(dir=out):
+        pass
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    from aippms_opt.planners import make_planner
     from aippms_opt.problems import RoverProblem
     from aippms_opt.simulate import run_episode
 
@@ -98,8 +108,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         n=args.n,
         map_family=args.map_family,
     )
-    record = run_episode(problem, args.method, planner_settings=parse_options(args.option))
+    settings = parse_options(args.option)
+    # fail on a bad method, setting or output folder before the episode, not after it
+    make_planner(args.method, **settings).reset(problem.make_facts(), problem.planner_rng())
     out = Path(args.out)
+    _writable_folder(out)
+    record = run_episode(problem, args.method, planner_settings=settings)
     record.save(out / "episode.json")
     m = record.metrics
     print(f"method {record.method}  b={args.budget:g}  sigma_s={args.sigma:g}  seed={args.seed}")
@@ -113,6 +127,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"goal reached {record.goal_reached}  planning calls {len(times)}  "
         f"median plan time {m['plan_time_median'] * 1e3:.1f} ms"
     )
+    if not record.goal_reached:
+        print(
+            f"aippms: warning: the rover ended {m['goal_distance']:.3f} from the goal, outside "
+            f"the 0.05 goal region (status {record.status}; goal_reached is false in the "
+            "record). Grid planners need 10 sqrt(2) = 14.14 energy units from corner to corner.",
+            file=sys.stderr,
+        )
     print(f"wrote {out / 'episode.json'}")
     if not args.no_plot:
         from aippms_opt.plotting import plot_episode
@@ -138,6 +159,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except AippmsError as exc:
         print(f"aippms: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # an output folder that cannot be made or written, a full disk, ...
+        print(f"aippms: error: {exc}; check the path and its permissions.", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("aippms: interrupted", file=sys.stderr)

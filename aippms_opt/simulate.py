@@ -10,8 +10,9 @@ Guarantees, whatever the planner does:
 * the energy spent never exceeds the budget b (a step that would overspend ends the episode with
   ``status = "budget_stop"`` instead of being executed);
 * positions are clipped into the domain (the rover cannot leave the map);
-* a step never moves faster than the world's speed limit for the energy it costs
-  (``|dx| <= max_speed * cost / step_cost``); a planner that tries raises :class:`PlannerError`;
+* a step never moves faster than the world's speed limit for the energy it spends on motion,
+  its cost less the sensor's own cost (``|dx| <= max_speed * (cost - sensor.cost) / step_cost``:
+  a drill's 3 units buy no motion); a planner that tries raises :class:`PlannerError`;
 * the readings come from a stream seeded by the world's seed alone, so every method sees the same
   world and the same command gives the same numbers.
 """
@@ -123,7 +124,7 @@ def run_episode(
                     status = "budget_stop"
                     stop = True
                     break
-                _check_speed(positions[-1], step.position, step.cost, facts)
+                _check_speed(positions[-1], step, facts)
                 # the rover cannot leave the mapped domain: a plan that grazes the border (the
                 # boundary penalty is soft) is executed at the nearest point inside it
                 position = np.clip(step.position, *facts.bounds)
@@ -164,14 +165,23 @@ def run_episode(
     return record
 
 
-def _check_speed(prev: np.ndarray, new: np.ndarray, cost: float, facts: Any) -> None:
-    dist = float(np.linalg.norm(np.asarray(new) - prev))
-    limit = facts.max_speed * cost / facts.step_cost
+def _check_speed(prev: np.ndarray, step: Any, facts: Any) -> None:
+    """Refuse a step that moves faster than its motion energy allows (SPEC 1: 0.1 per step).
+
+    The motion energy is the step's cost less its sensor's own cost: a continuous drill step
+    (1 + 3) may move 0.1, a grid drill (3, no motion) not at all, a diagonal grid move (sqrt 2)
+    0.1 sqrt 2, as the grid model of SPEC 1 prices it.
+    """
+    dist = float(np.linalg.norm(np.asarray(step.position) - prev))
+    motion = max(step.cost - facts.sensor(step.sensor).cost, 0.0)
+    limit = facts.max_speed * motion / facts.step_cost
     if dist > limit * (1 + 1e-6) + 1e-9:
         raise PlannerError(
-            f"the planner asked to move {dist:.6g} in one step of cost {cost:.6g}, but the speed "
-            f"limit allows {limit:.6g} (max_speed {facts.max_speed} per step cost "
-            f"{facts.step_cost}); clamp the controls to the world's max_speed."
+            f"the planner asked to move {dist:.6g} in one {step.sensor} step of cost "
+            f"{step.cost:.6g}, but the speed limit allows {limit:.6g} (max_speed "
+            f"{facts.max_speed} per step cost {facts.step_cost}; the {step.sensor}'s own cost "
+            f"{facts.sensor(step.sensor).cost:g} buys no motion); clamp the controls to the "
+            "world's max_speed."
         )
 
 

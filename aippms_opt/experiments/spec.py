@@ -221,17 +221,26 @@ class SweepSpec:
         return len(self.methods) * len(self.budgets) * len(self.sigmas) * self.trials
 
     def check_planners(self) -> dict[str, str]:
-        """Import every planner and build it with its options (fails fast on a bad setting).
+        """Import every planner, build it with its options and reset it on the world of every
+        case (seed 0), so a bad setting or a world a planner cannot run on (e.g. a grid planner on
+        a lattice coarser than the speed limit) fails here, before any run.
 
         Returns ``{method: "module:Class"}``.
         """
+        import numpy as np
+
         from aippms_opt.planners import make_planner
 
+        facts = [
+            RoverProblem(budget=b, sigma_s=s, seed=0, **self.world).make_facts()
+            for b in self.budgets
+            for s in self.sigmas
+        ]
         targets = {}
         for m in self.methods:
             targets[m] = planner_target(m)
             try:
-                make_planner(m, **self.options[m])
+                planner = make_planner(m, **self.options[m])
             except ImportError as exc:
                 raise PlannerError(
                     f"method {m!r} is registered as {targets[m]!r} but does not import ({exc}); "
@@ -239,6 +248,14 @@ class SweepSpec:
                 ) from exc
             except TypeError as exc:
                 raise PlannerError(f"bad settings for method {m!r}: {exc}.") from exc
+            for f in facts:
+                try:
+                    planner.reset(f, np.random.default_rng(0))
+                except AippmsError as exc:
+                    raise PlannerError(
+                        f"method {m!r} cannot run on the worlds of this sweep (b = {f.budget:g}, "
+                        f"sigma_s = {f.sigma_s:g}, n = {f.n}): {exc}"
+                    ) from exc
         return targets
 
     def tasks(self, targets: Mapping[str, str] | None = None) -> Iterator[Task]:

@@ -3,6 +3,7 @@
 Layout of a sweep folder ``DIR``::
 
     DIR/sweep.json                               what was asked (methods, cases, options, world)
+    DIR/.lock                                    held by the process running a sweep here
     DIR/records/<method>/<case>/seed<k>.json     one episode record per run (the source of truth)
     DIR/table.csv, DIR/table.parquet             one row per run, rebuilt from the records
     DIR/histories.parquet, DIR/plan_times.parquet, DIR/drills.parquet
@@ -15,8 +16,11 @@ it would mix two experiments in one table.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import platform
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +30,9 @@ from aippms_opt.record import atomic_write_text
 
 __all__ = [
     "SWEEP_FILE",
+    "LOCK_FILE",
     "SweepFolderError",
+    "folder_lock",
     "load_manifest",
     "prepare_folder",
     "add_session",
@@ -34,11 +40,50 @@ __all__ = [
 ]
 
 SWEEP_FILE = "sweep.json"
+#: Held (``flock``) by the process running a sweep in the folder; holds that process's id.
+LOCK_FILE = ".lock"
 MANIFEST_VERSION = 1
 
 
 class SweepFolderError(AippmsError, ValueError):
     """A sweep folder holds something inconsistent with the command (or is not a sweep folder)."""
+
+
+@contextlib.contextmanager
+def folder_lock(out: str | Path) -> Iterator[None]:
+    """Hold the sweep folder ``out`` (created if needed) for one ``aippms bench`` at a time.
+
+    Two sweeps in one folder would run the same tasks twice and race on ``sweep.json`` (each
+    rewrites it with its own session). The lock is an advisory ``flock`` on ``out/.lock``, freed
+    when the holder ends, however it ends. Without ``fcntl`` (Windows) there is no lock.
+
+    Raises
+    ------
+    SweepFolderError
+        When another process holds the folder.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - no advisory locks on this platform
+        yield
+        return
+    with open(out / LOCK_FILE, "a+") as fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            owner = fh.read().strip() or "unknown"
+            raise SweepFolderError(
+                f"another 'aippms bench' (process {owner}) is running in {out}; wait for it to "
+                "finish (rerunning the same command then resumes) or use another --out folder."
+            ) from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        yield
 
 
 def load_manifest(out: str | Path) -> dict[str, Any] | None:
@@ -87,13 +132,14 @@ def prepare_folder(out: str | Path, spec: SweepSpec, targets: dict[str, str]) ->
         stored_targets = dict(old.get("targets", {}))
         sessions = list(old.get("sessions", []))
         raw = old["spec"]
-        if dict(raw.get("world", {})) != dict(spec.world):
+        if _as_json(raw.get("world", {})) != _as_json(spec.world):
             raise SweepFolderError(
                 f"{out} was run with world settings {raw.get('world', {})}, this command asks for "
                 f"{dict(spec.world)}; use a new --out folder to compare worlds."
             )
         for m in spec.methods:
-            if m in raw.get("options", {}) and dict(raw["options"][m]) != dict(spec.options[m]):
+            stored = raw.get("options", {})
+            if m in stored and _as_json(stored[m]) != _as_json(spec.options[m]):
                 raise SweepFolderError(
                     f"{out} holds runs of {m!r} with options {raw['options'][m]}, this command "
                     f"asks for {dict(spec.options[m])}; use a new --out folder (or delete "
@@ -114,6 +160,11 @@ def prepare_folder(out: str | Path, spec: SweepSpec, targets: dict[str, str]) ->
     _write_manifest(out, data)
     (out / "records").mkdir(exist_ok=True)
     return merged
+
+
+def _as_json(settings: Any) -> Any:
+    """``settings`` as ``sweep.json`` stores them (tuples become lists), for comparisons."""
+    return json.loads(json.dumps(dict(settings), allow_nan=False))
 
 
 def _merge(raw: dict[str, Any], spec: SweepSpec) -> SweepSpec:

@@ -5,6 +5,8 @@ whose record is already in the folder, runs the rest and rebuilds the tables fro
 
 Guarantees
 ----------
+* **One sweep per folder.** A second ``run_sweep`` on a folder in use is refused
+  (:func:`~aippms_opt.experiments.store.folder_lock`) instead of repeating its runs.
 * **Nothing finished is lost.** Each record is written (atomically) by this process as soon as its
   run returns. Ctrl-C cancels what is pending, stops the workers and re-raises ``KeyboardInterrupt``
   after writing the tables of what is done; rerunning the same command completes the rest.
@@ -33,7 +35,7 @@ from typing import Any
 
 from aippms_opt.errors import AippmsError
 from aippms_opt.experiments.spec import SweepSpec, Task, record_path
-from aippms_opt.experiments.store import add_session, prepare_folder, record_state
+from aippms_opt.experiments.store import add_session, folder_lock, prepare_folder, record_state
 from aippms_opt.experiments.worker import error_record, execute_task, init_worker
 from aippms_opt.record import atomic_write_text
 
@@ -130,18 +132,19 @@ def run_sweep(
     targets = spec.check_planners()
     client, own_client = _connect(scheduler) if scheduler is not None else (None, False)
     try:
-        return _sweep(
-            spec,
-            out,
-            targets,
-            workers=workers,
-            client=client,
-            retry_failed=retry_failed,
-            progress=progress,
-            write_tables=write_tables,
-            on_result=on_result,
-            mp_context=mp_context,
-        )
+        with folder_lock(out):  # one sweep per folder: no duplicate runs, no lost sweep.json
+            return _sweep(
+                spec,
+                out,
+                targets,
+                workers=workers,
+                client=client,
+                retry_failed=retry_failed,
+                progress=progress,
+                write_tables=write_tables,
+                on_result=on_result,
+                mp_context=mp_context,
+            )
     finally:
         if own_client:
             client.close()
@@ -271,18 +274,33 @@ def _run_processes(
         inflight: dict[Future, Task] = {}
         isolated = False
         died: list[Task] = []
+        # set when submit() finds the pool broken: a worker died while another run finished, and
+        # the executor noticed before wait() reported the dead run; the inflight runs are suspects
+        broken = False
         try:
-            while (queue or suspects or inflight) and not died:
+            while (queue or suspects or inflight) and not died and not broken:
                 if suspects:
                     if not inflight:
                         task = suspects.popleft()
-                        inflight[pool.submit(execute_task, task)] = task
+                        try:
+                            inflight[pool.submit(execute_task, task)] = task
+                        except BrokenProcessPool:
+                            suspects.appendleft(task)  # never started: run it on a fresh pool
+                            broken = True
+                            break
                         isolated = True
                 else:
                     while queue and len(inflight) < workers:
                         task = queue.popleft()
-                        inflight[pool.submit(execute_task, task)] = task
+                        try:
+                            inflight[pool.submit(execute_task, task)] = task
+                        except BrokenProcessPool:
+                            queue.appendleft(task)  # never started: run it on a fresh pool
+                            broken = True
+                            break
                         isolated = False
+                if broken or not inflight:
+                    break
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 for fut in done:
                     task = inflight.pop(fut)
@@ -292,7 +310,7 @@ def _run_processes(
                         died.append(task)
                         continue
                     handle(task, result)
-            if died:
+            if died or broken:
                 died.extend(inflight.values())
                 inflight.clear()
         except BaseException:

@@ -70,7 +70,13 @@ def _check_common(s: Any) -> None:
     for name in ("Q_f", "R", "goal_tolerance"):
         put(s, name, check_positive(name, getattr(s, name)))
     put(s, "boundary_c", check_positive("boundary_c", s.boundary_c, allow_zero=True))
-    fr = tuple(s.drill_fractions)
+    try:
+        fr = tuple(s.drill_fractions)
+    except TypeError:
+        raise PlannerError(
+            f"drill_fractions must be a sequence of numbers in (0, 1), e.g. (0.25, 0.5, 0.75); "
+            f"got {s.drill_fractions!r}."
+        ) from None
     if any(not isinstance(f, (int, float)) or not 0 < f < 1 for f in fr):
         raise PlannerError(f"drill_fractions must be numbers in (0, 1), got {s.drill_fractions!r}.")
     put(s, "drill_fractions", tuple(float(f) for f in fr))

@@ -53,7 +53,12 @@ def build_settings(cls: type[S], settings: S | None, overrides: dict[str, Any]) 
         )
     values = {name: getattr(settings, name) for name in valid}
     values.update(overrides)
-    return cls(**values)
+    try:
+        return cls(**values)
+    except TypeError as exc:  # a value of the wrong kind that the class did not check itself
+        raise PlannerError(
+            f"bad {cls.__name__} setting in {overrides!r}: {exc}; check the value types."
+        ) from exc
 
 
 def check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
