@@ -10,7 +10,7 @@ same :class:`LQSolution`, with the Riccati feedback gains attached.
 """
 
 from .problem import LQProblem, descent_problem
-from .registry import BackendInfo, available_solvers, solve_lq, solver_info
+from .registry import BackendInfo, available_solvers, register_solver, solve_lq, solver_info
 from .riccati import riccati_gains
 from .solution import LQSolution, LQSolveError, LQStatus
 
@@ -23,6 +23,7 @@ __all__ = [
     "descent_problem",
     "solve_lq",
     "available_solvers",
+    "register_solver",
     "solver_info",
     "riccati_gains",
 ]

@@ -20,7 +20,7 @@ from aippms_opt.errors import CapabilityError, ProblemError, SolverNotAvailableE
 from .problem import LQProblem
 from .solution import LQSolution, LQSolveError
 
-__all__ = ["BackendInfo", "available_solvers", "solver_info", "solve_lq"]
+__all__ = ["BackendInfo", "available_solvers", "register_solver", "solver_info", "solve_lq"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +101,61 @@ def _load(name: str) -> ModuleType:
             f"the available solvers: {others}"
         ) from mod
     return mod
+
+
+def register_solver(
+    name: str,
+    backend: Any,
+    *,
+    bounds: bool = False,
+    warm_start: bool = False,
+    native_gains: bool = False,
+    description: str = "user backend",
+    replace: bool = False,
+) -> BackendInfo:
+    """Add a backend of your own under ``name``; :func:`solve_lq` and ``optimize`` then take it.
+
+    Parameters
+    ----------
+    name : str
+        Lowercase registry name (the ``solver=`` argument).
+    backend : module or object
+        Anything with ``check_options(options: dict) -> dict`` (raise :class:`CapabilityError` on
+        unknown names) and ``solve(problem, warm_start, settings) -> LQSolution``, where
+        ``warm_start`` is ``None`` or a pair ``(z, v)``. Gains for the projection step can come from
+        :func:`aippms_opt.solvers.riccati_gains` on the same ``A, B, Q, R``.
+    bounds, warm_start, native_gains : bool
+        Declared capabilities (see :class:`BackendInfo`); a problem with bounds is refused unless
+        ``bounds`` is True.
+    description : str
+        One line for listings.
+    replace : bool
+        Allow re-registering an existing name.
+    """
+    if not isinstance(name, str) or not name or name != name.lower() or not name.isidentifier():
+        raise ProblemError(f"solver names are lowercase identifiers (e.g. 'my_qp'), got {name!r}")
+    if name in _REGISTRY and not replace:
+        raise ProblemError(
+            f"a solver named {name!r} is already registered; pass replace=True to override it"
+        )
+    missing = [a for a in ("check_options", "solve") if not callable(getattr(backend, a, None))]
+    if missing:
+        raise ProblemError(
+            f"backend for {name!r} lacks {', '.join(missing)}; a backend provides "
+            "check_options(options) -> dict and solve(problem, warm_start, settings) -> LQSolution"
+        )
+    info = BackendInfo(
+        name,
+        getattr(backend, "__name__", type(backend).__name__),
+        (),
+        bool(bounds),
+        bool(warm_start),
+        bool(native_gains),
+        description,
+    )
+    _REGISTRY[name] = info
+    _loaded[name] = backend
+    return info
 
 
 def solver_info(name: str) -> BackendInfo:
