@@ -64,7 +64,11 @@ __all__ = [
 ]
 
 #: Solvers of the relaxation: cvxpy backends, or ``"frank-wolfe"`` (numpy and HiGHS only).
-RELAXED_SOLVERS = ("clarabel", "scs", "frank-wolfe")
+RELAXED_SOLVERS = ("auto", "clarabel", "scs", "frank-wolfe")
+#: With ``solver="auto"``: Clarabel up to this many points, Frank-Wolfe beyond (an interior-point
+#: solve of the matrix-fraction cone grows steeply: ~0.3 s at 20 points, minutes at 50, while the
+#: Frank-Wolfe steps give the same certified bound in about a second there).
+AUTO_CONE_MAX_POINTS = 24
 _SOLVER_PRECISION_CAP = 1e4  # drill precision the cvxpy model sees, times 1 / signal variance
 _LAMBDA_FLOOR = 1e-12  # precisions below this (relative to 1/spec_var) count as "not observed"
 
@@ -248,7 +252,7 @@ def _round(problem: DrillProblem, w: np.ndarray, refine_evals: int):
 def select_relaxed(
     problem: DrillProblem,
     *,
-    solver: str = "clarabel",
+    solver: str = "auto",
     fw_iters: int = 20,
     refine_evals: int = 50,
 ) -> DrillSelection:
@@ -259,7 +263,8 @@ def select_relaxed(
     problem
         The selection problem (``drill_var > 0``).
     solver
-        One of :data:`RELAXED_SOLVERS`.
+        One of :data:`RELAXED_SOLVERS`; ``"auto"`` picks Clarabel for up to
+        :data:`AUTO_CONE_MAX_POINTS` points and Frank-Wolfe for longer paths.
     fw_iters
         Frank-Wolfe steps after the solve (the only steps with ``"frank-wolfe"``), >= 0.
     refine_evals
@@ -273,6 +278,8 @@ def select_relaxed(
     if problem.drill_var <= 0:
         raise ProblemError("the relaxation needs drill_var > 0 (SPEC: 1e-9); got 0.")
     t0 = time.perf_counter()
+    if solver == "auto":
+        solver = "clarabel" if problem.n_points <= AUTO_CONE_MAX_POINTS else "frank-wolfe"
     poly = _Polytope(problem)
     z = poly.start() if solver == "frank-wolfe" else _solve_cvxpy(problem, poly, solver)
     best_bound, best_z, best_f = -np.inf, z, np.inf
