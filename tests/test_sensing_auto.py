@@ -1,4 +1,4 @@
-"""The relaxed selection's automatic solver choice: cone solver for short paths, Frank-Wolfe beyond."""
+"""The relaxed selection picks its solver: the cone solver for short paths, Frank-Wolfe beyond."""
 
 from __future__ import annotations
 
