@@ -44,6 +44,8 @@ from aippms_opt.errors import RecordError
 __all__ = ["Observation", "EpisodeRecord", "atomic_write_text", "RECORD_VERSION"]
 
 RECORD_VERSION = 1
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 _SENSORS = ("spectrometer", "drill")
 
 
@@ -244,6 +246,7 @@ def atomic_write_text(path: Path, text: str) -> None:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     except BaseException:
         try:

@@ -192,3 +192,15 @@ def test_bad_records(tmp_path):
     over = [Observation((0.1, 0.0), 0.2, 0.25, "spectrometer", 12.0)]
     with pytest.raises(RecordError, match="more than its budget"):
         metric_histories(_record(over, [[0, 0], [0.1, 0]], budget=10))
+
+
+def test_saved_records_get_the_usual_file_mode(tmp_path):
+    import os
+    import stat
+
+    rec = _record([], [[0, 0]], budget=2)
+    path = rec.save(tmp_path / "episode.json")
+    mode = stat.S_IMODE(os.stat(path).st_mode)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert mode == 0o666 & ~umask
