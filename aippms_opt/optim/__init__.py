@@ -38,6 +38,7 @@ from aippms_opt.optim.pto import (
     descent_direction,
     optimize,
     project,
+    single_threaded_blas,
 )
 
 __all__ = [
@@ -61,6 +62,7 @@ __all__ = [
     "ergodic_metric",
     "ExpectedImprovementTerm",
     "PTOSettings",
+    "single_threaded_blas",
     "IterationRecord",
     "PTOResult",
     "descent_direction",

@@ -10,7 +10,7 @@ One iteration from a feasible trajectory ``(x, u)`` with objective ``J``:
 3. Armijo search on the projected candidate: for ``g = step0, step0/2, ...`` (at most
    ``max_halvings`` halvings), project ``(x + g z, u + g v)`` (paper eq. projection,
    :func:`project`) and accept the first ``g`` with ``J(proj) <= J + c g D`` where
-   ``D = sum a'z + b'v < 0`` is the directional derivative.
+   ``D = sum a'z + b'v < 0`` is the directional derivative (:mod:`aippms_opt.optim.linesearch`).
 
 Stopping (SPEC 3): ``max_iters``; ``-D < dd_tol`` ("converged"); the watched term (``stall_term``,
 the variance) unchanged by ``stall_tol`` for ``stall_iters`` accepted iterations ("stalled"); no
@@ -18,11 +18,14 @@ acceptable step ("line_search_failed"); the wall-clock ``time_limit`` ("time_lim
 the best plan so far is returned). The best iterate (lowest total objective) is returned.
 
 Cost per iteration: one value-and-gradient at the accepted point (reused as the next linearisation),
-one LQ solve, and per line-search trial one projection and one value-only evaluation.
+one LQ solve, and per line-search trial one projection and one value-only evaluation (cheap terms
+first; for the planar rover a trial whose rollout leaves the boundary box is rejected during the
+rollout, see :class:`~aippms_opt.optim.linesearch.PlanarTrial`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -32,10 +35,11 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from aippms_opt.errors import PlannerError, ProblemError
 from aippms_opt.optim.dynamics import Dynamics
+from aippms_opt.optim.linesearch import armijo_search, make_trial
 from aippms_opt.optim.objectives import Objective, ObjectiveTerm
 from aippms_opt.solvers import LQProblem, LQSolution, riccati_gains, solve_lq
 
@@ -46,6 +50,7 @@ __all__ = [
     "descent_direction",
     "project",
     "optimize",
+    "single_threaded_blas",
 ]
 
 LINE_SEARCHES = ("halving", "warm", "expand")
@@ -54,6 +59,25 @@ STATUSES = ("max_iters", "converged", "stalled", "time_limit", "line_search_fail
 Perturb = Callable[
     [int, np.ndarray, np.ndarray, Objective], "tuple[np.ndarray, np.ndarray, Objective] | None"
 ]
+
+
+_BLAS: ThreadpoolController | None = None
+
+
+def single_threaded_blas() -> contextlib.AbstractContextManager:
+    """Context that runs BLAS (and OpenMP) single-threaded, cheaply and re-entrantly.
+
+    ``threadpoolctl.threadpool_limits(1)`` scans the loaded libraries on every call (1.5-3 ms, as
+    much as a short replan); here the scan is done once, at the first call (numpy's and scipy's
+    BLAS are loaded by then), and nothing is done when every pool already runs one thread (an
+    enclosing limit, e.g. the planner's around :func:`optimize`).
+    """
+    global _BLAS
+    if _BLAS is None:
+        _BLAS = ThreadpoolController()
+    if all(lib.num_threads == 1 for lib in _BLAS.lib_controllers):
+        return contextlib.nullcontext()
+    return _BLAS.limit(limits=1)
 
 
 def _freeze(d: Mapping[str, Any] | None) -> Mapping[str, Any]:
@@ -96,6 +120,12 @@ class PTOSettings:
         ``"warm"`` starts at ``2 g_prev`` (``g_prev`` the last accepted step, capped at ``step0``)
         and halves; ``"expand"`` starts there too and, if that is accepted, keeps doubling while
         the larger step is also accepted (the largest acceptable step reached from the start).
+    fast_line_search : bool
+        Evaluate the trials with :class:`~aippms_opt.optim.linesearch.PlanarTrial` when the
+        dynamics are the planar single integrator (float rollout, early rejection when the
+        rollout leaves the boundary box); False always uses the reference evaluator
+        (``Dynamics.project`` and ``Objective.term_values_below``). Both accept the same steps
+        and give the same iterates; only the work differs.
 
     ``stall_iters = 0`` disables the stall rule.
     """
@@ -114,6 +144,7 @@ class PTOSettings:
     stall_term: str | None = "variance"
     time_limit: float | None = None
     line_search: str = "halving"
+    fast_line_search: bool = True
 
     def __post_init__(self) -> None:
         def bad(name: str, rule: str) -> ProblemError:
@@ -137,6 +168,8 @@ class PTOSettings:
             raise bad("solver", 'a backend name such as "riccati"')
         if self.line_search not in LINE_SEARCHES:
             raise bad("line_search", f"one of {LINE_SEARCHES}")
+        if not isinstance(self.fast_line_search, bool):
+            raise bad("fast_line_search", "True or False")
         if not isinstance(self.solver_options, Mapping):
             raise bad("solver_options", "a mapping of solve_lq keyword options")
         object.__setattr__(self, "solver_options", _freeze(self.solver_options))
@@ -317,7 +350,7 @@ def optimize(
     u = dynamics.clamp_control(dynamics._check_controls(u_init))
     if u.shape[0] < 1:
         raise ProblemError("optimize: u_init must have at least one control (T >= 1).")
-    with threadpool_limits(1):
+    with single_threaded_blas():
         return _optimize(dynamics, objective, x0, u, settings, perturb, callback)
 
 
@@ -369,7 +402,9 @@ def _optimize(
             break
         # Armijo search on the projected candidate (SPEC 3).
         k0 = 0 if s.line_search == "halving" or last_k is None else max(0, last_k - 1)
-        ls = _line_search(dynamics, objective, x0, x, u, z, v, K, J, dd, s, steps, k0, deadline)
+        trial = make_trial(dynamics, objective, x0, x, u, z, v, K, fast=s.fast_line_search)
+        expand = s.line_search == "expand"
+        ls = armijo_search(trial, objective, J, dd, s.armijo_c, steps, k0, expand, deadline)
         accepted = ls.k is not None
         step = steps[ls.k] if accepted else 0.0
         n_evals, t_ls, t_proj, timed_out = ls.n_evals, ls.t_value, ls.t_projection, ls.timed_out
@@ -418,63 +453,3 @@ def _optimize(
         best_iteration=bit,
         objective=bobj,
     )
-
-
-@dataclass
-class _Search:
-    k: int | None = None  # grid index of the accepted step
-    x: np.ndarray | None = None
-    u: np.ndarray | None = None
-    terms: dict[str, float] | None = None
-    n_evals: int = 0
-    t_value: float = 0.0
-    t_projection: float = 0.0
-    timed_out: bool = False
-
-
-def _line_search(
-    dynamics: Dynamics,
-    objective: Objective,
-    x0: np.ndarray,
-    x: np.ndarray,
-    u: np.ndarray,
-    z: np.ndarray,
-    v: np.ndarray,
-    K: np.ndarray,
-    J: float,
-    dd: float,
-    s: PTOSettings,
-    steps: list[float],
-    k0: int,
-    deadline: float,
-) -> _Search:
-    """Armijo search ``J(P(x + g z, u + g v)) <= J + c g D`` over ``g = steps[k]``, ``k >= k0``."""
-    clock = time.perf_counter
-    out = _Search()
-    k = k0
-    expanding = s.line_search == "expand"
-    while 0 <= k < len(steps):
-        g = steps[k]
-        t0 = clock()
-        xc, uc = dynamics.project(x0, x + g * z, u + g * v, K)
-        t1 = clock()
-        # cheap terms first, early rejection: same decision as the full value
-        tc = objective.term_values_below(xc, uc, J + s.armijo_c * g * dd)
-        t2 = clock()
-        out.t_projection += t1 - t0
-        out.t_value += t2 - t1
-        out.n_evals += 1
-        if tc is not None:
-            out.k, out.x, out.u, out.terms = k, xc, uc, tc
-            if not (expanding and k > 0):
-                break
-            k -= 1  # expanding and every trial so far accepted: try the doubled step
-        elif out.k is not None:  # the doubled step failed: keep the last accepted one
-            break
-        else:
-            expanding = False
-            k += 1
-        if t2 >= deadline:
-            out.timed_out = out.k is None
-            break
-    return out

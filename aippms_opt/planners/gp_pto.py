@@ -29,7 +29,8 @@ Budget accounting (exact). With ``left`` the energy left and ``k`` planned drill
 
 Offline: one optimisation of ``max_iters = 5000`` iterations, executed open-loop.
 
-Planning runs with single-threaded BLAS (``threadpool_limits(1)``; SPEC section 7).
+Planning runs with single-threaded BLAS (:func:`~aippms_opt.optim.pto.single_threaded_blas`, a
+cached ``threadpoolctl`` limit; SPEC section 7).
 """
 
 from __future__ import annotations
@@ -40,7 +41,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from aippms_opt.errors import PlannerError
 from aippms_opt.optim import (
@@ -52,7 +52,7 @@ from aippms_opt.optim import (
     SingleIntegrator,
     optimize,
 )
-from aippms_opt.optim.pto import LINE_SEARCHES
+from aippms_opt.optim.pto import LINE_SEARCHES, single_threaded_blas
 from aippms_opt.planners.base import Plan, Planner, RoverState
 from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
@@ -353,7 +353,7 @@ class GPPTOPlanner(Planner):
         if self._facts is None or self._rng is None:
             raise PlannerError("call reset(facts, rng) before plan(); the planner has no world.")
         t0 = time.perf_counter()
-        with threadpool_limits(1):
+        with single_threaded_blas():
             plan = self._plan(state, belief)
         plan.info["plan_time"] = time.perf_counter() - t0
         return plan
