@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -48,6 +49,8 @@ from aippms_opt.optim import (
     ControlTerm,
     GoalTerm,
     GPVarianceTerm,
+    Objective,
+    ObjectiveTerm,
     PTOSettings,
     SingleIntegrator,
     optimize,
@@ -281,6 +284,11 @@ class GPPTOPlanner(Planner):
     ----------
     settings
         A :class:`GPPTOSettings` (default: SPEC 3).
+    extra_terms
+        Optional ``extra_terms(facts, belief) -> ObjectiveTerm | list[ObjectiveTerm]``, called at
+        every plan; its terms are added to SPEC 3's objective (e.g. a hazard region to avoid, see
+        ``notebooks/custom_objectives.ipynb``). For deeper changes override
+        :meth:`build_objective`.
     **overrides
         Individual settings, e.g. ``GPPTOPlanner(max_iters=20)``; unknown names raise
         :class:`~aippms_opt.errors.PlannerError` listing the valid ones.
@@ -290,7 +298,19 @@ class GPPTOPlanner(Planner):
     open_loop = False
     default_settings = GPPTOSettings()
 
-    def __init__(self, settings: GPPTOSettings | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        settings: GPPTOSettings | None = None,
+        *,
+        extra_terms: Callable[[WorldFacts, GPBelief], Any] | None = None,
+        **overrides: Any,
+    ) -> None:
+        if extra_terms is not None and not callable(extra_terms):
+            raise PlannerError(
+                "extra_terms must be a function (facts, belief) -> ObjectiveTerm or a list of "
+                f"them, got {type(extra_terms).__name__}."
+            )
+        self.extra_terms = extra_terms
         base = self.default_settings if settings is None else settings
         self.settings: GPPTOSettings = build_settings(GPPTOSettings, base, overrides)
         self._facts: WorldFacts | None = None
@@ -358,6 +378,41 @@ class GPPTOPlanner(Planner):
         plan.info["plan_time"] = time.perf_counter() - t0
         return plan
 
+    def build_objective(
+        self, facts: WorldFacts, belief: GPBelief, drills: tuple[int, ...]
+    ) -> Objective:
+        """The objective of one plan (SPEC 3): q * lattice variance + goal + control + boundary.
+
+        Plus the terms of ``extra_terms``. The variance term must stay named ``"variance"`` (sensor
+        selection swaps its drills); every other term is free.
+        """
+        s = self.settings
+        lo, hi = facts.bounds
+        variance = GPVarianceTerm(
+            belief,
+            facts.lattice,
+            q=s.q,
+            noise_var=facts.spectrometer.noise_var,
+            drills=drills,
+            drill_var=facts.drill.noise_var,
+        )
+        objective = (
+            variance
+            + GoalTerm(self._goal, Q_f=s.Q_f)
+            + ControlTerm(R=s.R, h=1.0)
+            + BoundaryTerm(lo, hi, c=s.boundary_c)
+        )
+        if self.extra_terms is not None:
+            extra = self.extra_terms(facts, belief)
+            for term in extra if isinstance(extra, (list, tuple)) else (extra,):
+                if not isinstance(term, ObjectiveTerm):
+                    raise PlannerError(
+                        "extra_terms must return ObjectiveTerm objects (e.g. CallableTerm, "
+                        f"CasadiTerm), got {type(term).__name__}."
+                    )
+                objective = objective + term
+        return objective
+
     def _plan(self, state: RoverState, belief: GPBelief) -> Plan:
         f, s, rng = self._facts, self.settings, self._rng
         assert f is not None and rng is not None  # checked in plan()
@@ -369,21 +424,7 @@ class GPPTOPlanner(Planner):
         if len(u_init) == 0:
             self._u = None
             return Plan((), open_loop=self.open_loop, info={"reason": "no affordable step"})
-        lo, hi = f.bounds
-        variance = GPVarianceTerm(
-            belief,
-            f.lattice,
-            q=s.q,
-            noise_var=f.spectrometer.noise_var,
-            drills=drills,
-            drill_var=f.drill.noise_var,
-        )
-        objective = (
-            variance
-            + GoalTerm(self._goal, Q_f=s.Q_f)
-            + ControlTerm(R=s.R, h=1.0)
-            + BoundaryTerm(lo, hi, c=s.boundary_c)
-        )
+        objective = self.build_objective(f, belief, drills)
         dyn = self._dyn
         proposals = {"proposed": 0, "accepted": 0}
 
