@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> str:
     if args.output:
         header = (
             "# LQ solver backends: timing and agreement\n\n"
-            f"Command (from /work/main): `.venv/bin/python {' '.join(sys.argv)}`\n\n"
+            f"Command (from the repository root): `.venv/bin/python {' '.join(sys.argv)}`\n\n"
             f"Machine: {_machine()}; {time.strftime('%Y-%m-%d')}.\n\n"
         )
         with open(args.output, "w") as fh:
