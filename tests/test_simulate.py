@@ -104,3 +104,12 @@ def test_planner_settings_only_with_a_name():
 def test_unknown_method_lists_known_ones():
     with pytest.raises(PlannerError, match="known methods: .*gp-pto"):
         run_episode(RoverProblem(budget=20), "no-such-method")
+
+
+@pytest.mark.parametrize("method", ["gp-pto", "gp-pto-offline", "mcts-dpw", "ergodic", "random"])
+def test_every_planner_refuses_a_non_generator_rng(method):
+    from aippms_opt.planners import make_planner
+
+    facts = RoverProblem(budget=20, seed=0).make_world().facts
+    with pytest.raises(PlannerError, match="numpy.random.Generator"):
+        make_planner(method).reset(facts, 42)

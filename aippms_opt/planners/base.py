@@ -26,7 +26,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from aippms_opt.gp import GPBelief
     from aippms_opt.problems import WorldFacts
 
-__all__ = ["SENSORS", "Step", "Plan", "RoverState", "Planner"]
+__all__ = ["SENSORS", "Step", "Plan", "RoverState", "Planner", "check_rng"]
 
 SENSORS = ("spectrometer", "drill")
 
@@ -144,6 +144,16 @@ class RoverState:
     @property
     def budget_left(self) -> float:
         return float(self.budget - self.budget_spent)
+
+
+def check_rng(rng: object) -> np.random.Generator:
+    """``rng`` if it is a :class:`numpy.random.Generator`; otherwise :class:`PlannerError`."""
+    if not isinstance(rng, np.random.Generator):
+        raise PlannerError(
+            f"rng must be a numpy.random.Generator (e.g. RoverProblem.planner_rng()), got "
+            f"{type(rng).__name__}."
+        )
+    return rng
 
 
 class Planner(abc.ABC):

@@ -49,7 +49,7 @@ from aippms_opt.optim import (
     optimize,
 )
 from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficients
-from aippms_opt.planners.base import Plan, Planner, RoverState
+from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
 from aippms_opt.problems import nearest_cells
 from aippms_opt.sensing import propose_drill, snap_drills
@@ -216,8 +216,7 @@ class _ErgodicBase(Planner):
         self._rng: np.random.Generator | None = None
 
     def reset(self, facts: WorldFacts, rng: np.random.Generator) -> None:
-        if not isinstance(rng, np.random.Generator):
-            raise PlannerError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
+        check_rng(rng)
         self._facts, self._rng = facts, rng
         self._goal = np.asarray(facts.goal, dtype=float)
         self._goal_cell = tuple(int(v) for v in nearest_cells(self._goal, facts.n))

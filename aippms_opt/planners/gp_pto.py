@@ -56,7 +56,7 @@ from aippms_opt.optim import (
     optimize,
 )
 from aippms_opt.optim.pto import LINE_SEARCHES, single_threaded_blas
-from aippms_opt.planners.base import Plan, Planner, RoverState
+from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
@@ -317,8 +317,7 @@ class GPPTOPlanner(Planner):
         self._rng: np.random.Generator | None = None
 
     def reset(self, facts: WorldFacts, rng: np.random.Generator) -> None:
-        if not isinstance(rng, np.random.Generator):
-            raise PlannerError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
+        check_rng(rng)
         self._facts, self._rng = facts, rng
         self._goal = np.asarray(facts.goal, dtype=float)
         self._dyn = SingleIntegrator(h=1.0, max_speed=facts.max_speed)

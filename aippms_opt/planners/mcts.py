@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from aippms_opt.errors import PlannerError
-from aippms_opt.planners.base import Plan, Planner, RoverState
+from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.grid_common import (
     GridStep,
     GridWorld,
@@ -203,8 +203,7 @@ class MCTSDPWPlanner(Planner):
     # -- episode ------------------------------------------------------------------------------
 
     def reset(self, facts: WorldFacts, rng: np.random.Generator) -> None:
-        if not isinstance(rng, np.random.Generator):
-            raise PlannerError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
+        check_rng(rng)
         grid = GridWorld(facts)
         self._grid, self._rng, self._budget = grid, rng, float(facts.budget)
         self._noise = {"spectrometer": facts.spectrometer.noise_var, "drill": facts.drill.noise_var}

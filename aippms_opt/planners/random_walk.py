@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from aippms_opt.errors import PlannerError
-from aippms_opt.planners.base import Plan, Planner, RoverState
+from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.grid_common import GridWorld, build_settings
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -66,8 +66,7 @@ class RandomPlanner(Planner):
         self._rng: np.random.Generator | None = None
 
     def reset(self, facts: WorldFacts, rng: np.random.Generator) -> None:
-        if not isinstance(rng, np.random.Generator):
-            raise PlannerError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
+        check_rng(rng)
         self._grid = GridWorld(facts)
         self._rng = rng
 
