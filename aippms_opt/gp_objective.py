@@ -166,12 +166,25 @@ class TraceObjective:
         return ws
 
     def _evaluate(self, Xc: np.ndarray, nc: np.ndarray, *, grad: bool) -> TraceGradient:
-        m, q = Xc.shape[0], self.Xq.shape[0]
-        if m == 0:
+        if Xc.shape[0] == 0:
             return TraceGradient(self.prior_trace, np.zeros((0, self.dim)), np.zeros(0))
+        ws = self._workspace(Xc.shape[0])
+        if ws.key_X is not None and np.array_equal(ws.key_X, Xc) and np.array_equal(ws.key_n, nc):
+            # the forward pass of exactly these inputs is still in the scratch arrays (the line
+            # search values the accepted candidate last, then the optimiser asks its gradient)
+            value = ws.value
+        else:
+            value = self._forward(Xc, nc, ws)
+        if not grad:
+            return TraceGradient(value, np.zeros((0, self.dim)), np.zeros(0))
+        return self._gradient(Xc, ws, value)
+
+    def _forward(self, Xc: np.ndarray, nc: np.ndarray, ws: _Workspace) -> float:
+        """Kernels, the candidates' posterior covariance, its inverse factor and ``J``."""
+        m, q = Xc.shape[0], self.Xq.shape[0]
         ls, s2 = self.length_scale, self.variance
-        ws = self._workspace(m)
         Kz, Kcc, B, C, Lc, V = ws.Kz, ws.Kcc, ws.B, ws.C, ws.Lc, ws.V
+        ws.key_X = None  # the scratch arrays are about to change
         se_kernel(Xc, self._Z, ls, s2, out=Kz)  # [m, q + k] = [K_cq | K_cX]
         se_kernel(Xc, Xc, ls, s2, out=Kcc)
         if self.n_obs:
@@ -191,8 +204,14 @@ class TraceObjective:
         lapack.dtrtri(Lc.T, lower=0, overwrite_c=1)  # Lc now holds L_c^{-1}
         np.matmul(Lc, B, out=V)  # L_c^{-1} B
         value = self.prior_trace - float(np.einsum("ij,ij->", V, V))
-        if not grad:
-            return TraceGradient(value, np.zeros((0, self.dim)), np.zeros(0))
+        ws.key_X, ws.key_n, ws.value = Xc.copy(), nc.copy(), value
+        return value
+
+    def _gradient(self, Xc: np.ndarray, ws: _Workspace, value: float) -> TraceGradient:
+        """``dJ/dXc`` and ``dJ/dnoise_c`` from the forward pass held in ``ws``."""
+        q = self.Xq.shape[0]
+        ls = self.length_scale
+        Kz, Kcc, Lc, V = ws.Kz, ws.Kcc, ws.Lc, ws.V
         W = np.matmul(Lc.T, V, out=ws.W)  # C^{-1} B, [m, q]
         P = np.matmul(W, W.T, out=ws.P)  # [m, m]
         # Half the block gradients: E = [-W | W M_q^T - P M_c^T] o [K_cq | K_cX], E_c = P o K_cc.
@@ -223,6 +242,10 @@ class _Workspace:
         self.Kcc, self.C, self.Lc = np.empty((m, m)), np.empty((m, m)), np.empty((m, m))
         self.P, self.Ec = np.empty((m, m)), np.empty((m, m))
         self.Vc_T, self.Mc_T, self.PMc_T = np.empty((m, k)), np.empty((m, k)), np.empty((m, k))
+        # inputs of the forward pass the arrays hold (None: nothing reusable)
+        self.key_X: np.ndarray | None = None
+        self.key_n: np.ndarray | None = None
+        self.value = 0.0
 
 
 def trace_and_grad(

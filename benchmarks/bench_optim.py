@@ -293,10 +293,17 @@ def main() -> None:
     dyn, J, x0, u0 = problem(91, args.obs)
     x = dyn.rollout(x0, u0)
     term = J["variance"]
+    # alternate two trajectories so that no call finds its forward pass cached
+    xs = [x, x + 1e-3]
+    flip = iter(range(10**9))
     with single_threaded_blas():
-        tv = _timeit(lambda: term.value(x, u0), 200)
-        tg = _timeit(lambda: term.value_and_gradient(x, u0), 200)
-    print(f"\nvariance term at T = 91: value {tv * ms:.3f} ms, value and gradient {tg * ms:.3f} ms")
+        tv = _timeit(lambda: term.value(xs[next(flip) % 2], u0), 200)
+        tg = _timeit(lambda: term.value_and_gradient(xs[next(flip) % 2], u0), 200)
+        tc = _timeit(lambda: (term.value(x, u0), term.value_and_gradient(x, u0)), 200)
+    print(
+        f"\nvariance term at T = 91: value {tv * ms:.3f} ms, value and gradient {tg * ms:.3f} ms, "
+        f"value then gradient of the same plan (forward pass reused) {tc * ms:.3f} ms"
+    )
     if args.solvers:
         print("\n| solver (T = 51, halving) | total ms | descent ms | final J |")
         print("| --- | ---: | ---: | ---: |")
