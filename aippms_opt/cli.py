@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-O",
         action="append",
         metavar="KEY=VALUE",
-        help="planner setting, repeatable (e.g. -O iterations=20)",
+        help="planner setting, repeatable (e.g. -O max_iters=20)",
     )
     run.add_argument("--no-plot", action="store_true", help="skip the PNG")
     run.set_defaults(func=_cmd_run)

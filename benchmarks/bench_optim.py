@@ -299,7 +299,13 @@ def main() -> None:
     with single_threaded_blas():
         tv = _timeit(lambda: term.value(xs[next(flip) % 2], u0), 200)
         tg = _timeit(lambda: term.value_and_gradient(xs[next(flip) % 2], u0), 200)
-        tc = _timeit(lambda: (term.value(x, u0), term.value_and_gradient(x, u0)), 200)
+
+        def value_then_gradient():
+            xi = xs[next(flip) % 2]
+            term.value(xi, u0)
+            term.value_and_gradient(xi, u0)
+
+        tc = _timeit(value_then_gradient, 200)
     print(
         f"\nvariance term at T = 91: value {tv * ms:.3f} ms, value and gradient {tg * ms:.3f} ms, "
         f"value then gradient of the same plan (forward pass reused) {tc * ms:.3f} ms"
