@@ -40,13 +40,13 @@ from typing import Any
 import numpy as np
 
 from aippms_opt.errors import RecordError
+from aippms_opt.problems import SENSOR_NAMES
 
 __all__ = ["Observation", "EpisodeRecord", "atomic_write_text", "RECORD_VERSION"]
 
 RECORD_VERSION = 1
 _UMASK = os.umask(0)
 os.umask(_UMASK)
-_SENSORS = ("spectrometer", "drill")
 
 
 @dataclass(frozen=True)
@@ -67,8 +67,8 @@ class Observation:
             raise RecordError(f"observation value must be finite, got {self.value!r}.")
         if not (math.isfinite(self.noise_var) and self.noise_var >= 0):
             raise RecordError(f"noise_var must be finite and >= 0, got {self.noise_var!r}.")
-        if self.sensor not in _SENSORS:
-            raise RecordError(f"sensor must be one of {_SENSORS}, got {self.sensor!r}.")
+        if self.sensor not in SENSOR_NAMES:
+            raise RecordError(f"sensor must be one of {SENSOR_NAMES}, got {self.sensor!r}.")
         if not (math.isfinite(self.budget_spent) and self.budget_spent >= 0):
             raise RecordError(f"budget_spent must be finite and >= 0, got {self.budget_spent!r}.")
         object.__setattr__(self, "x", x)

@@ -19,6 +19,7 @@ Guarantees, whatever the planner does:
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from typing import Any
@@ -99,7 +100,7 @@ def run_episode(
     status = "completed"
     t_start = time.perf_counter()
 
-    limiter = threadpool_limits(1) if single_thread else _NullContext()
+    limiter = threadpool_limits(1) if single_thread else contextlib.nullcontext()
     with limiter:
         planner.reset(facts, problem.planner_rng())
         while len(positions) - 1 < max_steps:
@@ -183,11 +184,3 @@ def _check_speed(prev: np.ndarray, step: Any, facts: Any) -> None:
             f"{facts.sensor(step.sensor).cost:g} buys no motion); clamp the controls to the "
             "world's max_speed."
         )
-
-
-class _NullContext:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None

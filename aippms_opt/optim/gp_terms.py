@@ -16,6 +16,7 @@ import math
 from collections.abc import Iterable, Sequence
 
 import numpy as np
+from scipy.special import ndtr
 
 from aippms_opt.errors import BeliefError, ProblemError
 from aippms_opt.gp import GPBelief, check_points, cholesky_escalating, se_kernel, tri_solve
@@ -42,13 +43,13 @@ class _CandidateTerm(ObjectiveTerm):
         position_dims: Sequence[int],
         dim: int,
     ) -> None:
-        self.position_dims = _check_dims(position_dims, type(self).__name__)
+        what = type(self).__name__
+        self.position_dims = _check_dims(position_dims, what)
         if len(self.position_dims) != dim:
             raise ProblemError(
-                f"{type(self).__name__}: position_dims {self.position_dims} must name {dim} state "
+                f"{what}: position_dims {self.position_dims} must name {dim} state "
                 f"dims, one per dimension of the belief's domain."
             )
-        what = type(self).__name__
         try:
             nv = np.array(noise_var, dtype=float)  # a copy: the caller's array may change later
         except (TypeError, ValueError) as exc:
@@ -58,13 +59,13 @@ class _CandidateTerm(ObjectiveTerm):
             ) from exc
         if not np.all(np.isfinite(nv)) or np.any(nv < 0) or nv.ndim > 1:
             raise ProblemError(
-                f"{type(self).__name__}: noise_var must be a finite variance >= 0 (scalar, or one "
+                f"{what}: noise_var must be a finite variance >= 0 (scalar, or one "
                 f"per observed state), got {noise_var!r}."
             )
         nv.flags.writeable = False
         dv = _finite_float("drill_var", drill_var, what)
         if dv < 0:
-            raise ProblemError(f"{type(self).__name__}: drill_var must be >= 0, got {drill_var!r}.")
+            raise ProblemError(f"{what}: drill_var must be >= 0, got {drill_var!r}.")
         self.noise_var, self.drill_var, self.include_x0 = nv, dv, bool(include_x0)
         self.drills = self._check_drills(drills)
         self._start = 0 if self.include_x0 else 1
@@ -128,6 +129,10 @@ class _CandidateTerm(ObjectiveTerm):
         gx = np.zeros_like(x)
         gx[self._start :, self._idx] = scale * d_x
         return gx
+
+    def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, gx, gu = self.value_and_gradient(x, u)
+        return gx, gu
 
 
 class GPVarianceTerm(_CandidateTerm):
@@ -206,10 +211,6 @@ class GPVarianceTerm(_CandidateTerm):
         res = self.trace.value_and_grad(*self._candidates(x))
         return self.q * res.value, self._scatter(x, res.d_x, self.q), np.zeros_like(u)
 
-    def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        _, gx, gu = self.value_and_gradient(x, u)
-        return gx, gu
-
 
 class ExpectedImprovementTerm(_CandidateTerm):
     """Expected improvement left at ``query`` after the plan: ``w * sum_j EI(mu_j, sigma_j)``.
@@ -281,8 +282,6 @@ class ExpectedImprovementTerm(_CandidateTerm):
         d = self.y_min - self.mean
         z = d / s
         pdf = np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
-        from scipy.special import ndtr
-
         ei = d * ndtr(z) + s * pdf
         return ei, np.where(var > self.min_std**2, pdf / (2.0 * s), 0.0)
 
@@ -298,10 +297,6 @@ class ExpectedImprovementTerm(_CandidateTerm):
         ei, dvar = self._ei(var)
         d_x = self._post.weighted_gradient(Xc, state, dvar)
         return self.weight * float(ei.sum()), self._scatter(x, d_x, self.weight), np.zeros_like(u)
-
-    def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        _, gx, gu = self.value_and_gradient(x, u)
-        return gx, gu
 
 
 class _PosteriorVariance:

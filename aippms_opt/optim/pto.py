@@ -408,11 +408,10 @@ def _optimize(
         accepted = ls.k is not None
         step = steps[ls.k] if accepted else 0.0
         n_evals, t_ls, t_proj, timed_out = ls.n_evals, ls.t_value, ls.t_projection, ls.timed_out
-        if accepted:
-            last_k, xc, uc, tc, Jc = ls.k, ls.x, ls.u, ls.terms, float(sum(ls.terms.values()))
         perturbed = False
         if accepted:
-            x, u, terms, J = xc, uc, tc, Jc
+            last_k, x, u, terms = ls.k, ls.x, ls.u, ls.terms
+            J = float(sum(terms.values()))
             have_grad = False
             if J < best[0]:
                 best = (J, x, u, terms, objective, it)

@@ -15,12 +15,13 @@ the energy spent on motion, the cost less the sensor's own cost:
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from aippms_opt.errors import PlannerError
+from aippms_opt.problems import SENSOR_NAMES
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from aippms_opt.gp import GPBelief
@@ -28,7 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 
 __all__ = ["SENSORS", "Step", "Plan", "RoverState", "Planner", "check_rng"]
 
-SENSORS = ("spectrometer", "drill")
+SENSORS = SENSOR_NAMES  # ("spectrometer", "drill"), the names the world knows
 
 
 @dataclass(frozen=True)
@@ -179,8 +180,6 @@ class Planner(abc.ABC):
         if settings is None:
             return {}
         try:
-            from dataclasses import asdict
-
             return {k: v for k, v in asdict(settings).items() if _jsonable(v)}
         except TypeError:
             return {}

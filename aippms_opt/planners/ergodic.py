@@ -50,6 +50,7 @@ from aippms_opt.optim import (
 )
 from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficients
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
+from aippms_opt.planners.gp_pto import gp_pto_horizon, straight_controls
 from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
 from aippms_opt.problems import nearest_cells
 from aippms_opt.sensing import propose_drill, snap_drills
@@ -167,18 +168,8 @@ class ErgodicGPSettings:
 # pure helpers
 
 
-def horizon(budget_left: float, n_drills: int, step_cost: float, drill_cost: float) -> int:
-    """Steps affordable with ``n_drills`` drills: ``floor((left - n drill_cost) / step_cost)``."""
-    return max(0, math.floor((budget_left - n_drills * drill_cost) / step_cost + _TOL))
-
-
-def straight_controls(x0: np.ndarray, goal: np.ndarray, T: int, max_speed: float) -> np.ndarray:
-    """Constant controls ``(goal - x0) / T`` (clamped to ``max_speed``), ``[T, 2]``."""
-    u = (np.asarray(goal, dtype=float) - x0) / T
-    norm = float(np.linalg.norm(u))
-    if norm > max_speed:
-        u *= max_speed / norm
-    return np.tile(u, (T, 1))
+#: Steps affordable with ``n`` drills (the rule GP-PTO uses too).
+horizon = gp_pto_horizon
 
 
 def goal_line(x0: np.ndarray, goal: np.ndarray, T: int, max_speed: float) -> np.ndarray:

@@ -71,6 +71,7 @@ __all__ = [
     "gp_pto_horizon",
     "initial_plan",
     "pay_steps",
+    "straight_controls",
     "DRILL_PAYMENTS",
 ]
 
@@ -203,6 +204,15 @@ def gp_pto_horizon(left: float, n_drills: int, step_cost: float, drill_cost: flo
     return max(0, math.floor((left - n_drills * drill_cost) / step_cost + _TOL))
 
 
+def straight_controls(x0: np.ndarray, goal: np.ndarray, T: int, max_speed: float) -> np.ndarray:
+    """Constant controls ``(goal - x0) / T`` (clamped to ``max_speed``), ``[T, 2]``."""
+    u = (np.asarray(goal, dtype=float) - x0) / T
+    norm = float(np.linalg.norm(u))
+    if norm > max_speed:
+        u *= max_speed / norm
+    return np.tile(u, (T, 1))
+
+
 def pay_steps(
     u: np.ndarray, drills: tuple[int, ...], n_steps: int, max_speed: float, *, mode: str = "end"
 ) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -266,11 +276,7 @@ def initial_plan(
         if len(drills) == k:
             break
         k = len(drills)  # merged drills give their steps back
-    u = (goal - x0) / T
-    speed = float(np.linalg.norm(u))
-    if speed > max_speed:
-        u = u * (max_speed / speed)
-    return np.tile(u, (T, 1)), drills
+    return straight_controls(x0, goal, T, max_speed), drills
 
 
 # ----------------------------------------------------------------------------------------------
@@ -460,10 +466,9 @@ class GPPTOPlanner(Planner):
         refined = 0
         if s.refine_evals and drills:
             term = obj["variance"]
-            v0 = term.value(x, u)
             drills, _, refined = refine_drills(
                 drills,
-                v0,
+                res.terms["variance"],  # the term's value at the returned (x, u)
                 range(1, len(u) + 1),
                 lambda d: term.with_drills(d).value(x, u),
                 max_evals=s.refine_evals,
