@@ -50,7 +50,7 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sigma", type=float, default=0.5, help="spectrometer noise sigma_s (0.5)")
     p.add_argument("--seed", type=int, default=0, help="world seed: map, start, noise (0)")
     p.add_argument("--n", type=int, default=11, help="lattice size n (11)")
-    p.add_argument("--map-family", default="paper", help="'paper' (SPEC 1) or 'gp' (smooth)")
+    p.add_argument("--map-family", default="paper", help="'paper' (method §1) or 'gp' (smooth)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,4 +1,4 @@
-"""The Gaussian-process belief over the map (SPEC section 2).
+"""The Gaussian-process belief over the map (docs/method.md §2).
 
 Notation (fixed once):
 
@@ -244,7 +244,7 @@ def tri_solve(L: np.ndarray, B: np.ndarray, *, trans: bool = False) -> np.ndarra
 class SquaredExponential:
     """Squared-exponential kernel ``k(x, x') = variance * exp(-|x - x'|^2 / (2 length_scale^2))``.
 
-    Defaults are SPEC section 2 (length scale 0.1 on the unit square, signal variance 1); the
+    Defaults are docs/method.md §2 (length scale 0.1 on the unit square, signal variance 1); the
     same kernel as scikit-learn's ``ConstantKernel(variance) * RBF(length_scale)``.
     """
 
@@ -273,9 +273,9 @@ class GPBelief:
     Parameters
     ----------
     kernel
-        The covariance function (SPEC defaults: length scale 0.1, variance 1).
+        The covariance function (paper defaults: length scale 0.1, variance 1).
     prior_mean
-        Constant prior mean ``m0`` (SPEC: 0).
+        Constant prior mean ``m0`` (paper: 0).
     jitter
         Added to every diagonal entry of ``A`` on top of the observation's noise variance, >= 0.
     dim
@@ -456,11 +456,13 @@ class GPBelief:
         return mean, np.maximum(var, 0.0)
 
     def posterior_trace(self, Xq: object) -> float:
-        """Sum of posterior variances at ``Xq`` (SPEC's Tr(Sigma); 10201 for the prior on 101^2)."""
+        """Sum of posterior variances at ``Xq`` (the paper's Tr(Sigma); 10201 for the prior on
+        101^2)."""
         return float(self.predict(Xq)[1].sum())
 
     def expected_improvement(self, Xq: object) -> np.ndarray:
-        """Expected improvement (minimisation, SPEC section 2) at ``Xq`` against :attr:`y_min`."""
+        """Expected improvement (minimisation, docs/method.md §2) at ``Xq`` against
+        :attr:`y_min`."""
         from aippms_opt.gp_objective import expected_improvement
 
         mean, var = self.predict(Xq)

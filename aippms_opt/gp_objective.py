@@ -1,4 +1,4 @@
-r"""GP-PTO's variance objective (SPEC section 3), its exact gradient, and expected improvement.
+r"""GP-PTO's variance objective (docs/method.md §3), its exact gradient, and expected improvement.
 
 The objective is the summed posterior variance at query points ``Xq`` (``[q, d]``, the 121 lattice
 points) after the belief is additionally conditioned on a batch of *candidate* points ``Xc``
@@ -58,7 +58,8 @@ products, ``O(m q (m + k) + m k^2 + m^3)`` in all, in scratch arrays reused betw
 objective is not thread-safe: use one per thread).
 
 Performance note: these matrices are small; run them under
-``threadpoolctl.threadpool_limits(1)`` (multithreaded OpenBLAS is ~20x slower here, SPEC section 7).
+``threadpoolctl.threadpool_limits(1)`` (multithreaded OpenBLAS is ~20x slower here, docs/method.md
+§7).
 """
 
 from __future__ import annotations
@@ -276,7 +277,7 @@ def posterior_trace(
 
 
 def expected_improvement(mean: object, var: object, y_min: float) -> np.ndarray:
-    """Expected improvement for minimisation (SPEC section 2).
+    """Expected improvement for minimisation (docs/method.md §2).
 
     ``EI = (y_min - mu) Phi(z) + sigma phi(z)`` with ``z = (y_min - mu) / sigma``. Where
     ``sigma = 0`` the limit ``max(y_min - mu, 0)`` is returned; the result is clipped at 0 (the

@@ -1,4 +1,4 @@
-"""Metrics of an episode, as SPEC 2 defines them.
+"""Metrics of an episode, as docs/method.md §2 defines them.
 
 Evaluation replays a method's observations, in order, into a fresh GP (squared-exponential kernel,
 length scale 0.1, signal variance 1, zero prior mean) and predicts on the 101 x 101 evaluation grid
@@ -12,7 +12,8 @@ with ``V = L^{-1} K_og`` and ``w = L^{-1} (y - m)`` the posterior after j readin
 
     var_j = diag(K_gg) - sum_{i<j} V_i^2,        mean_j = m + sum_{i<j} w_i V_i,
 
-which makes the whole history cost one triangular solve (SPEC 2's Tr(Sigma), RMSE and EI).
+which makes the whole history cost one triangular solve (docs/method.md §2's Tr(Sigma), RMSE and
+EI).
 
 * ``trace``: sum of posterior variances over the grid (prior value 10201 on 101 x 101);
 * ``rmse``: root-mean-square error of the posterior mean against the true map on the grid;
@@ -51,7 +52,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class EvaluationSettings:
-    """How episodes are scored (SPEC 2 defaults)."""
+    """How episodes are scored (docs/method.md §2 defaults)."""
 
     grid: int = 101
     length_scale: float = 0.1
@@ -181,7 +182,7 @@ def metric_histories(
 def episode_metrics(
     record: EpisodeRecord, settings: EvaluationSettings = DEFAULT_EVALUATION
 ) -> dict[str, Any]:
-    """Every metric of SPEC 2 for one record, as plain JSON-ready values."""
+    """Every metric of docs/method.md §2 for one record, as plain JSON-ready values."""
     h = metric_histories(record, settings)
     traj = record.trajectory
     goal = np.asarray(record.case.get("goal", (1.0, 1.0)), dtype=float)

@@ -40,7 +40,8 @@ _EPS = 1e-9
 
 
 def make_belief(length_scale: float = 0.1, variance: float = 1.0, prior_mean: float = 0.0):
-    """The planning belief of SPEC 2: SE kernel (0.1, 1), zero prior mean, no readings."""
+    """The planning belief of docs/method.md §2: SE kernel (0.1, 1), zero prior mean, no
+    readings."""
     return GPBelief(SquaredExponential(length_scale, variance), prior_mean=prior_mean)
 
 
@@ -71,7 +72,7 @@ def run_episode(
     max_steps
         Safety limit on executed steps (default: enough for the whole budget at the cheapest step).
     evaluate
-        Compute the metrics of SPEC 2 into ``record.metrics``.
+        Compute the metrics of docs/method.md §2 into ``record.metrics``.
     on_step
         Called after every executed step with the new state and the record so far.
     single_thread
@@ -167,11 +168,12 @@ def run_episode(
 
 
 def _check_speed(prev: np.ndarray, step: Any, facts: Any) -> None:
-    """Refuse a step that moves faster than its motion energy allows (SPEC 1: 0.1 per step).
+    """Refuse a step that moves faster than its motion energy allows (docs/method.md §1: 0.1 per
+    step).
 
     The motion energy is the step's cost less its sensor's own cost: a continuous drill step
     (1 + 3) may move 0.1, a grid drill (3, no motion) not at all, a diagonal grid move (sqrt 2)
-    0.1 sqrt 2, as the grid model of SPEC 1 prices it.
+    0.1 sqrt 2, as the grid model of docs/method.md §1 prices it.
     """
     dist = float(np.linalg.norm(np.asarray(step.position) - prev))
     motion = max(step.cost - facts.sensor(step.sensor).cost, 0.0)

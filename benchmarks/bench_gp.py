@@ -1,4 +1,4 @@
-"""Benchmark of GP-PTO's trace objective with its exact gradient (SPEC section 7).
+"""Benchmark of GP-PTO's trace objective with its exact gradient (docs/method.md §7).
 
 For m candidates (a noisy straight-line trajectory, noise 0.25) and the 121 lattice query points,
 with 0 and 40 prior observations: the median time of ``TraceObjective.value_and_grad`` under
@@ -24,7 +24,7 @@ from threadpoolctl import threadpool_limits
 
 from aippms_opt.gp import GPBelief, SquaredExponential, TraceObjective, se_kernel
 
-KERNEL = SquaredExponential()  # SPEC 2: l = 0.1, variance 1
+KERNEL = SquaredExponential()  # docs/method.md §2: l = 0.1, variance 1
 NOISE = 0.25
 
 
@@ -85,7 +85,8 @@ def naive_value_and_grad(belief: GPBelief, Xq: np.ndarray, Xc: np.ndarray, nc: n
 
 
 def reference_value_and_grad(Xq: np.ndarray, Xc: np.ndarray, nc: np.ndarray, jitter: float):
-    """The SPEC 7 calibration recipe with no prior data: kernel matrices, one Cholesky, two
+    """The docs/method.md §7 calibration recipe with no prior data: kernel matrices, one Cholesky,
+    two
     triangular solves (scipy), matrix products for the gradient; fresh arrays every call."""
     ls2 = KERNEL.length_scale**2
     Kcq = se_kernel(Xc, Xq, KERNEL.length_scale, KERNEL.variance)
@@ -130,7 +131,7 @@ def ours_dx(obj: TraceObjective, Xc: np.ndarray, nc: np.ndarray) -> np.ndarray:
 def objective_table(ms: tuple[int, ...], ks: tuple[int, ...], fd: bool) -> list[str]:
     rows = [
         "| prior obs k | candidates m | value+grad 1 thread (ms) | default threads (ms) | "
-        "SPEC 7 recipe (ms) | recipe / ours | naive inv + loop (ms) | naive / ours | "
+        "docs/method.md §7 recipe (ms) | recipe / ours | naive inv + loop (ms) | naive / ours | "
         "value only (ms) | FD rel. error | max diff naive |",
         "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]

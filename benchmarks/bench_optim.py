@@ -1,6 +1,7 @@
 """Per-iteration cost of the projection-based optimiser on GP-PTO-shaped problems.
 
-The problem is SPEC 3's online replan: horizon T (b - 9 steps), straight-line initial plan from near
+The problem is docs/method.md §3's online replan: horizon T (b - 9 steps), straight-line initial
+plan from near
 (0, 0) to (1, 1), 3 drills at 0.25/0.5/0.75, variance over the 121 lattice points (sigma_s^2 =
 0.25), goal, control and boundary terms, 50 iterations. The belief already holds ``--obs``
 spectrometer readings (a replan mid-episode).
@@ -20,7 +21,7 @@ Prints Markdown tables:
    reference projection, the fast trial with and without early rejection, and a rollout
    vectorised over G step sizes at once (the batching alternative, kept here as a measurement);
 3. the variance term's cost, and (``--solvers``) every LQ backend at T = 51;
-4. with ``--planner``: GP-PTO online episodes (b = 30 / 60 / 100, ``--seeds`` seeds, SPEC
+4. with ``--planner``: GP-PTO online episodes (b = 30 / 60 / 100, ``--seeds`` seeds, paper
    "halving" search) timed per replanning call, for the code before this change (reference trials
    and a fresh ``threadpool_limits(1)`` in every ``plan`` and ``optimize``) and after, episode by
    episode alternately; "same episodes" checks trajectories, drills and readings bitwise.

@@ -1,6 +1,6 @@
 """Time every LQ backend on GP-PTO descent problems and print Markdown tables.
 
-The problems have the shape the optimiser solves every iteration (SPEC section 3): n = m = 2,
+The problems have the shape the optimiser solves every iteration (docs/method.md §3): n = m = 2,
 A_t = I, B_t = h I (h = 1), Q_t = R_t = I, z0 = 0, random gradients q_t = a_t, r_t = b_t. For each
 horizon a sequence of problems with the same A, B, Q, R and fresh gradients is solved, as in the
 optimiser's loop; every backend is warmed up once (setup and caches built), then the backends are

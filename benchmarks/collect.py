@@ -19,7 +19,8 @@ Every figure below was measured on this project's machine (2 cores, `Intel(R) Xe
 24 GiB, Python 3.11, numpy 2.4 with OpenBLAS, single-threaded BLAS unless a row says otherwise) by
 the command given in its section. The cores were shared with other jobs during most runs, so
 absolute times are inflated and noisy; the ratios, always measured in the same run, are the figures
-to compare. Small matrices run single-threaded on purpose (SPEC 7: OpenBLAS threading makes the
+to compare. Small matrices run single-threaded on purpose (docs/method.md §7: OpenBLAS threading
+makes the
 GP objective 10-400x slower at these sizes). Regenerate this file with
 `.venv/bin/python benchmarks/collect.py` after rerunning the scripts.
 

@@ -1,6 +1,6 @@
 """Worlds and benchmark cases (installed as ``aippms_opt.problems``).
 
-The Rover Exploration world of SPEC section 1: seeded maps (:func:`generate_map`, a GP family),
+The Rover Exploration world of docs/method.md §1: seeded maps (:func:`generate_map`, a GP family),
 settings (:class:`RoverProblem`), the planner's view (:class:`WorldFacts`), the true world
 (:class:`RoverWorld`), the grid action model (:class:`GridModel`) and the 9 benchmark cases.
 """

@@ -1,4 +1,4 @@
-"""The 9 benchmark cases of the paper as data (SPEC section 1).
+"""The 9 benchmark cases of the paper as data (docs/method.md §1).
 
 Budgets b in {30, 60, 100} times spectrometer noise sigma_s in {0.1, 0.5, 1.0}, 50 trials each;
 trial ``i`` uses seed ``i`` (map, start, noise and planner streams) for every method, so all methods

@@ -1,4 +1,4 @@
-"""The grid action model of the grid planners (MCTS-DPW, Random), SPEC section 1.
+"""The grid action model of the grid planners (MCTS-DPW, Random), docs/method.md §1.
 
 The rover moves on the ``n x n`` lattice. Cells are ``(i, j)`` with the point
 ``(i/(n-1), j/(n-1))``: "E" is +x (i+1), "N" is +y (j+1). Costs: the 4 cardinal moves and "wait"

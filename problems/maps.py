@@ -85,7 +85,7 @@ def generate_map(
     rng: np.random.Generator | int = 0,
     start_cell: tuple[int, int] = (0, 0),
 ) -> np.ndarray:
-    """The paper's spatially correlated map (SPEC section 1).
+    """The paper's spatially correlated map (docs/method.md §1).
 
     Every cell is drawn i.i.d. uniformly from the ``beta`` levels ``{0.0, 0.1, ..., (beta-1)/10}``;
     then every cell except ``start_cell`` takes, with probability ``p_g``, the mean of its in-bounds
@@ -155,7 +155,7 @@ def gp_sample(
 ) -> np.ndarray:
     """One draw of a zero-mean GP with the squared-exponential kernel on the ``n x n`` lattice.
 
-    ``k(a, b) = signal_var * exp(-|a - b|^2 / (2 length_scale^2))``, the belief's kernel (SPEC
+    ``k(a, b) = signal_var * exp(-|a - b|^2 / (2 length_scale^2))``, the belief's kernel (paper
     section 2). On a product lattice the kernel factorises, ``K = K_x (x) K_y``, so the draw is
     ``F = sqrt(signal_var) * L Z L^T`` with ``L`` the Cholesky factor of the 1-D kernel and ``Z`` an
     ``n x n`` matrix of ``rng.standard_normal`` draws: exact, and cheap also on large grids.

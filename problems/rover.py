@@ -1,4 +1,4 @@
-"""The Rover Exploration world (SPEC section 1): settings, public facts and the true world.
+"""The Rover Exploration world (docs/method.md §1): settings, public facts and the true world.
 
 - :class:`RoverProblem` holds the settings of one world (budget, sigma_s, seed, map parameters,
   costs) and is validated when built; :meth:`RoverProblem.make_world` draws the world.
@@ -35,14 +35,14 @@ __all__ = [
     "RoverWorld",
 ]
 
-#: Start rule (SPEC 1): x0 = START_BASE + |N(0, START_JITTER_STD^2)| per coordinate.
+#: Start rule (docs/method.md §1): x0 = START_BASE + |N(0, START_JITTER_STD^2)| per coordinate.
 START_BASE: tuple[float, float] = (0.003, 0.01)
 START_JITTER_STD = 0.01
 _BOUNDS = (0.0, 1.0)
 
 
 def jittered_start(seed: int) -> np.ndarray:
-    """The SPEC start of seed ``seed``: ``(0.003, 0.01) + |N(0, 0.01^2)|`` ("start" stream)."""
+    """The paper's start of seed ``seed``: ``(0.003, 0.01) + |N(0, 0.01^2)|`` ("start" stream)."""
     jitter = np.abs(stream_rng(seed, "start").normal(0.0, START_JITTER_STD, size=2))
     return np.minimum(np.asarray(START_BASE) + jitter, _BOUNDS[1])
 
@@ -166,7 +166,7 @@ class WorldFacts:
 
 @dataclass(frozen=True)
 class RoverProblem:
-    """Settings of one Rover Exploration world (SPEC section 1 defaults), validated when built.
+    """Settings of one Rover Exploration world (docs/method.md §1 defaults), validated when built.
 
     Parameters
     ----------
@@ -179,7 +179,7 @@ class RoverProblem:
     n, beta, p_g
         Lattice size (>= 2), number of measurement levels (>= 1), neighbour-mean probability [0, 1].
     map_family
-        "paper" (the SPEC rule, :func:`generate_map`) or "gp" (a smooth GP draw,
+        "paper" (the paper's rule, :func:`generate_map`) or "gp" (a smooth GP draw,
         :func:`generate_gp_map`; ``beta`` and ``p_g`` are then unused).
     step_cost, drill_cost, max_speed, drill_noise_var
         Energy per step (> 0), extra energy per drill (> 0), largest move per step (> 0), drill GP
@@ -187,7 +187,7 @@ class RoverProblem:
     goal
         Goal point in the unit square.
     start
-        Start point in the unit square, or ``None`` for the SPEC jitter rule
+        Start point in the unit square, or ``None`` for the paper's jitter rule
         (:func:`jittered_start`).
     gp_length_scale
         Length scale of the "gp" map family (> 0); the belief's 0.1 by default.

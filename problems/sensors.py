@@ -3,7 +3,7 @@
 Cost convention: ``Sensor.cost`` is the energy a reading costs *on top of* the step that carries
 the rover to the point. Every step costs ``step_cost`` (1) and comes with one spectrometer reading,
 so the spectrometer's own cost is 0; a drill costs 3 more units and replaces the spectrometer
-reading at that point by an exact one (SPEC section 1).
+reading at that point by an exact one (docs/method.md §1).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ DRILL = "drill"
 #: Every sensor name a world knows.
 SENSOR_NAMES: tuple[str, ...] = (SPECTROMETER, DRILL)
 
-#: Default GP noise variance of a drill reading (SPEC section 1).
+#: Default GP noise variance of a drill reading (docs/method.md §1).
 DRILL_NOISE_VAR = 1e-9
 
 

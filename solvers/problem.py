@@ -6,7 +6,8 @@ Notation (ARCHITECTURE.md): T controls, states ``z_0 .. z_T``; n states, m contr
               + sum_{t=0}^{T-1} (1/2 v_t' R_t v_t + r_t' v_t)
     subject to  z_{t+1} = A_t z_t + B_t v_t,   z_0 = z0,   v_min <= v_t <= v_max.
 
-The descent direction of projection-based trajectory optimisation (GP-PTO, SPEC section 3) is this
+The descent direction of projection-based trajectory optimisation (GP-PTO, docs/method.md §3) is
+this
 problem with ``Q_t = R_t = I``, ``q_t = a_t = dJ/dx_t``, ``r_t = b_t = dJ/du_t`` and ``z0 = 0``;
 :func:`descent_problem` builds it.
 """
@@ -217,7 +218,7 @@ def descent_problem(
     v_min: np.ndarray | None = None,
     v_max: np.ndarray | None = None,
 ) -> LQProblem:
-    """The GP-PTO descent-direction problem (SPEC section 3).
+    """The GP-PTO descent-direction problem (docs/method.md §3).
 
     ``min sum a_t' z_t + b_t' v_t + 1/2 Q_n |z_t|^2 + 1/2 R_n |v_t|^2`` subject to
     ``z_{t+1} = A_t z_t + B_t v_t``, ``z_0 = 0``.
@@ -231,7 +232,7 @@ def descent_problem(
     A, B : arrays ``[T, n, n]``, ``[T, n, m]``
         Linearised dynamics (for the single integrator ``A_t = I``, ``B_t = h I``).
     Q_n, R_n : float, default 1.0
-        Scalar weights of the identity Hessians (SPEC: ``Q_n = R_n = I``); must be > 0.
+        Scalar weights of the identity Hessians (paper: ``Q_n = R_n = I``); must be > 0.
     v_min, v_max : arrays ``[T, m]``, optional
         Box bounds on the control direction.
     """

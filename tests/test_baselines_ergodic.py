@@ -1,4 +1,4 @@
-"""The ergodic baselines: Ergodic (open-loop) and Ergodic-GP (SPEC section 4)."""
+"""The ergodic baselines: Ergodic (open-loop) and Ergodic-GP (docs/method.md §4)."""
 
 from __future__ import annotations
 

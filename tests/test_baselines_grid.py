@@ -1,4 +1,4 @@
-"""The grid baselines: Random and MCTS-DPW (SPEC section 4), and their shared grid steps."""
+"""The grid baselines: Random and MCTS-DPW (docs/method.md §4), and their shared grid steps."""
 
 from __future__ import annotations
 

@@ -96,7 +96,7 @@ def test_empty_belief_is_the_prior():
     np.testing.assert_array_equal(var, np.full(25, 2.0))
     assert belief.n_obs == 0 and belief.y_min == np.inf
     assert belief.X.shape == (0, 2) and belief.y.shape == (0,)
-    assert GPBelief().posterior_trace(lattice(101)) == pytest.approx(10201.0)  # SPEC 2
+    assert GPBelief().posterior_trace(lattice(101)) == pytest.approx(10201.0)  # docs/method.md §2
 
 
 # -- incremental conditioning ------------------------------------------------------------------

@@ -42,7 +42,7 @@ def _facts(budget=30.0, sigma_s=0.5, seed=0):
 
 
 def test_horizon_closed_form():
-    assert gp_pto_horizon(30.0, 3, 1.0, 3.0) == 21  # SPEC: b - 9
+    assert gp_pto_horizon(30.0, 3, 1.0, 3.0) == 21  # paper: b - 9
     assert gp_pto_horizon(29.999999999999, 0, 1.0, 3.0) == 30  # float slack
     assert gp_pto_horizon(2.5, 1, 1.0, 3.0) == 0
 

@@ -1,4 +1,4 @@
-"""Paying for a drill with steps: the SPEC rule (end) and the slack rule."""
+"""Paying for a drill with steps: the paper's rule (end) and the slack rule."""
 
 from __future__ import annotations
 

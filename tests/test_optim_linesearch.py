@@ -37,7 +37,8 @@ LATTICE = np.array([(a, b) for a in np.linspace(0, 1, 11) for b in np.linspace(0
 
 
 def _gp_problem(T, n_obs, seed, x0=None):
-    """SPEC 3's online objective from a (near-corner or given) start to (1, 1), 3 drills."""
+    """docs/method.md §3's online objective from a (near-corner or given) start to (1, 1), 3
+    drills."""
     rng = np.random.default_rng(seed)
     belief = GPBelief()
     if n_obs:

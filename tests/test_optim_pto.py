@@ -199,7 +199,8 @@ def test_other_robots_reach_a_goal(dyn, x0):
 def test_custom_hazard_objective_end_to_end():
     """Documented example: reach the goal while staying out of a disc (CasADi term).
 
-    The linearisation ignores the speed clamp (SPEC 3: B = h I), so the plan needs some speed
+    The linearisation ignores the speed clamp (docs/method.md §3: B = h I), so the plan needs some
+    speed
     slack (T = 30 for a 1.1 path at 0.1 per step) and a moderate first step; with a saturated plan
     the line search can fail at a point that is stationary only through the clamp.
     """

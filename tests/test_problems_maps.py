@@ -20,7 +20,8 @@ from aippms_opt.problems import (
 
 
 def reference_map(drawn: np.ndarray, coin: np.ndarray, p_g: float, start: tuple[int, int]):
-    """SPEC 1 written out cell by cell with exact fractions (Python's round: ties to even)."""
+    """docs/method.md §1 written out cell by cell with exact fractions (Python's round: ties to
+    even)."""
     n = drawn.shape[0]
     out = np.zeros((n, n))
     for i in range(n):

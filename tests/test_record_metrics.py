@@ -1,4 +1,4 @@
-"""The episode record (JSON contract) and the metrics of SPEC 2 on hand-made records."""
+"""The episode record (JSON contract) and the metrics of docs/method.md §2 on hand-made records."""
 
 from __future__ import annotations
 

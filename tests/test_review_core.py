@@ -1,7 +1,7 @@
 """Regression tests from the review of the core (belief, terms, dynamics, sensing, solvers).
 
 Each test in the first part failed before its fix: it names the defect it guards against. The last
-part pins SPEC defaults and planner invariants (budget horizon, belief left untouched) that the
+part pins paper defaults and planner invariants (budget horizon, belief left untouched) that the
 review checked and found right, so that they stay right.
 """
 
@@ -190,7 +190,7 @@ def test_drill_problem_compares_and_hashes_without_numpy_errors():
     assert len({p, q}) == 2  # the generated __hash__ hashed arrays and raised
 
 
-# ------------------------------------------------------------------ guards: SPEC numbers
+# ------------------------------------------------------------------ guards: paper numbers
 
 
 def test_spec_section_3_defaults_are_the_library_defaults():
@@ -232,7 +232,7 @@ def test_online_horizon_rule_and_the_belief_is_left_untouched():
     pos = np.asarray(facts.start, dtype=float)
     state = RoverState(pos, 0.0, facts.budget, 0, pos[None])
     plan = planner.plan(state, belief)
-    assert len(plan) == 30 - 9  # SPEC: b - 9 steps, 3 drills
+    assert len(plan) == 30 - 9  # paper: b - 9 steps, 3 drills
     spent, executed, trail = 0.0, 0, [pos]
     for step in range(1, 7):
         first = plan.steps[0]
@@ -242,7 +242,7 @@ def test_online_horizon_rule_and_the_belief_is_left_untouched():
         state = RoverState(first.position, spent, facts.budget, step, np.array(trail))
         plan = planner.plan(state, belief)
         remaining = len(plan.info["drills"])
-        # SPEC: b - 3 (remaining drills) - steps taken, less 3 per drill already paid for
+        # paper: b - 3 (remaining drills) - steps taken, less 3 per drill already paid for
         assert len(plan) == 30 - 3 * remaining - step - 3 * executed
         assert plan.cost <= facts.budget - spent + 1e-9
     assert executed >= 1  # the loop crossed a drill, so the "already paid" case was exercised

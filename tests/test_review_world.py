@@ -45,7 +45,7 @@ def _one_error_line(err: str) -> str:
 
 # ------------------------------------------------------------------------ the episode JSON
 def test_episode_json_matches_the_world_it_came_from(tmp_path, capsys):
-    """The contract of SPEC 2 / record.py, checked on a real ``aippms run`` file.
+    """The contract of docs/method.md §2 / record.py, checked on a real ``aippms run`` file.
 
     ``true_map[i][j]`` is the value at (x = i/(n-1), y = j/(n-1)): every drill reading (exact)
     equals the map at its nearest lattice cell, read with that orientation, and equals the

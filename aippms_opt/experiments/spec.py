@@ -156,9 +156,9 @@ class SweepSpec:
     methods
         Registry names (see ``aippms methods``), unique, in the order tables and figures show them.
     budgets, sigmas
-        The case grid (SPEC defaults: b in {30, 60, 100}, sigma_s in {0.1, 0.5, 1.0}).
+        The case grid (paper defaults: b in {30, 60, 100}, sigma_s in {0.1, 0.5, 1.0}).
     trials
-        Number of seeds per case (>= 1; SPEC: 50).
+        Number of seeds per case (>= 1; paper: 50).
     options
         Per-method planner settings ``{method: {key: value}}`` (e.g. fewer iterations).
     world

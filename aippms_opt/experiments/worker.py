@@ -33,7 +33,8 @@ BLAS_ENV = {
 
 
 def init_worker() -> None:
-    """Process-pool initializer: single-threaded BLAS (parallelism is across runs, SPEC 7)."""
+    """Process-pool initializer: single-threaded BLAS (parallelism is across runs, docs/method.md
+    §7)."""
     os.environ.update(BLAS_ENV)
     from threadpoolctl import threadpool_limits
 

@@ -8,7 +8,8 @@ Every model is a discrete map ``x_{t+1} = f(x_t, clamp(u_t))``. ``clamp_control`
 actuator limit (identity when it has none) and is applied whenever a control is integrated
 (``step``, ``rollout``, ``project``). ``jacobians`` is the derivative of the *unclamped* map
 evaluated at the clamped control: the clamp is treated as part of the projection, not of the
-linearisation (SPEC 3: for the rover ``A = I``, ``B = h I``). Differentiating through an active
+linearisation (docs/method.md §3: for the rover ``A = I``, ``B = h I``). Differentiating through
+an active
 norm clamp would
 zero the radial component of ``B`` and stall the descent at full speed.
 
@@ -232,9 +233,9 @@ class SingleIntegrator(Dynamics):
     Parameters
     ----------
     h : float
-        Time step (SPEC 1: 1).
+        Time step (docs/method.md §1: 1).
     max_speed : float or None
-        Norm bound on the velocity (SPEC 1: 0.1); ``None`` for no clamp.
+        Norm bound on the velocity (docs/method.md §1: 0.1); ``None`` for no clamp.
     dim : int
         Dimension of the position (2 for the rover); ``n = m = dim``.
     """

@@ -1,7 +1,7 @@
 """The Fourier-basis ergodic metric of Mathew and Mezic, as used by Miller and by Dressel.
 
 An ergodic trajectory spends time in a region in proportion to a target density ``phi``
-(SPEC section 4, the Ergodic and Ergodic-GP baselines). On the domain ``[lo, hi]^2`` with side
+(docs/method.md §4, the Ergodic and Ergodic-GP baselines). On the domain ``[lo, hi]^2`` with side
 ``L = hi - lo`` the metric compares the cosine coefficients of the trajectory with those of ``phi``.
 
 Notation (fixed once, see ARCHITECTURE.md for x, T):
@@ -25,7 +25,8 @@ Choices, each the authors' (Dressel's ErgodicControl.jl) unless said otherwise:
 * ``h_k`` is the closed form ``L * 2^(-nz/2)`` with ``nz`` the number of non-zero wave numbers;
   the original sums ``cos^2`` over its histogram cells, which approximates the same value.
 * A target given on the ``n x n`` lattice is read as the piecewise-constant density that takes the
-  value of the nearest lattice point (the map convention of SPEC 1: edge cells are half cells), and
+  value of the nearest lattice point (the map convention of docs/method.md §1: edge cells are half
+  cells), and
   ``phi_k`` is its exact integral; the original used the midpoint rule on histogram cells. A
   uniform lattice target therefore gives exactly ``phi_k = delta_k0 / L`` (``phi_0 = 1`` on the
   unit square), as the continuous uniform density does.

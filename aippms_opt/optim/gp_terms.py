@@ -2,11 +2,13 @@
 
 Both terms treat the trajectory's positions as hypothetical observations ("candidates"): every
 observed state is a spectrometer reading with noise ``noise_var``, and every state index in
-``drills`` is a drill reading with noise ``drill_var`` (SPEC 3: 1e-9). Drill positions move with
+``drills`` is a drill reading with noise ``drill_var`` (docs/method.md §3: 1e-9). Drill positions
+move with
 their states, and the gradient is exact for that model (the discrete drill assignment is held
 fixed, the drill's position is not).
 
-Observed states are ``x[1:]`` (the rover reads at each new position; SPEC 1), or ``x[0:]`` with
+Observed states are ``x[1:]`` (the rover reads at each new position; docs/method.md §1), or
+``x[0:]`` with
 ``include_x0=True``.
 """
 
@@ -136,7 +138,8 @@ class _CandidateTerm(ObjectiveTerm):
 
 
 class GPVarianceTerm(_CandidateTerm):
-    """``q * Tr(Sigma_post(query))`` after observing the trajectory (SPEC 3, paper eq. objective).
+    """``q * Tr(Sigma_post(query))`` after observing the trajectory (docs/method.md §3, paper eq.
+    objective).
 
     Minimising it maximises the variance reduction; ``q`` is the paper's weight (1). The value is
     the posterior trace itself (not the reduction), so it is comparable across drill choices.
@@ -216,7 +219,8 @@ class ExpectedImprovementTerm(_CandidateTerm):
     """Expected improvement left at ``query`` after the plan: ``w * sum_j EI(mu_j, sigma_j)``.
 
     ``EI(mu, sigma) = (y_min - mu) Phi(z) + sigma phi(z)``, ``z = (y_min - mu) / sigma``
-    (minimisation, SPEC 2). ``sigma_j`` is the posterior standard deviation at query point ``j``
+    (minimisation, docs/method.md §2). ``sigma_j`` is the posterior standard deviation at query
+    point ``j``
     after observing the trajectory (as in :class:`GPVarianceTerm`); ``mu_j`` is the current
     posterior mean, which is the expectation of the future mean over the unseen readings. EI grows
     with ``sigma``, so minimising this term sends the rover to reduce uncertainty where the map

@@ -321,7 +321,8 @@ class Objective:
 
 
 class GoalTerm(ObjectiveTerm):
-    """Goal penalty ``(x_T - x_f)^T Q_f (x_T - x_f)`` on the state dims ``dims`` (SPEC 3)."""
+    """Goal penalty ``(x_T - x_f)^T Q_f (x_T - x_f)`` on the state dims ``dims`` (docs/method.md
+    §3)."""
 
     name = "goal"
     lower_bound = 0.0
@@ -358,7 +359,7 @@ class GoalTerm(ObjectiveTerm):
 
 
 class ControlTerm(ObjectiveTerm):
-    """Control effort ``1/2 h sum_t u_t^T R u_t`` (SPEC 3: R = 0.1 I, h = 1)."""
+    """Control effort ``1/2 h sum_t u_t^T R u_t`` (docs/method.md §3: R = 0.1 I, h = 1)."""
 
     name = "control"
     lower_bound = 0.0
@@ -396,7 +397,8 @@ class ControlTerm(ObjectiveTerm):
 
 
 class BoundaryTerm(ObjectiveTerm):
-    """Boundary penalty ``c * sum_t sum_d dist(x_t[d], [lo, hi])^2`` (SPEC 3: c = 1e5, unit box)."""
+    """Boundary penalty ``c * sum_t sum_d dist(x_t[d], [lo, hi])^2`` (docs/method.md §3: c = 1e5,
+    unit box)."""
 
     name = "boundary"
     lower_bound = 0.0

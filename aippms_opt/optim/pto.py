@@ -1,5 +1,5 @@
 """Projection-based trajectory optimisation (Hauser 2002; Miller & Murphey 2013; Dressel &
-Kochenderfer 2019), as used by GP-PTO (paper section "Methods", SPEC 3).
+Kochenderfer 2019), as used by GP-PTO (paper section "Methods", docs/method.md §3).
 
 One iteration from a feasible trajectory ``(x, u)`` with objective ``J``:
 
@@ -12,7 +12,8 @@ One iteration from a feasible trajectory ``(x, u)`` with objective ``J``:
    :func:`project`) and accept the first ``g`` with ``J(proj) <= J + c g D`` where
    ``D = sum a'z + b'v < 0`` is the directional derivative (:mod:`aippms_opt.optim.linesearch`).
 
-Stopping (SPEC 3): ``max_iters``; ``-D < dd_tol`` ("converged"); the watched term (``stall_term``,
+Stopping (docs/method.md §3): ``max_iters``; ``-D < dd_tol`` ("converged"); the watched term
+(``stall_term``,
 the variance) unchanged by ``stall_tol`` for ``stall_iters`` accepted iterations ("stalled"); no
 acceptable step ("line_search_failed"); the wall-clock ``time_limit`` ("time_limit", anytime:
 the best plan so far is returned). The best iterate (lowest total objective) is returned.
@@ -86,7 +87,7 @@ def _freeze(d: Mapping[str, Any] | None) -> Mapping[str, Any]:
 
 @dataclass(frozen=True)
 class PTOSettings:
-    """Settings of :func:`optimize`; defaults are SPEC 3 (online GP-PTO, 50 iterations).
+    """Settings of :func:`optimize`; defaults are docs/method.md §3 (online GP-PTO, 50 iterations).
 
     Attributes
     ----------
@@ -98,7 +99,7 @@ class PTOSettings:
     solver_options : mapping
         Passed to ``solve_lq`` as keyword options.
     Qn, Rn : float
-        Weights of the identity Hessians of the descent problem (> 0; SPEC: 1).
+        Weights of the identity Hessians of the descent problem (> 0; paper: 1).
     step0 : float
         Initial Armijo step (> 0; 100).
     armijo_c : float
@@ -116,7 +117,7 @@ class PTOSettings:
         Wall-clock seconds (> 0) after which the best plan so far is returned.
     line_search : str
         Where each search starts on the step grid ``step0 2^-k``, ``k <= max_halvings``:
-        ``"halving"`` (SPEC 3) starts at ``step0`` and returns the first acceptable step;
+        ``"halving"`` (docs/method.md §3) starts at ``step0`` and returns the first acceptable step;
         ``"warm"`` starts at ``2 g_prev`` (``g_prev`` the last accepted step, capped at ``step0``)
         and halves; ``"expand"`` starts there too and, if that is accepted, keeps doubling while
         the larger step is also accepted (the largest acceptable step reached from the start).
@@ -400,7 +401,7 @@ def _optimize(
             )
             status = "converged" if math.isfinite(dd) else "line_search_failed"
             break
-        # Armijo search on the projected candidate (SPEC 3).
+        # Armijo search on the projected candidate (docs/method.md §3).
         k0 = 0 if s.line_search == "halving" or last_k is None else max(0, last_k - 1)
         trial = make_trial(dynamics, objective, x0, x, u, z, v, K, fast=s.fast_line_search)
         expand = s.line_search == "expand"

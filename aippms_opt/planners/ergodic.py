@@ -1,4 +1,4 @@
-"""The ergodic baselines (SPEC section 4): Ergodic (open-loop) and Ergodic-GP (replanning).
+"""The ergodic baselines (docs/method.md §4): Ergodic (open-loop) and Ergodic-GP (replanning).
 
 Both optimise ``q E(x) + (x_T - x_f)^T Q_f (x_T - x_f) + 1/2 h sum u^T R u + boundary`` with the
 projection-based optimiser of :mod:`aippms_opt.optim` (:func:`~aippms_opt.optim.optimize`), where
@@ -87,7 +87,7 @@ def _check_common(s: Any) -> None:
 
 @dataclass(frozen=True)
 class ErgodicSettings:
-    """Settings of the open-loop Ergodic baseline (SPEC 4 defaults).
+    """Settings of the open-loop Ergodic baseline (docs/method.md §4 defaults).
 
     Attributes
     ----------
@@ -130,7 +130,7 @@ class ErgodicSettings:
 
 @dataclass(frozen=True)
 class ErgodicGPSettings:
-    """Settings of the Ergodic-GP baseline (SPEC 4 defaults).
+    """Settings of the Ergodic-GP baseline (docs/method.md §4 defaults).
 
     Attributes
     ----------

@@ -1,4 +1,5 @@
-"""GP-PTO, the paper's method (SPEC section 3): online (replan every step) and offline (open loop).
+"""GP-PTO, the paper's method (docs/method.md §3): online (replan every step) and offline (open
+loop).
 
 Objective (paper eq. objective) over a trajectory ``x [T+1, 2]``, ``u [T, 2]`` from the current
 position: ``J = q Tr(Sigma_post) + (x_T - x_f)^T Q_f (x_T - x_f) + 1/2 h sum u^T R u + boundary``,
@@ -30,7 +31,7 @@ Budget accounting (exact). With ``left`` the energy left and ``k`` planned drill
 Offline: one optimisation of ``max_iters = 5000`` iterations, executed open-loop.
 
 Planning runs with single-threaded BLAS (:func:`~aippms_opt.optim.pto.single_threaded_blas`, a
-cached ``threadpoolctl`` limit; SPEC section 7).
+cached ``threadpoolctl`` limit; docs/method.md §7).
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ DRILL_PAYMENTS = ("end", "slack")
 
 @dataclass(frozen=True)
 class GPPTOSettings:
-    """Settings of GP-PTO; defaults are SPEC section 3 (online: 50 iterations per plan).
+    """Settings of GP-PTO; defaults are docs/method.md §3 (online: 50 iterations per plan).
 
     Attributes
     ----------
@@ -102,7 +103,7 @@ class GPPTOSettings:
     solver : str
         ``solve_lq`` backend of the descent directions ("riccati").
     line_search : str
-        Step-size search of the optimiser: "halving" (SPEC: from 100, halving), "warm" or "expand"
+        Step-size search of the optimiser: "halving" (paper: from 100, halving), "warm" or "expand"
         (start near the last accepted step; fewer evaluations, see ``PTOSettings``).
     step0, armijo_c, max_halvings : float, float, int
         Armijo search: initial step (100), sufficient decrease (1e-6), halvings (50).
@@ -112,7 +113,8 @@ class GPPTOSettings:
     time_limit : float or None
         Wall-clock seconds per plan after which the best plan so far is used (None: no limit).
     drill_payment : str
-        How a proposed drill pays its ``drill_cost / step_cost`` steps. ``"end"`` (SPEC 3, the
+        How a proposed drill pays its ``drill_cost / step_cost`` steps. ``"end"`` (docs/method.md
+        §3, the
         default): the last steps go, which moves the end away from the goal, so with Q_f = 1000 the
         proposal is almost never kept. ``"slack"``: steps are paid where the path has slack: two
         consecutive steps whose sum still respects the speed limit merge into one (every other
@@ -258,7 +260,8 @@ def initial_plan(
     drill_cost: float,
     max_speed: float,
 ) -> tuple[np.ndarray, tuple[int, ...]]:
-    """SPEC 3's initial plan: controls ``[T, 2]`` of the constant-speed line to the goal and drills.
+    """docs/method.md §3's initial plan: controls ``[T, 2]`` of the constant-speed line to the
+    goal and drills.
 
     Uses as many of the ``fractions`` drills as keep the goal reachable at full speed (all three
     when the budget allows: ``T = left - 9``); drill ``f`` sits at state ``round(f T)`` in
@@ -289,10 +292,11 @@ class GPPTOPlanner(Planner):
     Parameters
     ----------
     settings
-        A :class:`GPPTOSettings` (default: SPEC 3).
+        A :class:`GPPTOSettings` (default: docs/method.md §3).
     extra_terms
         Optional ``extra_terms(facts, belief) -> ObjectiveTerm | list[ObjectiveTerm]``, called at
-        every plan; its terms are added to SPEC 3's objective (e.g. a hazard region to avoid, see
+        every plan; its terms are added to docs/method.md §3's objective (e.g. a hazard region to
+        avoid, see
         ``notebooks/custom_objectives.ipynb``). For deeper changes override
         :meth:`build_objective`.
     **overrides
@@ -386,7 +390,8 @@ class GPPTOPlanner(Planner):
     def build_objective(
         self, facts: WorldFacts, belief: GPBelief, drills: tuple[int, ...]
     ) -> Objective:
-        """The objective of one plan (SPEC 3): q * lattice variance + goal + control + boundary.
+        """The objective of one plan (docs/method.md §3): q * lattice variance + goal + control +
+        boundary.
 
         Plus the terms of ``extra_terms``. The variance term must stay named ``"variance"`` (sensor
         selection swaps its drills); every other term is free.

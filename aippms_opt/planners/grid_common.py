@@ -6,7 +6,8 @@ Grid actions (:data:`aippms_opt.problems.GRID_ACTIONS`) become :class:`~aippms_o
 * ``"wait"`` stays at the current position and reads again with the spectrometer (cost 1);
 * ``"drill"`` stays at the current position and reads with the drill (cost 3, no motion).
 
-The jittered start (SPEC 1: about 0.003-0.05 from the corner, not on the lattice) is treated as
+The jittered start (docs/method.md §1: about 0.003-0.05 from the corner, not on the lattice) is
+treated as
 the cell nearest to it. A move's energy is its grid cost (1 or sqrt(2)) unless the straight line
 from the actual position to the target point is longer than that cost allows at ``max_speed``; then
 the move costs ``distance / max_speed * step_cost`` (e.g. 1.05 instead of 1 for the first move east

@@ -1,4 +1,4 @@
-"""MCTS-DPW on the grid belief MDP (Ott et al. 2022; SPEC section 4).
+"""MCTS-DPW on the grid belief MDP (Ott et al. 2022; docs/method.md §4).
 
 The belief MDP
     A state is (the GP belief over the n x n lattice as posterior mean ``mu [N]`` and covariance
@@ -82,7 +82,7 @@ def rank_one_update(
 
 @dataclass(frozen=True)
 class MCTSSettings:
-    """Settings of MCTS-DPW; defaults are the paper's (SPEC section 4).
+    """Settings of MCTS-DPW; defaults are the paper's (docs/method.md §4).
 
     Attributes
     ----------

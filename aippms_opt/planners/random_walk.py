@@ -1,4 +1,4 @@
-"""The Random baseline (SPEC section 4): uniform among the feasible grid actions.
+"""The Random baseline (docs/method.md §4): uniform among the feasible grid actions.
 
 At every step the rover picks uniformly among the grid actions (8 moves, wait, drill) that keep the
 goal reachable within the budget left (:class:`~aippms_opt.planners.grid_common.GridWorld`). Since

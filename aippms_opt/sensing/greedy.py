@@ -6,7 +6,7 @@ trajectory and snapped to the nearest candidate point. Paying for it may shorten
 snap back to its last point, and two drills on one point merge (giving their steps back). The
 proposal is kept only if the objective drops. An optional short, bounded refinement then moves each
 drill to a neighbouring point while that lowers the objective (the discrete counterpart of the
-original's bounded L-BFGS on drill fractions: drills sit on trajectory points, SPEC section 3).
+original's bounded L-BFGS on drill fractions: drills sit on trajectory points, docs/method.md §3).
 
 The helpers :func:`snap_drills` and :func:`propose_drill` are pure and shared with the GP-PTO
 planner, which runs the same rule inside its trajectory optimiser.

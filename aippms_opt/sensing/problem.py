@@ -5,7 +5,8 @@ in order). It may drill at some of them instead (an exact reading, GP noise vari
 at ``drill_cost`` energy each. Which points should get the drill so that the summed posterior
 variance at the ``query`` points (``[q, d]``) is smallest, within the energy ``budget``?
 
-Budget accounting (SPEC sections 1 and 3). Every point is one step of ``step_cost``; a drill costs
+Budget accounting (docs/method.md §1 and §3). Every point is one step of ``step_cost``; a drill
+costs
 ``drill_cost`` on top. Two modes:
 
 * ``shorten=False`` (a fixed trajectory): all ``N`` points are visited, the drills are paid from
@@ -13,7 +14,7 @@ Budget accounting (SPEC sections 1 and 3). Every point is one step of ``step_cos
 * ``shorten=True`` (the GP-PTO coupling): each drill shortens the trajectory from its end, the
   rover keeps the longest prefix it can pay for, ``n_keep(k) = min(N, floor((budget - k
   drill_cost) / step_cost))`` points, and every drill must lie in that prefix. With ``budget = N``
-  and the SPEC costs a drill removes the last 3 points.
+  and the paper's costs a drill removes the last 3 points.
 
 The objective of a selection ``S`` (drill indices) is
 
@@ -51,7 +52,7 @@ _TOL = 1e-9  # slack on energy comparisons (budgets are sums of floats)
 
 
 def single_threaded(func: _F) -> _F:
-    """Run ``func`` with single-threaded BLAS: these matrices are small (SPEC section 7)."""
+    """Run ``func`` with single-threaded BLAS: these matrices are small (docs/method.md §7)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -111,17 +112,17 @@ class DrillProblem:
         Trajectory points ``[N, d]`` in visiting order; each is read by the spectrometer unless
         drilled. (In GP-PTO: ``x_1..x_T``; the current position ``x_0`` is already read.)
     query
-        Points ``[q, d]`` whose summed posterior variance is minimised (SPEC: the 121 lattice
+        Points ``[q, d]`` whose summed posterior variance is minimised (paper: the 121 lattice
         points).
     spec_var
         Spectrometer noise variance ``sigma_s^2``, > 0.
     budget
         Energy for the steps to these points and the drills, > 0.
     belief
-        Data observed so far (copied; not modified). ``None``: the prior of ``GPBelief()`` (SPEC
+        Data observed so far (copied; not modified). ``None``: the prior of ``GPBelief()`` (paper
         kernel, length scale 0.1, variance 1).
     drill_var
-        Drill noise variance, >= 0 (SPEC: 1e-9), at most ``spec_var``.
+        Drill noise variance, >= 0 (paper: 1e-9), at most ``spec_var``.
     step_cost, drill_cost
         Energy of a step (1) and of a drill on top of its step (3), > 0.
     shorten
@@ -156,7 +157,7 @@ class DrillProblem:
         if drill > spec:
             raise ProblemError(
                 f"drill_var ({drill:g}) must not exceed spec_var ({spec:g}): the drill is the "
-                "exact sensor (SPEC: drill_var = 1e-9)."
+                "exact sensor (paper: drill_var = 1e-9)."
             )
         object.__setattr__(self, "spec_var", spec)
         object.__setattr__(self, "drill_var", drill)

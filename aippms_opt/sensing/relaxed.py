@@ -276,7 +276,7 @@ def select_relaxed(
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise ProblemError(f"{name} must be an integer >= 0, got {value!r}.")
     if problem.drill_var <= 0:
-        raise ProblemError("the relaxation needs drill_var > 0 (SPEC: 1e-9); got 0.")
+        raise ProblemError("the relaxation needs drill_var > 0 (paper: 1e-9); got 0.")
     t0 = time.perf_counter()
     if solver == "auto":
         solver = "clarabel" if problem.n_points <= AUTO_CONE_MAX_POINTS else "frank-wolfe"
