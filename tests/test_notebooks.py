@@ -1,15 +1,19 @@
-"""The notebooks in notebooks/: each one executes without error, and the committed files are clean.
+"""The notebooks in notebooks/: each source executes, and each committed notebook matches it.
 
-Execution runs every notebook top to bottom in a fresh ``python3`` kernel whose working directory
-is notebooks/, with ``AIPPMS_NOTEBOOK_SMALL=1`` (the notebooks' switch to shrink their sizes) and
-``MPLBACKEND=Agg``; any cell that raises fails the test. The static checks need no kernel: no
-outputs or execution counts are committed, every notebook is what notebooks/_build.py writes
-(its source of truth), opens with a title, and reaches the library only through public names.
+Every notebook is a jupytext percent-format script ``notebooks/NAME.py`` (its source of truth)
+with the executed ``notebooks/NAME.ipynb`` beside it, written by ``tools/build_notebooks.py``.
+Execution runs every source top to bottom in a fresh ``python3`` kernel whose working directory is
+notebooks/, with ``AIPPMS_NOTEBOOK_SMALL=1`` (the notebooks' switch to shrink their sizes) and
+``MPLBACKEND=Agg``; any cell that raises fails the test. The static checks need no kernel: each
+committed ``.ipynb`` holds exactly the cells of its source (types and text; outputs are not
+compared), carries its outputs (figures included) with no volatile metadata, and every notebook
+opens with a title and reaches the library only through public names.
 """
 
 from __future__ import annotations
 
 import ast
+import copy
 import importlib
 import importlib.util
 import re
@@ -20,51 +24,102 @@ from pathlib import Path
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
+jupytext = pytest.importorskip("jupytext")
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
-NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
+SOURCES = sorted(NOTEBOOK_DIR.glob("*.py"))
 EXPECTED = {"solver_comparison", "sensor_selection", "custom_objectives", "reproduce_paper"}
 CELL_TIMEOUT = 600  # seconds per cell; the SMALL notebooks need a few seconds per cell
-IDS = [p.stem for p in NOTEBOOKS]
+IDS = [p.stem for p in SOURCES]
+REBUILD = "python tools/build_notebooks.py"
+
+
+def _build_module():
+    spec = importlib.util.spec_from_file_location(
+        "build_notebooks", ROOT / "tools" / "build_notebooks.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+BUILD = _build_module()
 
 
 def _read(path: Path):
     return nbformat.read(path, as_version=4)
 
 
-def _build_module():
-    spec = importlib.util.spec_from_file_location("notebooks_build", NOTEBOOK_DIR / "_build.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def cells_of(nb) -> list[tuple[str, str]]:
+    """What must agree between a source and its executed notebook: each cell's type and text."""
+    return [(c.cell_type, c.source) for c in nb.cells]
 
 
-def test_every_expected_notebook_is_present():
-    assert EXPECTED <= {p.stem for p in NOTEBOOKS}
+def stale_cells(source, executed) -> list[int]:
+    """Indices of the cells where ``executed`` differs from ``source`` (one past the end when the
+    counts differ)."""
+    a, b = cells_of(source), cells_of(executed)
+    bad = [i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y]
+    if len(a) != len(b):
+        bad.append(min(len(a), len(b)))
+    return bad
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
-def test_committed_notebook_has_no_outputs(path):
-    nb = _read(path)
-    nbformat.validate(nb)
-    for i, cell in enumerate(nb.cells):
-        if cell.cell_type == "code":
-            assert cell.outputs == [], f"{path.name} cell {i} has outputs; run notebooks/_build.py"
-            assert cell.execution_count is None, f"{path.name} cell {i} has an execution count"
-    assert "widgets" not in nb.metadata
+def test_every_expected_notebook_has_a_source_and_an_executed_notebook():
+    assert EXPECTED <= {p.stem for p in SOURCES}
+    assert {p.stem for p in NOTEBOOK_DIR.glob("*.ipynb")} == {p.stem for p in SOURCES}
+    assert not (NOTEBOOK_DIR / "_build.py").exists()
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
-def test_committed_notebook_matches_the_build_script(path):
-    built = _build_module().build_all()
-    assert path.stem in built, f"{path.name} is not produced by notebooks/_build.py"
-    expected = [(c.cell_type, c.source) for c in built[path.stem].cells]
-    actual = [(c.cell_type, c.source) for c in _read(path).cells]
-    assert actual == expected, (
-        f"{path.name} differs from notebooks/_build.py; edit the script and rerun it "
-        "(python notebooks/_build.py)"
+@pytest.mark.parametrize("path", SOURCES, ids=IDS)
+def test_committed_notebook_is_up_to_date_with_its_source(path):
+    target = path.with_suffix(".ipynb")
+    assert target.exists(), f"{target.name} is missing; run {REBUILD} {path.stem}"
+    bad = stale_cells(BUILD.read_source(path), _read(target))
+    assert bad == [], (
+        f"{target.name} is out of date with {path.name} (cells {bad}); run {REBUILD} {path.stem}"
     )
+
+
+def test_stale_check_notices_an_edited_cell_and_an_added_cell():
+    path = NOTEBOOK_DIR / "sensor_selection.py"
+    source = BUILD.read_source(path)
+    executed = _read(path.with_suffix(".ipynb"))
+    assert stale_cells(source, executed) == []
+    edited = copy.deepcopy(source)
+    edited.cells[3].source += "\nprint('edited')"
+    assert stale_cells(edited, executed) == [3]
+    text = path.read_text() + "\n# %%\nprint('a new cell')\n"
+    added = jupytext.reads(text, fmt="py:percent")
+    assert stale_cells(added, executed) == [len(executed.cells)]
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=IDS)
+def test_committed_notebook_carries_its_outputs_and_no_volatile_metadata(path):
+    nb = _read(path.with_suffix(".ipynb"))
+    nbformat.validate(nb)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(c.execution_count is not None for c in code), f"{path.name}: run {REBUILD}"
+    outputs = [o for c in code for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    figures = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert figures, f"{path.stem}.ipynb shows no figure"
+    assert BUILD.strip_volatile(copy.deepcopy(nb)) == nb, "volatile metadata; run the build"
+    assert [c.id for c in nb.cells] == [f"cell-{i:02d}" for i in range(len(nb.cells))]
+
+
+def test_strip_volatile_removes_timings_and_versions():
+    nb = nbformat.v4.new_notebook()
+    nb.metadata["language_info"] = {"name": "python", "version": "3.11.7"}
+    nb.metadata["jupytext"] = {"text_representation": {"jupytext_version": "1.19"}}
+    cell = nbformat.v4.new_code_cell("1")
+    cell.metadata["execution"] = {"iopub.execute_input": "2026-01-01T00:00:00Z"}
+    nb.cells.append(cell)
+    out = BUILD.strip_volatile(nb)
+    assert out.metadata["language_info"] == {"name": "python"}
+    assert out.metadata["jupytext"] == {"formats": "ipynb,py:percent"}
+    assert "execution" not in out.cells[0].metadata
 
 
 def library_imports(code: str) -> list[tuple[str, str]]:
@@ -107,9 +162,9 @@ def test_private_name_check_tells_public_from_private(monkeypatch):
     assert private_uses("fake_library_module", "helper")  # importable, but not in __all__
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
+@pytest.mark.parametrize("path", SOURCES, ids=IDS)
 def test_notebook_opens_with_a_title_and_uses_only_public_names(path):
-    nb = _read(path)
+    nb = BUILD.read_source(path)
     first = nb.cells[0]
     assert first.cell_type == "markdown" and first.source.startswith("# ")
     kinds = [c.cell_type for c in nb.cells]
@@ -124,14 +179,14 @@ def test_notebook_opens_with_a_title_and_uses_only_public_names(path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
-def test_notebook_executes(path, monkeypatch):
+@pytest.mark.parametrize("path", SOURCES, ids=IDS)
+def test_notebook_executes_from_its_source(path, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     pytest.importorskip("ipykernel")
     # the kernel is a child process: it inherits this environment
     monkeypatch.setenv("AIPPMS_NOTEBOOK_SMALL", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
-    nb = _read(path)
+    nb = BUILD.read_source(path)
     client = nbclient.NotebookClient(
         nb,
         timeout=CELL_TIMEOUT,
