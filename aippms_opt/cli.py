@@ -1,48 +1,44 @@
 """The ``aippms`` command line.
 
 ``aippms run``      one episode: ``DIR/episode.json`` (record), ``DIR/episode.png`` (picture)
-``aippms methods``  the registered planners
+``aippms methods``  the registered planners; ``aippms methods NAME``: its settings and defaults
+``aippms animate``  an episode as a GIF (or MP4): ``DIR/episode.gif``
 ``aippms bench``    the benchmark sweep (see :mod:`aippms_opt.experiments`)
 ``aippms plot``     the paper's figures from a sweep folder
+
+This module imports :mod:`aippms_opt.experiments.cli` (for ``bench``, ``plot``, ``report``) and
+both import their shared parsing from :mod:`aippms_opt.cli_options`; nothing imports this module
+back.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from aippms_opt.cli_options import (
+    parse_formats,
+    parse_options,
+    register_planners,
+    writable_folder,
+)
 from aippms_opt.errors import AippmsError
 
-__all__ = ["main", "build_parser", "parse_options"]
+__all__ = ["main", "build_parser", "parse_options", "version"]
 
 
-_WORDS = {"true": True, "false": False, "none": None, "null": None}
+def version() -> str:
+    """The installed version of aippms_opt (the package's own when not installed)."""
+    from importlib import metadata
 
+    try:
+        return metadata.version("aippms_opt")
+    except metadata.PackageNotFoundError:  # pragma: no cover - running from a source tree
+        from aippms_opt import __version__
 
-def parse_options(items: Sequence[str] | None) -> dict[str, object]:
-    """Parse ``KEY=VALUE`` planner options.
-
-    Values are Python literals when they parse as one (``20``, ``0.5``, ``(0.3, 0.6)``), the words
-    true/false/none in any case, and plain strings otherwise (``solver=osqp``).
-    """
-    out: dict[str, object] = {}
-    for item in items or ():
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise AippmsError(f"planner options are KEY=VALUE, got {item!r}.")
-        lowered = raw.strip().lower()
-        if lowered in _WORDS:
-            value: object = _WORDS[lowered]
-        else:
-            try:
-                value = ast.literal_eval(raw)
-            except (ValueError, SyntaxError):
-                value = raw
-        out[key.strip().replace("-", "_")] = value
-    return out
+        return __version__
 
 
 def _add_world_args(p: argparse.ArgumentParser) -> None:
@@ -53,12 +49,32 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map-family", default="paper", help="'paper' (method §1) or 'gp' (smooth)")
 
 
+def _add_register_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--register",
+        action="append",
+        metavar="NAME=MODULE:CLASS",
+        help="register your own planner class (a module, not a file; PYTHONPATH=. for one in "
+        "the current folder), repeatable",
+    )
+
+
+def _add_format_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--format",
+        default=None,
+        metavar="FMT[,FMT]",
+        help="figure formats, comma-separated: png, svg, pdf (default png)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="aippms",
         description="Adaptive informative path planning with multimodal sensing (GP-PTO and "
         "baselines on the Rover Exploration benchmark).",
     )
+    parser.add_argument("--version", action="version", version=f"aippms {version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run one episode and save its record and picture")
@@ -70,30 +86,49 @@ def build_parser() -> argparse.ArgumentParser:
         "-O",
         action="append",
         metavar="KEY=VALUE",
-        help="planner setting, repeatable (e.g. -O max_iters=20)",
+        help="planner setting, repeatable (e.g. -O max_iters=20; see 'aippms methods NAME')",
     )
-    run.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    _add_register_arg(run)
+    _add_format_arg(run)
+    run.add_argument("--no-plot", action="store_true", help="skip the picture")
+    run.add_argument(
+        "--keep-plans",
+        action="store_true",
+        help="keep every replan's planned trajectory in the record ('planned'; for animate)",
+    )
+    run.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="check the method, its settings, the world and the output folder, then stop",
+    )
     run.set_defaults(func=_cmd_run)
 
-    methods = sub.add_parser("methods", help="list the registered planners")
+    methods = sub.add_parser(
+        "methods", help="list the registered planners, or one planner's settings"
+    )
+    methods.add_argument("name", nargs="?", default=None, help="a planner: list its settings")
+    _add_register_arg(methods)
     methods.set_defaults(func=_cmd_methods)
 
-    try:
-        from aippms_opt.experiments import cli as exp_cli
-    except ImportError:  # pragma: no cover - experiments are part of the package
-        exp_cli = None
-    if exp_cli is not None:
-        exp_cli.add_parsers(sub)
+    animate = sub.add_parser("animate", help="an episode as a GIF (or MP4)")
+    animate.add_argument("dir", help="folder of an episode.json (the --out of 'aippms run')")
+    animate.add_argument("--out", default=None, help="output file (default DIR/episode.gif)")
+    animate.add_argument("--fps", type=float, default=4.0, help="frames per second (4)")
+    animate.add_argument("--dpi", type=int, default=80, help="frame resolution (80)")
+    animate.set_defaults(func=_cmd_animate)
+
+    from aippms_opt.experiments import cli as exp_cli
+
+    exp_cli.add_parsers(sub)
     return parser
 
 
-def _writable_folder(out: Path) -> None:
-    """Create ``out`` and check that files can be written there (before any work is done)."""
-    import tempfile
-
-    out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryFile(dir=out):
-        pass
+def _run_conflicts(args: argparse.Namespace) -> list[str]:
+    """Option combinations ``aippms run`` refuses."""
+    out = []
+    if args.no_plot and args.format is not None:
+        out.append("--format names picture formats, but --no-plot skips the picture; drop one.")
+    return out
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -101,6 +136,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from aippms_opt.problems import RoverProblem
     from aippms_opt.simulate import run_episode
 
+    conflicts = _run_conflicts(args)
+    if conflicts:
+        raise AippmsError(" ".join(conflicts))
+    formats = parse_formats(args.format)
+    register_planners(args.register)
     problem = RoverProblem(
         budget=args.budget,
         sigma_s=args.sigma,
@@ -112,8 +152,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # fail on a bad method, setting or output folder before the episode, not after it
     make_planner(args.method, **settings).reset(problem.make_facts(), problem.planner_rng())
     out = Path(args.out)
-    _writable_folder(out)
-    record = run_episode(problem, args.method, planner_settings=settings)
+    writable_folder(out)
+    if args.dry_run:
+        print(
+            f"dry run: method {args.method} with settings {settings or 'default'} on b="
+            f"{args.budget:g} sigma_s={args.sigma:g} seed={args.seed}; would write "
+            f"{out / 'episode.json'}"
+            + ("" if args.no_plot else " and " + ", ".join(f"episode.{f}" for f in formats))
+        )
+        return 0
+    record = run_episode(
+        problem, args.method, planner_settings=settings, keep_plans=args.keep_plans
+    )
     record.save(out / "episode.json")
     m = record.metrics
     print(f"method {record.method}  b={args.budget:g}  sigma_s={args.sigma:g}  seed={args.seed}")
@@ -136,19 +186,58 @@ def _cmd_run(args: argparse.Namespace) -> int:
         )
     print(f"wrote {out / 'episode.json'}")
     if not args.no_plot:
-        from aippms_opt.plotting import plot_episode
+        from aippms_opt.plotting import plot_episode, save_figure
 
-        plot_episode(record, out / "episode.png")
-        print(f"wrote {out / 'episode.png'}")
+        for path in save_figure(plot_episode(record), out / "episode", formats=formats):
+            print(f"wrote {path}")
     return 0
 
 
 def _cmd_methods(args: argparse.Namespace) -> int:
-    from aippms_opt.planners import PLANNERS, available_planners
+    from aippms_opt.planners import PLANNERS, available_planners, make_planner
 
-    ok = set(available_planners())
-    for name in PLANNERS:
-        print(f"{name:16s} {'available' if name in ok else 'not importable'}")
+    register_planners(args.register)
+    if args.name is None:
+        ok = set(available_planners())
+        for name in PLANNERS:
+            print(f"{name:16s} {'available' if name in ok else 'not importable'}")
+        print("('aippms methods NAME' lists a planner's settings and their defaults)")
+        return 0
+    from aippms_opt.planners.describe import planner_settings
+
+    try:
+        make_planner(args.name)
+    except ImportError as exc:
+        raise AippmsError(
+            f"method {args.name!r} is registered as {PLANNERS[args.name]!r} but does not import "
+            f"({exc})."
+        ) from None
+    rows = planner_settings(args.name)
+    print(f"{args.name} ({PLANNERS[args.name]})")
+    if not rows:
+        print("  no settings dataclass (the planner keeps no 'settings' attribute)")
+        return 0
+    width = max(len(r.name) for r in rows)
+    dwidth = max(len(repr(r.default)) for r in rows)
+    for r in rows:
+        print(f"  {r.name:{width}s}  {r.default!r:{dwidth}s}  {r.doc}".rstrip())
+    print(f"set with: aippms run --method {args.name} -O KEY=VALUE")
+    return 0
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from aippms_opt.animation import animate_episode
+    from aippms_opt.record import EpisodeRecord
+
+    folder = Path(args.dir)
+    source = folder if folder.is_file() else folder / "episode.json"
+    if not source.exists():
+        raise AippmsError(
+            f"no episode record at {source}; run 'aippms run --out {args.dir}' first."
+        )
+    out = Path(args.out) if args.out else source.with_suffix(".gif")
+    path = animate_episode(EpisodeRecord.load(source), out, fps=args.fps, dpi=args.dpi)
+    print(f"wrote {path}")
     return 0
 
 
@@ -160,6 +249,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except AippmsError as exc:
         print(f"aippms: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the output was piped into e.g. head, which stopped reading
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+        return 0
     except OSError as exc:  # an output folder that cannot be made or written, a full disk, ...
         print(f"aippms: error: {exc}; check the path and its permissions.", file=sys.stderr)
         return 2

@@ -3,6 +3,11 @@
 :func:`plot_episode` draws, side by side, the true map, the final posterior mean and the final
 posterior variance on the evaluation grid, with the executed trajectory (pink line) and the drill
 sites (green dots) over the last two, as in the paper's trajectory figure.
+
+The helpers every figure of the library uses: :func:`colorbar_extend` (a colour scale says when it
+clips, with extend arrows, and draws none when it does not), :func:`fit_suptitle` (a figure title
+wrapped to the figure's width, whatever the number of panels) and :func:`save_figure` (one file
+per requested format: png, svg, pdf).
 """
 
 from __future__ import annotations
@@ -27,7 +32,14 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from aippms_opt.record import EpisodeRecord
 
-__all__ = ["plot_episode", "draw_field", "draw_path"]
+__all__ = [
+    "plot_episode",
+    "draw_field",
+    "draw_path",
+    "colorbar_extend",
+    "fit_suptitle",
+    "save_figure",
+]
 
 PATH_COLOR = "#ff3fa4"
 DRILL_COLOR = "#1fbf3f"
@@ -41,6 +53,64 @@ def _mpl():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def colorbar_extend(values, vmin: float | None, vmax: float | None) -> str:
+    """The colour bar ``extend`` for ``values`` drawn on ``[vmin, vmax]``: "neither", "min",
+    "max" or "both", by which side the values leave the scale (beyond rounding)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "neither"
+    lo = float(v.min()) if vmin is None else vmin
+    hi = float(v.max()) if vmax is None else vmax
+    tol = 1e-9 * max(abs(hi - lo), abs(hi), abs(lo), 1.0)
+    below = vmin is not None and float(v.min()) < vmin - tol
+    above = vmax is not None and float(v.max()) > vmax + tol
+    return {(False, False): "neither", (True, False): "min", (False, True): "max"}.get(
+        (below, above), "both"
+    )
+
+
+def fit_suptitle(fig: Figure, text: str, *, fontsize: float = 12.0, **kwargs):
+    """``fig.suptitle(text)`` wrapped onto as many lines as the figure's width needs.
+
+    The width is estimated at 0.6 em per character, a safe bound for the default sans-serif fonts
+    (mathtext such as ``$\\sigma_s$`` counts by its source, which is longer than what it draws).
+    """
+    import textwrap
+
+    width_pt = fig.get_figwidth() * 72.0
+    chars = max(int(width_pt / (0.6 * fontsize)), 12)
+    wrapped = "\n".join(textwrap.wrap(text, chars)) if len(text) > chars else text
+    return fig.suptitle(wrapped, fontsize=fontsize, **kwargs)
+
+
+def save_figure(
+    fig: Figure,
+    path: str | os.PathLike[str],
+    *,
+    formats: tuple[str, ...] | None = None,
+    dpi: int = 110,
+    close: bool = True,
+) -> list[Path]:
+    """Save ``fig`` once per format (``path`` with each suffix; default: ``path``'s own suffix,
+    else png) and close it (unless ``close=False``). Returns the paths written."""
+    path = Path(path)
+    suffix = path.suffix.lstrip(".").lower()
+    known = suffix in ("png", "svg", "pdf", "jpg", "jpeg", "eps", "ps", "tif", "tiff", "webp")
+    base = path.with_suffix("") if known else path  # "b60_s0.5" keeps its ".5"
+    if formats is None:
+        formats = (suffix if known else "png",)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fmt in formats:
+        target = base.with_name(f"{base.name}.{fmt}")
+        fig.savefig(target, dpi=dpi, format=fmt)
+        written.append(target)
+    if close:
+        _mpl().close(fig)
+    return written
 
 
 def draw_field(
@@ -85,11 +155,14 @@ def plot_episode(
     *,
     evaluation: EvaluationSettings = DEFAULT_EVALUATION,
     dpi: int = 110,
+    formats: tuple[str, ...] | None = None,
 ) -> Figure:
-    """The trajectory figure of one episode; saved to ``path`` (PNG) when given.
+    """The trajectory figure of one episode; saved to ``path`` when given (once per format of
+    ``formats``, e.g. ``("png", "svg", "pdf")``; default: the suffix of ``path``).
 
     Panels: true map | posterior mean with the path | posterior variance with the path | Tr(Sigma)
-    and RMSE against budget spent (when the record has metrics).
+    and RMSE against budget spent (when the record has metrics). Colour bars carry extend arrows
+    when the posterior leaves the true map's range.
     """
     plt = _mpl()
     size = evaluation.grid
@@ -102,12 +175,12 @@ def plot_episode(
     fig, axes = plt.subplots(1, ncols, figsize=(4.3 * ncols, 4.2), constrained_layout=True)
     vmax = max(float(np.max(record.true_map)), 1e-9)
     im = draw_field(axes[0], truth, size, title="true map", cmap="viridis", vmin=0, vmax=vmax)
-    fig.colorbar(im, ax=axes[0], shrink=0.8)
+    fig.colorbar(im, ax=axes[0], shrink=0.8, extend=colorbar_extend(truth, 0, vmax))
     im = draw_field(
         axes[1], mean[-1], size, title="posterior mean", cmap="viridis", vmin=0, vmax=vmax
     )
     draw_path(axes[1], record)
-    fig.colorbar(im, ax=axes[1], shrink=0.8)
+    fig.colorbar(im, ax=axes[1], shrink=0.8, extend=colorbar_extend(mean[-1], 0, vmax))
     im = draw_field(
         axes[2],
         var[-1],
@@ -118,7 +191,12 @@ def plot_episode(
         vmax=evaluation.signal_variance,
     )
     draw_path(axes[2], record)
-    fig.colorbar(im, ax=axes[2], shrink=0.8)
+    fig.colorbar(
+        im,
+        ax=axes[2],
+        shrink=0.8,
+        extend=colorbar_extend(var[-1], 0, evaluation.signal_variance),
+    )
     axes[2].legend(loc="upper left", fontsize=7, framealpha=0.8)
     if has_hist:
         ax = axes[3]
@@ -134,13 +212,11 @@ def plot_episode(
         vr = record.metrics.get("variance_reduction", 0.0)
         ax.set_title(f"variance reduction {100 * vr:.1f}%")
     c = record.case
-    fig.suptitle(
+    fit_suptitle(
+        fig,
         f"{record.method}: b = {c['budget']:g}, sigma_s = {c['sigma_s']:g}, seed {c['seed']}, "
-        f"{record.n_drills} drills"
+        f"{record.n_drills} drills",
     )
     if path is not None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=dpi)
-        plt.close(fig)
+        save_figure(fig, path, formats=formats, dpi=dpi)
     return fig

@@ -115,6 +115,12 @@ class EpisodeRecord:
         Seconds per planning call.
     metrics
         Histories and statistics from :func:`aippms_opt.metrics.episode_metrics`.
+    planned
+        ``None`` (the default), or one entry per planning call when the episode was run with
+        ``keep_plans=True``: ``{"step": k, "trajectory": [[x, y], ...], "drills": [i, ...]}``,
+        the plan made after ``k`` executed steps as positions from the rover's position then
+        (row 0) and the indices of its drilled positions. Saved under the ``planned`` key only
+        when kept.
     """
 
     method: str
@@ -130,6 +136,7 @@ class EpisodeRecord:
     settings: dict[str, Any] = field(default_factory=dict)
     wall_time: float | None = None
     error: str | None = None
+    planned: list[dict[str, Any]] | None = None
 
     def __post_init__(self) -> None:
         self.true_map = np.asarray(self.true_map, dtype=float)
@@ -150,6 +157,8 @@ class EpisodeRecord:
         self.observations = [
             o if isinstance(o, Observation) else Observation.from_dict(o) for o in self.observations
         ]
+        if self.planned is not None:
+            self.planned = [_planned_entry(p) for p in self.planned]
 
     @property
     def budget(self) -> float:
@@ -190,7 +199,7 @@ class EpisodeRecord:
             "settings": _plain(self.settings),
             "wall_time": self.wall_time,
             "error": self.error,
-        }
+        } | ({} if self.planned is None else {"planned": _plain(self.planned)})
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EpisodeRecord:
@@ -214,6 +223,7 @@ class EpisodeRecord:
             settings=dict(d.get("settings", {})),
             wall_time=d.get("wall_time"),
             error=d.get("error"),
+            planned=d.get("planned"),
         )
 
     def to_json(self) -> str:
@@ -235,6 +245,23 @@ class EpisodeRecord:
         except json.JSONDecodeError as exc:
             raise RecordError(f"{path} is not valid JSON ({exc}); rerun the episode.") from exc
         return cls.from_dict(data)
+
+
+def _planned_entry(entry: Any) -> dict[str, Any]:
+    """One ``planned`` entry checked: ``step`` >= 0, ``trajectory`` [k, 2] finite, ``drills``
+    indices into it."""
+    try:
+        step = int(entry["step"])
+        traj = np.asarray(entry["trajectory"], dtype=float).reshape(-1, 2)
+        drills = [int(i) for i in entry.get("drills", [])]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RecordError(
+            "a planned entry is {'step': k, 'trajectory': [[x, y], ...], 'drills': [...]}, "
+            f"got {entry!r} ({exc})."
+        ) from None
+    if step < 0 or not np.all(np.isfinite(traj)) or any(not 0 <= i < len(traj) for i in drills):
+        raise RecordError(f"planned entry at step {step} is inconsistent: {entry!r}.")
+    return {"step": step, "trajectory": traj, "drills": drills}
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -56,6 +56,7 @@ def run_episode(
     evaluation: EvaluationSettings = DEFAULT_EVALUATION,
     on_step: Callable[[RoverState, EpisodeRecord], None] | None = None,
     single_thread: bool = True,
+    keep_plans: bool = False,
 ) -> EpisodeRecord:
     """Run one episode of ``planner`` on the world of ``problem`` and return its record.
 
@@ -77,6 +78,9 @@ def run_episode(
         Called after every executed step with the new state and the record so far.
     single_thread
         Run BLAS single-threaded (small matrices are ~20x faster so; see BENCHMARKS.md).
+    keep_plans
+        Keep every planning call's plan in ``record.planned`` (the positions from the rover's
+        position and the drilled ones; for animations). Off by default: records stay small.
     """
     method = planner if isinstance(planner, str) else None
     if isinstance(planner, str):
@@ -119,6 +123,8 @@ def run_episode(
             record.plan_times.append(time.perf_counter() - t0)
             if len(plan.steps) == 0:
                 break
+            if keep_plans:
+                record.planned = (record.planned or []) + [_plan_entry(state, plan)]
             steps = plan.steps if plan.open_loop else plan.steps[:1]
             stop = False
             for step in steps:
@@ -165,6 +171,13 @@ def run_episode(
     if evaluate:
         record.metrics = episode_metrics(record, evaluation)
     return record
+
+
+def _plan_entry(state: RoverState, plan: Any) -> dict[str, Any]:
+    """A plan as ``record.planned`` keeps it: positions from the rover's, drilled indices."""
+    positions = [state.position] + [s.position for s in plan.steps]
+    drills = [i + 1 for i, s in enumerate(plan.steps) if s.sensor == "drill"]
+    return {"step": state.step, "trajectory": np.array(positions), "drills": drills}
 
 
 def _check_speed(prev: np.ndarray, step: Any, facts: Any) -> None:

@@ -16,6 +16,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from aippms_opt.cli_options import parse_formats, parse_options, register_planners
 from aippms_opt.errors import AippmsError, PlannerError, ProblemError
 
 __all__ = ["add_parsers", "parse_method_options", "parse_list", "parse_example"]
@@ -36,8 +37,6 @@ def parse_list(text: str, label: str, kind: type = float) -> tuple:
 
 def parse_method_options(items: list[str] | None, methods: tuple[str, ...]) -> dict[str, dict]:
     """``["mcts-dpw:n_iterations=20", ...]`` -> ``{"mcts-dpw": {"n_iterations": 20}}``."""
-    from aippms_opt.cli import parse_options
-
     out: dict[str, dict[str, Any]] = {}
     for item in items or ():
         method, sep, rest = item.partition(":")
@@ -121,13 +120,15 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--register",
         action="append",
         metavar="NAME=MODULE:CLASS",
-        help="register your own planner class for this sweep, repeatable",
+        help="register your own planner class for this sweep (a module, not a file; "
+        "PYTHONPATH=. for one in the current folder), repeatable",
     )
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
     bench.add_argument(
         "--dry-run",
         action="store_true",
-        help="print what would run and what is already done, then stop",
+        help="print what would run and what is already done, and every option conflict the "
+        "real run would refuse, then stop",
     )
     bench.set_defaults(func=cmd_bench)
 
@@ -145,6 +146,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--reference", default=None, help="method the paired comparison is against (default gp-pto)"
     )
     plot.add_argument("--dpi", type=int, default=110, help="PNG resolution (110)")
+    plot.add_argument(
+        "--format",
+        default=None,
+        metavar="FMT[,FMT]",
+        help="figure formats, comma-separated: png, svg, pdf (default png)",
+    )
     plot.set_defaults(func=cmd_plot)
 
     report = sub.add_parser("report", help="only the Markdown report (links existing figures)")
@@ -156,8 +163,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def _world(args: argparse.Namespace) -> dict[str, Any]:
-    from aippms_opt.cli import parse_options
-
     world = parse_options(args.world)
     if args.n is not None:
         world["n"] = args.n
@@ -166,14 +171,28 @@ def _world(args: argparse.Namespace) -> dict[str, Any]:
     return world
 
 
-def _register(items: list[str] | None) -> None:
-    from aippms_opt.planners import register_planner
+def bench_conflicts(args: argparse.Namespace, spec: Any, targets: dict[str, str]) -> list[str]:
+    """What ``aippms bench`` would refuse for these options, checked without running or writing
+    anything: the worker count, dask installed for --scheduler, and a sweep folder
+    made with other world settings, options or planner classes."""
+    from aippms_opt.experiments.store import check_folder
 
-    for item in items or ():
-        name, sep, target = item.partition("=")
-        if not sep or ":" not in target:
-            raise PlannerError(f"--register takes NAME=MODULE:CLASS, got {item!r}.")
-        register_planner(name.strip(), target.strip())
+    found = []
+    if args.workers < 1:
+        found.append(f"--workers must be an integer >= 1, got {args.workers}.")
+    if args.scheduler is not None:
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError as exc:
+            found.append(
+                f"--scheduler needs dask.distributed, which is not installed ({exc}); install it "
+                'with pip install "aippms_opt[dask]".'
+            )
+    try:
+        check_folder(Path(args.out), spec, targets)
+    except AippmsError as exc:
+        found.append(str(exc))
+    return found
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -182,7 +201,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from aippms_opt.experiments.store import record_state
     from aippms_opt.experiments.sweep import run_sweep
 
-    _register(args.register)
+    register_planners(args.register)
     methods = parse_list(args.methods, "methods", str)
     spec = SweepSpec(
         methods=methods,
@@ -195,6 +214,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.dry_run:
         targets = spec.check_planners()
+        conflicts = bench_conflicts(args, spec, targets)
+        if conflicts:
+            raise AippmsError(
+                f"the sweep would refuse to run ({len(conflicts)} problem"
+                f"{'s' if len(conflicts) > 1 else ''}):\n  " + "\n  ".join(conflicts)
+            )
         states = [record_state(out, t) for t in spec.tasks(targets)]
         done, failed = states.count("done"), states.count("failed")
         todo = states.count("missing") + (failed if args.retry_failed else 0)
@@ -243,15 +268,21 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     if not Path(args.dir).is_dir():
         raise AippmsError(f"no sweep folder at {args.dir}; run 'aippms bench --out {args.dir}'.")
+    formats = parse_formats(args.format)
     tables = load_tables(args.dir)
     paths = plot_sweep(
-        args.dir, args.figures, tables=tables, example=parse_example(args.example), dpi=args.dpi
+        args.dir,
+        args.figures,
+        tables=tables,
+        example=parse_example(args.example),
+        dpi=args.dpi,
+        formats=formats,
     )
     report = write_report(
         args.dir, args.report, tables=tables, figures=paths, reference=args.reference
     )
     for p in paths.values():
-        print(f"wrote {p}")
+        print("wrote " + ", ".join(str(p.with_suffix("." + f)) for f in formats))
     print(f"wrote {report}")
     return 0
 

@@ -22,6 +22,7 @@ import pandas as pd
 from aippms_opt.experiments.spec import case_name
 from aippms_opt.experiments.store import SweepFolderError
 from aippms_opt.experiments.table import SweepTables, load_tables
+from aippms_opt.plotting import colorbar_extend, fit_suptitle, save_figure
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -62,9 +63,7 @@ def _methods(tables: SweepTables) -> list[str]:
 
 def _save(fig: Figure, path: str | os.PathLike[str] | None, dpi: int) -> Figure:
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=dpi)
-        _plt().close(fig)
+        save_figure(fig, path, dpi=dpi)
     return fig
 
 
@@ -128,7 +127,7 @@ def plot_metric_panels(
                 ax.set_xlabel("budget spent")
             if c == 0:
                 ax.set_ylabel(METRIC_LABELS[metric])
-    fig.suptitle(f"{METRIC_LABELS[metric]} against budget (mean $\\pm$ 1 std over seeds)")
+    fit_suptitle(fig, f"{METRIC_LABELS[metric]} against budget (mean $\\pm$ 1 std over seeds)")
     _legend(fig, methods, colors)
     return _save(fig, path, dpi)
 
@@ -170,6 +169,8 @@ def plot_drill_fractions(
         ax.set_ylim(len(methods) - 0.5, -0.5)
         ax.set_xlim(0, 1)
         ax.set_xlabel("fraction of the trajectory")
+        if c == 0:
+            ax.set_ylabel("method")
         ax.set_title(rf"$\sigma_s$ = {s:g}  (right: mean drills per run)", fontsize=9)
         ax.grid(axis="x", alpha=0.3)
     from matplotlib.lines import Line2D
@@ -182,7 +183,7 @@ def plot_drill_fractions(
         ncol=len(budgets),
         frameon=False,
     )
-    fig.suptitle("Drill placements along the trajectory")
+    fit_suptitle(fig, "Drill placements along the trajectory")
     return _save(fig, path, dpi)
 
 
@@ -222,9 +223,11 @@ def plot_drill_positions(
             ax.set_aspect("equal")
             ax.grid(alpha=0.3)
             ax.set_title(f"{m}: {len(d)} drills" if r == 0 else f"{len(d)} drills", fontsize=8)
+            if r == len(sigmas) - 1:
+                ax.set_xlabel("x")
             if c == 0:
-                ax.set_ylabel(rf"$\sigma_s$ = {s:g}")
-    fig.suptitle("Drill sites (all budgets and seeds; dot area ~ number of drills there)")
+                ax.set_ylabel(rf"$\sigma_s$ = {s:g}" + "\ny")
+    fit_suptitle(fig, "Drill sites (all budgets and seeds; dot area ~ number of drills there)")
     return _save(fig, path, dpi)
 
 
@@ -298,9 +301,12 @@ def plot_examples(
     )
     ax["truth"].plot(*records[0].trajectory[0], "o", color="white", mec="k", ms=6)
     ax["truth"].plot(*records[0].case.get("goal", (1.0, 1.0)), "*", color="gold", mec="k", ms=12)
+    means, variances = [], []
     for n, rec in zip(names, records, strict=True):
         X, y, nv, _ = rec.observation_arrays()
         mean, var = prefix_posteriors(X, y, nv, grid, ev)
+        means.append(mean[-1])
+        variances.append(var[-1])
         vr = 100 * float(rec.metrics.get("variance_reduction", 0.0))
         mean_im = draw_field(
             ax[f"{n}_mean"], mean[-1], ev.grid, title=rec.method, cmap="viridis", vmin=0, vmax=vmax
@@ -322,14 +328,23 @@ def plot_examples(
             ax[key].title.set_fontsize(9)
     ax[f"{names[0]}_var"].legend(loc="upper left", fontsize=6, framealpha=0.8)
     fig.colorbar(
-        mean_im, ax=[ax[f"{n}_mean"] for n in names], shrink=0.85, label="value / posterior mean"
+        mean_im,
+        ax=[ax[f"{n}_mean"] for n in names],
+        shrink=0.85,
+        label="value / posterior mean",
+        extend=colorbar_extend(np.concatenate(means), 0, vmax),
     )
     fig.colorbar(
-        var_im, ax=[ax[f"{n}_var"] for n in names], shrink=0.85, label="posterior variance"
+        var_im,
+        ax=[ax[f"{n}_var"] for n in names],
+        shrink=0.85,
+        label="posterior variance",
+        extend=colorbar_extend(np.concatenate(variances), 0, ev.signal_variance),
     )
-    fig.suptitle(
+    fit_suptitle(
+        fig,
         rf"Example trajectories: b = {b:g}, $\sigma_s$ = {s:g}, seed {seed} "
-        "(pink: path, green: drills)"
+        "(pink: path, green: drills)",
     )
     return _save(fig, path, dpi)
 
@@ -341,25 +356,32 @@ def plot_sweep(
     tables: SweepTables | None = None,
     example: tuple[float, float, int] | None = None,
     dpi: int = 110,
+    formats: tuple[str, ...] = ("png",),
 ) -> dict[str, Path]:
-    """Write every figure of the sweep in ``out`` to ``fig_dir`` (default ``out/figures``).
+    """Write every figure of the sweep in ``out`` to ``fig_dir`` (default ``out/figures``), once
+    per format of ``formats`` (any of "png", "svg", "pdf").
 
     Returns ``{name: path}`` for names "trace", "rmse", "ei", "drill_fractions",
-    "drill_positions" and "examples".
+    "drill_positions" and "examples": the PNG when one was written (the report embeds it),
+    otherwise the file of the first format.
     """
     out = Path(out)
     fig_dir = out / "figures" if fig_dir is None else Path(fig_dir)
     tables = load_tables(out) if tables is None else tables
     if (tables.runs["status"] != "error").sum() == 0:
         raise SweepFolderError(f"{out} has no successful runs to plot.")
+    formats = tuple(formats) or ("png",)
+    primary = "png" if "png" in formats else formats[0]
+    figures = {
+        "trace": ("trace_vs_budget", lambda: plot_metric_panels(tables, "trace")),
+        "rmse": ("rmse_vs_budget", lambda: plot_metric_panels(tables, "rmse")),
+        "ei": ("ei_vs_budget", lambda: plot_metric_panels(tables, "ei")),
+        "drill_fractions": ("drill_fractions", lambda: plot_drill_fractions(tables)),
+        "drill_positions": ("drill_positions", lambda: plot_drill_positions(tables)),
+        "examples": ("examples", lambda: plot_examples(out, tables, example=example)),
+    }
     paths = {}
-    for metric in ("trace", "rmse", "ei"):
-        paths[metric] = fig_dir / f"{metric}_vs_budget.png"
-        plot_metric_panels(tables, metric, paths[metric], dpi=dpi)
-    paths["drill_fractions"] = fig_dir / "drill_fractions.png"
-    plot_drill_fractions(tables, paths["drill_fractions"], dpi=dpi)
-    paths["drill_positions"] = fig_dir / "drill_positions.png"
-    plot_drill_positions(tables, paths["drill_positions"], dpi=dpi)
-    paths["examples"] = fig_dir / "examples.png"
-    plot_examples(out, tables, paths["examples"], example=example, dpi=dpi)
+    for name, (stem, draw) in figures.items():
+        save_figure(draw(), fig_dir / stem, formats=formats, dpi=dpi)
+        paths[name] = fig_dir / f"{stem}.{primary}"
     return paths

@@ -35,6 +35,7 @@ __all__ = [
     "folder_lock",
     "load_manifest",
     "prepare_folder",
+    "check_folder",
     "add_session",
     "record_state",
 ]
@@ -117,6 +118,17 @@ def prepare_folder(out: str | Path, spec: SweepSpec, targets: dict[str, str]) ->
     SweepFolderError
         When ``out`` was made with other settings for a method of ``spec`` or other world settings.
     """
+    data, merged = check_folder(Path(out), spec, targets)
+    _write_manifest(Path(out), data)
+    (Path(out) / "records").mkdir(exist_ok=True)
+    return merged
+
+
+def check_folder(
+    out: str | Path, spec: SweepSpec, targets: dict[str, str]
+) -> tuple[dict[str, Any], SweepSpec]:
+    """What :func:`prepare_folder` would write (the manifest and the merged description), with the
+    same errors, writing nothing (``aippms bench --dry-run``)."""
     out = Path(out)
     old = load_manifest(out)
     if old is None:
@@ -157,9 +169,7 @@ def prepare_folder(out: str | Path, spec: SweepSpec, targets: dict[str, str]) ->
         "targets": {**stored_targets, **targets},
         "sessions": sessions,
     }
-    _write_manifest(out, data)
-    (out / "records").mkdir(exist_ok=True)
-    return merged
+    return data, merged
 
 
 def _as_json(settings: Any) -> Any:

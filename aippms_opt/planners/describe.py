@@ -1,0 +1,96 @@
+"""A planner's settings with their defaults and one line of documentation each.
+
+:func:`planner_settings` reads them from the planner itself: the defaults from the ``settings``
+dataclass of a planner built with no arguments, the documentation from the ``Attributes`` section
+(numpy style) of that dataclass's docstring. ``aippms methods NAME`` prints them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import re
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["SettingInfo", "planner_settings", "attribute_docs"]
+
+
+@dataclass(frozen=True)
+class SettingInfo:
+    """One setting of a planner: its name, its default, one line about it."""
+
+    name: str
+    default: Any
+    doc: str
+
+
+def _first_sentence(text: str) -> str:
+    text = " ".join(text.split())
+    match = re.search(r"(?<=[a-z0-9)\]'\"`])\.\s", text)
+    return text[: match.start() + 1] if match else text
+
+
+def attribute_docs(cls: type) -> dict[str, str]:
+    """``{name: first sentence}`` of the ``Attributes`` section of ``cls.__doc__``.
+
+    Entries are ``name : type`` (or ``name``, or ``a, b, c : types`` for several settings that share
+    one description) at the section's indentation, followed by more indented description lines.
+    """
+    doc = inspect.cleandoc(cls.__doc__ or "")
+    lines = doc.splitlines()
+    out: dict[str, str] = {}
+    try:
+        start = next(
+            i
+            for i, line in enumerate(lines[:-1])
+            if line.strip() == "Attributes" and set(lines[i + 1].strip()) == {"-"}
+        )
+    except StopIteration:
+        return out
+    names: list[str] = []
+    desc: list[str] = []
+
+    def flush() -> None:
+        for n in names:
+            out[n] = _first_sentence(" ".join(desc))
+
+    for i in range(start + 2, len(lines)):
+        line = lines[i]
+        nxt = lines[i + 1] if i + 1 < len(lines) else ""
+        if line and not line[0].isspace() and nxt.strip() and set(nxt.strip()) == {"-"}:
+            break  # the next section
+        if line and not line[0].isspace():
+            flush()
+            head = line.split(" : ")[0]
+            names = [n.strip() for n in head.split(",") if n.strip()]
+            desc = []
+        elif line.strip():
+            desc.append(line.strip())
+    flush()
+    module = inspect.getmodule(cls)
+    for name, text in out.items():  # "As in :class:`Other`" borrows Other's line for the name
+        match = re.match(r"As in :class:`~?(?:[\w.]*\.)?(\w+)`", text)
+        other = getattr(module, match[1], None) if match else None
+        if isinstance(other, type) and other is not cls:
+            borrowed = attribute_docs(other).get(name)
+            if borrowed:  # without the other class's default values, which may differ here
+                out[name] = re.sub(r"\s*\([^()]*\d[^()]*\)", "", borrowed)
+    return {k: v.replace("``", "") for k, v in out.items()}
+
+
+def planner_settings(name: str) -> list[SettingInfo]:
+    """The settings of the planner registered as ``name``, in declaration order.
+
+    Empty when the planner keeps no ``settings`` dataclass (a user planner may not).
+    """
+    from aippms_opt.planners import make_planner
+
+    settings = getattr(make_planner(name), "settings", None)
+    if settings is None or not dataclasses.is_dataclass(settings):
+        return []
+    docs = attribute_docs(type(settings))
+    return [
+        SettingInfo(f.name, getattr(settings, f.name), docs.get(f.name, ""))
+        for f in dataclasses.fields(settings)
+    ]
