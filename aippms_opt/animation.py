@@ -179,12 +179,16 @@ def animate_episode(
             f"step {k}/{n_frames - 1}, spent {budget_axis[k]:.1f}, drills {len(drilled)}",
             fontsize=9,
         )
-        return images
 
-    film = animation.FuncAnimation(fig, draw, frames=n_frames, blit=False, repeat=False)
+    draw(0)
+    fig.canvas.draw()  # lay the figure out once; the frames only change data, not the layout
+    fig.set_layout_engine("none")
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        film.save(path, writer=writer, dpi=dpi)
+        with writer.saving(fig, str(path), dpi):
+            for k in range(n_frames):
+                draw(k)
+                writer.grab_frame()
     finally:
         plt.close(fig)
     return path

@@ -26,6 +26,9 @@ from aippms_opt.simulate import run_episode
 DATA = Path(__file__).resolve().parent / "data" / "replay_episodes.json"
 CASE = {"budget": 30.0, "sigma_s": 0.5, "seed": 1}
 RTOL = 1e-12
+# the registry as the package ships it, taken when the tests are collected (before any test
+# registers a planner of its own)
+BUILTIN = dict(PLANNERS)
 
 
 def replay(method: str) -> dict:
@@ -64,7 +67,7 @@ def _stored() -> dict:
 
 
 def test_every_registered_method_has_a_stored_episode():
-    missing = sorted(set(PLANNERS) - set(_stored()["methods"]))
+    missing = sorted(set(BUILTIN) - set(_stored()["methods"]))
     assert missing == [], (
         f"no stored replay for {missing}; add it: python tests/test_replay_guard.py --add NAME"
     )
@@ -72,7 +75,7 @@ def test_every_registered_method_has_a_stored_episode():
 
 @pytest.mark.parametrize("method", sorted(_stored()["methods"]))
 def test_method_replays_its_stored_episode(method):
-    if method not in PLANNERS:
+    if method not in BUILTIN:
         pytest.skip(f"{method} is not registered")
     _close(replay(method), _stored()["methods"][method], method)
 
