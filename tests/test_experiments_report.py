@@ -155,8 +155,11 @@ def test_plan_time_table_pools_calls():
 
 
 def test_markdown_table_layout():
-    text = markdown_table(pd.DataFrame({"x": [1, 2], "y": ["a", "b"]}))
-    assert text.splitlines() == ["| x | y |", "| --- | --- |", "| 1 | a |", "| 2 | b |"]
+    text = markdown_table(pd.DataFrame({"x": [1, 22], "long name": ["1.0", "**b ± c**"]}))
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in text.splitlines()]
+    assert rows[:1] + rows[2:] == [["x", "long name"], ["1", "1.0"], ["22", "**b ± c**"]]
+    assert all(set(cell) == {"-"} for cell in rows[1]) and len(rows[1]) == 2
+    assert len({len(line) for line in text.splitlines()}) == 1  # padded columns
 
 
 def test_report_has_every_section(sweep):

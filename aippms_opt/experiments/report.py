@@ -38,12 +38,9 @@ _CASE = ["budget", "sigma_s"]
 
 
 def markdown_table(df: pd.DataFrame) -> str:
-    """A GitHub Markdown table of ``df`` (index ignored; cells as ``str``)."""
-    cols = [str(c) for c in df.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join(" --- " for _ in cols) + "|"]
-    for row in df.itertuples(index=False):
-        lines.append("| " + " | ".join(str(v) for v in row) + " |")
-    return "\n".join(lines)
+    """A GitHub Markdown table of ``df`` (index ignored; cells as ``str``, never reformatted):
+    ``DataFrame.to_markdown`` (tabulate), columns padded to their widest cell."""
+    return df.astype(str).to_markdown(index=False, tablefmt="github", disable_numparse=True)
 
 
 def _ok(runs: pd.DataFrame) -> pd.DataFrame:

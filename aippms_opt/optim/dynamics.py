@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from aippms_opt.checks import check_float
 from aippms_opt.errors import ProblemError
 
 __all__ = [
@@ -48,15 +49,7 @@ def norm_clamp(u: np.ndarray, max_norm: float) -> np.ndarray:
 
 
 def _positive(name: str, value: float, what: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(
-            f"{what}: {name} must be a finite positive number, got {value!r}."
-        ) from exc
-    if not np.isfinite(out) or out <= 0.0:
-        raise ProblemError(f"{what}: {name} must be a finite positive number, got {value!r}.")
-    return out
+    return check_float(name, value, minimum=0.0, strict_min=True, what=what)
 
 
 def _dimension(name: str, value: object, what: str) -> int:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from aippms_opt.checks import check_float
 from aippms_opt.errors import ProblemError
 
 __all__ = [
@@ -41,13 +42,7 @@ __all__ = [
 
 def _finite_float(name: str, value: object, what: str) -> float:
     """``value`` as a finite float, or a :class:`ProblemError` naming it (not a bare ValueError)."""
-    try:
-        out = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{what}: {name} must be a finite number, got {value!r}.") from exc
-    if not math.isfinite(out):
-        raise ProblemError(f"{what}: {name} must be a finite number, got {value!r}.")
-    return out
+    return check_float(name, value, what=what)
 
 
 def _psd_lower_bound(W: np.ndarray) -> float:
@@ -365,9 +360,7 @@ class ControlTerm(ObjectiveTerm):
     lower_bound = 0.0
 
     def __init__(self, R: float | np.ndarray = 0.1, h: float = 1.0) -> None:
-        self.h = _finite_float("h", h, "ControlTerm")
-        if self.h <= 0:
-            raise ProblemError(f"ControlTerm: h must be a finite positive number, got {h!r}.")
+        self.h = check_float("h", h, minimum=0.0, strict_min=True, what="ControlTerm")
         try:
             R_in = np.array(R, dtype=float)  # a copy of the caller's weight
         except (TypeError, ValueError) as exc:

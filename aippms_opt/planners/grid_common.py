@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from aippms_opt.checks import check_float, check_int
 from aippms_opt.errors import PlannerError
 from aippms_opt.planners.base import Plan, Step
 from aippms_opt.problems import MOVES, GridModel, WorldFacts
@@ -64,21 +65,12 @@ def build_settings(cls: type[S], settings: S | None, overrides: dict[str, Any]) 
 
 def check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
     """``value`` as a finite float ``> 0`` (``>= 0`` with ``allow_zero``) or a PlannerError."""
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    out = float(value) if ok else math.nan  # type: ignore[arg-type]
-    if not math.isfinite(out) or out < 0 or (out == 0 and not allow_zero):
-        rel = ">= 0" if allow_zero else "> 0"
-        raise PlannerError(f"{name} must be a finite number {rel}, got {value!r}.")
-    return out
+    return check_float(name, value, minimum=0.0, strict_min=not allow_zero, error=PlannerError)
 
 
 def check_int_range(name: str, value: object, minimum: int, maximum: int | None = None) -> int:
     """``value`` as an int in ``[minimum, maximum]`` or a PlannerError naming the range."""
-    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-    if not ok or value < minimum or (maximum is not None and value > maximum):  # type: ignore
-        upper = f" and <= {maximum}" if maximum is not None else ""
-        raise PlannerError(f"{name} must be an integer >= {minimum}{upper}, got {value!r}.")
-    return int(value)  # type: ignore[arg-type]
+    return check_int(name, value, minimum=minimum, maximum=maximum, error=PlannerError)
 
 
 @dataclass(frozen=True)
