@@ -180,21 +180,11 @@ def test_notebook_opens_with_a_title_and_uses_only_public_names(path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", SOURCES, ids=IDS)
-def test_notebook_executes_from_its_source(path, monkeypatch):
-    nbclient = pytest.importorskip("nbclient")
+def test_notebook_executes_from_its_source(path):
+    pytest.importorskip("nbclient")
     pytest.importorskip("ipykernel")
-    # the kernel is a child process: it inherits this environment
-    monkeypatch.setenv("AIPPMS_NOTEBOOK_SMALL", "1")
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    nb = BUILD.read_source(path)
-    client = nbclient.NotebookClient(
-        nb,
-        timeout=CELL_TIMEOUT,
-        kernel_name="python3",
-        allow_errors=False,
-        resources={"metadata": {"path": str(NOTEBOOK_DIR)}},
-    )
-    client.execute()  # raises CellExecutionError naming the cell and the traceback
+    # raises CellExecutionError naming the cell and the traceback
+    nb = BUILD.execute(BUILD.read_source(path), small=True, timeout=CELL_TIMEOUT)
     errors = [
         out
         for cell in nb.cells

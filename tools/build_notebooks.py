@@ -68,23 +68,31 @@ def strip_volatile(nb: nbformat.NotebookNode) -> nbformat.NotebookNode:
     return nb
 
 
-def execute(nb: nbformat.NotebookNode, *, small: bool) -> nbformat.NotebookNode:
-    """Run every cell of ``nb`` in a fresh kernel (working directory ``notebooks/``)."""
+def execute(
+    nb: nbformat.NotebookNode, *, small: bool, timeout: float = CELL_TIMEOUT
+) -> nbformat.NotebookNode:
+    """Run every cell of ``nb`` in a fresh kernel (working directory ``notebooks/``,
+    ``MPLBACKEND=Agg``, ``AIPPMS_NOTEBOOK_SMALL=1`` when ``small``); this process's environment
+    is restored afterwards. Raises ``nbclient``'s CellExecutionError naming the failing cell."""
     import nbclient
 
-    os.environ["MPLBACKEND"] = "Agg"  # the kernel is a child process: it inherits this
+    saved = dict(os.environ)
+    os.environ["MPLBACKEND"] = "Agg"  # the kernel is a child process: it inherits these
     if small:
         os.environ["AIPPMS_NOTEBOOK_SMALL"] = "1"
     else:
         os.environ.pop("AIPPMS_NOTEBOOK_SMALL", None)
-    client = nbclient.NotebookClient(
-        nb,
-        timeout=CELL_TIMEOUT,
-        kernel_name="python3",
-        allow_errors=False,
-        resources={"metadata": {"path": str(NOTEBOOK_DIR)}},
-    )
-    client.execute()
+    try:
+        nbclient.NotebookClient(
+            nb,
+            timeout=timeout,
+            kernel_name="python3",
+            allow_errors=False,
+            resources={"metadata": {"path": str(NOTEBOOK_DIR)}},
+        ).execute()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
     return nb
 
 
