@@ -42,11 +42,34 @@ import numpy as np
 from aippms_opt.errors import RecordError
 from aippms_opt.problems import SENSOR_NAMES
 
-__all__ = ["Observation", "EpisodeRecord", "atomic_write_text", "RECORD_VERSION"]
+__all__ = [
+    "Observation",
+    "EpisodeRecord",
+    "atomic_write_text",
+    "RECORD_VERSION",
+    "FILE_MODE",
+    "STATUSES",
+    "check_record",
+    "load_record_dict",
+]
 
 RECORD_VERSION = 1
+#: Every ``status`` a record may have: ``completed`` (the planner stopped at the goal),
+#: ``goal_missed`` (it stopped off the goal), ``budget_stop``, ``max_steps``, ``interrupted`` (a
+#: partial record written on Ctrl-C) and ``error`` (the run failed; ``error`` holds why).
+STATUSES: tuple[str, ...] = (
+    "completed",
+    "goal_missed",
+    "budget_stop",
+    "max_steps",
+    "interrupted",
+    "error",
+)
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+#: The mode of every file the package writes: the usual ``0o666`` less the umask (``mkstemp``
+#: alone would leave 0600).
+FILE_MODE = 0o666 & ~_UMASK
 
 
 @dataclass(frozen=True)
@@ -227,14 +250,185 @@ class EpisodeRecord:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> EpisodeRecord:
-        path = Path(path)
+        return cls.from_dict(load_record_dict(path, check=False))
+
+
+def load_record_dict(
+    path: str | os.PathLike[str], *, check: bool = True, expect: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The parsed record at ``path``, checked with :func:`check_record` (unless ``check=False``).
+
+    Raises
+    ------
+    RecordError
+        When the file is missing, is not UTF-8 JSON, or fails :func:`check_record`; the message
+        names the file and the first problem found.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise RecordError(f"no episode record at {path}.") from None
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise RecordError(
+            f"{path} is not text (binary bytes at offset {exc.start}); rerun the episode."
+        ) from None
+    except json.JSONDecodeError as exc:
+        raise RecordError(
+            f"{path} is not valid JSON ({exc}; truncated?); rerun the episode."
+        ) from None
+    if check:
         try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise RecordError(f"no episode record at {path}.") from None
-        except json.JSONDecodeError as exc:
-            raise RecordError(f"{path} is not valid JSON ({exc}); rerun the episode.") from exc
-        return cls.from_dict(data)
+            check_record(data, expect=expect)
+        except RecordError as exc:
+            raise RecordError(f"{path}: {exc}") from None
+    elif not isinstance(data, dict):
+        raise RecordError(f"{path} holds a JSON {type(data).__name__}, not an episode record.")
+    return data
+
+
+def _finite(value: object) -> bool:
+    return (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(float(value))
+    )
+
+
+def _number(m: dict[str, Any], key: str, lo: float, hi: float = math.inf) -> float:
+    value = m.get(key)
+    if not _finite(value):
+        raise RecordError(f"metric {key!r} must be a finite number, got {value!r}.")
+    v = float(value)  # type: ignore[arg-type]
+    if not lo <= v <= hi:
+        raise RecordError(f"metric {key!r} = {v:g} is outside its range [{lo:g}, {hi:g}].")
+    return v
+
+
+def _series(m: dict[str, Any], key: str, length: int, budget: float) -> list[float]:
+    values = m.get(key)
+    if not isinstance(values, list) or not all(_finite(v) for v in values):
+        raise RecordError(f"metric {key!r} must be a list of finite numbers.")
+    if len(values) != length:
+        raise RecordError(
+            f"metric {key!r} has {len(values)} values, but budget {budget:g} needs {length} "
+            "(one per budget unit 0..b)."
+        )
+    if any(v < 0 for v in values):
+        raise RecordError(f"metric {key!r} has negative values.")
+    return [float(v) for v in values]
+
+
+def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
+    """Check that ``data`` is a whole, self-consistent episode record (schema and ranges).
+
+    Checked: the keys and their types; ``status`` is one of :data:`STATUSES`; ``case`` matches
+    ``expect`` (``method``, ``budget``, ``sigma_s``, ``seed``, e.g. from the record's path); and,
+    unless the run failed (``status = "error"``), that the observations, trajectory and drills
+    agree, the energy spent stays within the budget, the histories ``trace``, ``rmse``, ``ei``
+    have one finite value >= 0 per budget unit 0..b with ``trace`` never above its prior value,
+    and the
+    statistics are finite and in range (``variance_reduction`` in [0, 1] and equal to the
+    history's (max - min) / max, ``final_*`` equal to the histories' last values).
+
+    Raises
+    ------
+    RecordError
+        Naming the first problem found.
+    """
+    if not isinstance(data, dict):
+        raise RecordError(f"a record is a JSON object, got a {type(data).__name__}.")
+    method, case = data.get("method"), data.get("case")
+    if not isinstance(method, str) or not method:
+        raise RecordError(f"'method' must be a planner name, got {method!r}.")
+    if not isinstance(case, dict):
+        raise RecordError(f"'case' must be an object with budget, sigma_s and seed, got {case!r}.")
+    budget, sigma, seed = case.get("budget"), case.get("sigma_s"), case.get("seed")
+    if not (_finite(budget) and float(budget) > 0):  # type: ignore[arg-type]
+        raise RecordError(f"case budget must be a finite number > 0, got {budget!r}.")
+    if not (_finite(sigma) and float(sigma) >= 0):  # type: ignore[arg-type]
+        raise RecordError(f"case sigma_s must be a finite number >= 0, got {sigma!r}.")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise RecordError(f"case seed must be an integer >= 0, got {seed!r}.")
+    if expect is not None:
+        _check_expected(method, case, expect)
+    status = data.get("status", "completed")
+    if status not in STATUSES:
+        raise RecordError(f"status must be one of {STATUSES}, got {status!r}.")
+    if status == "error":
+        if not isinstance(data.get("error"), str) or not data["error"].strip():
+            raise RecordError("an error record (status 'error') must say why in 'error'.")
+        return
+    missing = sorted(
+        {"true_map", "observations", "trajectory", "drills", "metrics", "plan_times"} - set(data)
+    )
+    if missing:
+        raise RecordError(f"the record is missing keys {missing} (a stub or a cut-off file).")
+    try:
+        rec = EpisodeRecord.from_dict(data)
+    except (RecordError, TypeError, ValueError) as exc:
+        raise RecordError(f"malformed record: {exc}") from None
+    n_obs, n_rows = len(rec.observations), len(rec.trajectory)
+    if n_rows != n_obs + 1:
+        raise RecordError(
+            f"the trajectory has {n_rows} rows but there are {n_obs} observations (need one more "
+            "row than readings: row 0 is the start)."
+        )
+    spent = [o.budget_spent for o in rec.observations]
+    if any(b < a - 1e-9 for a, b in zip(spent, spent[1:], strict=False)):
+        raise RecordError("the observations' budget_spent is not non-decreasing.")
+    b = float(budget)  # type: ignore[arg-type]
+    if spent and spent[-1] > b + 1e-6:
+        raise RecordError(f"the record spends {spent[-1]:g}, more than its budget {b:g}.")
+    times = data.get("plan_times")
+    if not isinstance(times, list) or not all(_finite(t) and t >= 0 for t in times):
+        raise RecordError("plan_times must be a list of finite seconds >= 0.")
+    m = data["metrics"]
+    if not isinstance(m, dict):
+        raise RecordError(f"metrics must be an object, got {type(m).__name__}.")
+    length = int(math.floor(b + 1e-9)) + 1
+    trace = _series(m, "trace", length, b)
+    _series(m, "rmse", length, b)
+    _series(m, "ei", length, b)
+    if any(t > trace[0] * (1 + 1e-6) + 1e-9 for t in trace):
+        raise RecordError("the trace history rises above its prior value (row 0).")
+    vr = _number(m, "variance_reduction", 0.0, 1.0)
+    top = max(trace)
+    expected_vr = (top - min(trace)) / top if top > 0 else 0.0
+    if abs(vr - expected_vr) > 1e-9:
+        raise RecordError(
+            f"variance_reduction {vr:g} disagrees with its trace history ({expected_vr:g})."
+        )
+    for key, series in (("final_trace", "trace"), ("final_rmse", "rmse"), ("final_ei", "ei")):
+        value = _number(m, key, 0.0)
+        if abs(value - float(m[series][-1])) > 1e-9 * max(1.0, abs(value)):
+            raise RecordError(f"metric {key!r} = {value:g} is not the last value of {series!r}.")
+    _number(m, "budget_spent", 0.0, b + 1e-6)
+    for key in ("plan_time_mean", "plan_time_median", "plan_time_p90", "plan_time_max"):
+        if key in m:
+            _number(m, key, 0.0)
+    if m.get("goal_distance") is not None:
+        _number(m, "goal_distance", 0.0)
+    if "n_drills" in m and m["n_drills"] != rec.n_drills:
+        raise RecordError(
+            f"metric n_drills = {m['n_drills']!r}, but {rec.n_drills} readings are drills."
+        )
+
+
+def _check_expected(method: str, case: dict[str, Any], expect: dict[str, Any]) -> None:
+    def same(a: object, b: object) -> bool:
+        if isinstance(b, float):
+            return _finite(a) and abs(float(a) - b) <= 1e-12 * max(1.0, abs(b))  # type: ignore
+        return a == b
+
+    got = {"method": method, **{k: case.get(k) for k in ("budget", "sigma_s", "seed")}}
+    wrong = {k: got[k] for k in expect if not same(got.get(k), expect[k])}
+    if wrong:
+        want = ", ".join(f"{k} = {expect[k]!r}" for k in wrong)
+        have = ", ".join(f"{k} = {v!r}" for k, v in wrong.items())
+        raise RecordError(f"the record is of {have}, but its path says {want}.")
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -246,7 +440,7 @@ def atomic_write_text(path: Path, text: str) -> None:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual mode
+        os.chmod(tmp, FILE_MODE)  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     except BaseException:
         try:

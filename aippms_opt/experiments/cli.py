@@ -70,6 +70,12 @@ def parse_example(text: str | None) -> tuple[float, float, int] | None:
         raise ProblemError(f"--example {text!r}: {exc}.") from exc
 
 
+_PARTIAL_HELP = (
+    "report on the valid runs of a folder with missing, corrupt, duplicated or foreign runs (or a "
+    "sweep still running); every table then states its n (default: refuse, listing them)"
+)
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add the ``bench``, ``plot`` and ``report`` subcommands to the ``aippms`` parser."""
     from aippms_opt.experiments.spec import PAPER_METHODS
@@ -145,6 +151,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--reference", default=None, help="method the paired comparison is against (default gp-pto)"
     )
     plot.add_argument("--dpi", type=int, default=110, help="PNG resolution (110)")
+    plot.add_argument("--allow-partial", action="store_true", help=_PARTIAL_HELP)
     plot.set_defaults(func=cmd_plot)
 
     report = sub.add_parser("report", help="only the Markdown report (links existing figures)")
@@ -152,6 +159,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     report.add_argument("--out", default=None, help="report path (default DIR/report.md)")
     report.add_argument("--reference", default=None, help="paired-comparison reference method")
     report.add_argument("--title", default="Benchmark sweep", help="report title")
+    report.add_argument("--allow-partial", action="store_true", help=_PARTIAL_HELP)
     report.set_defaults(func=cmd_report)
 
 
@@ -197,10 +205,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         targets = spec.check_planners()
         states = [record_state(out, t) for t in spec.tasks(targets)]
         done, failed = states.count("done"), states.count("failed")
-        todo = states.count("missing") + (failed if args.retry_failed else 0)
+        corrupt = states.count("corrupt")
+        todo = states.count("missing") + corrupt + (failed if args.retry_failed else 0)
         print(
-            f"{spec.n_tasks} runs: {done} done, {failed} failed, {todo} to run "
-            f"({len(methods)} methods x {len(spec.budgets)} budgets x {len(spec.sigmas)} sigmas "
+            f"{spec.n_tasks} runs: {done} done, {failed} failed, {todo} to run"
+            + (f" ({corrupt} of them corrupt records, to be redone)" if corrupt else "")
+            + f" ({len(methods)} methods x {len(spec.budgets)} budgets x {len(spec.sigmas)} sigmas "
             f"x {spec.trials} seeds)."
         )
         return 0
@@ -215,40 +225,108 @@ def cmd_bench(args: argparse.Namespace) -> int:
         )
     except KeyboardInterrupt:
         states = [record_state(out, t) for t in spec.tasks()]
-        saved = len(states) - states.count("missing")
+        saved = states.count("done") + states.count("failed")
         print(
             f"\naippms: interrupted; {saved} of {spec.n_tasks} runs are saved in {out}. Rerun the "
             "same command to finish the rest."
         )
         return 130
-    print(
+    print(bench_summary(summary))
+    return 0 if summary.succeeded > 0 or summary.total == 0 else 1
+
+
+def bench_summary(summary: Any) -> str:
+    """What ``aippms bench`` prints at the end of a sweep (a :class:`SweepSummary`)."""
+    out = summary.out
+    kept = ""
+    if summary.skipped_failed:
+        kept = (
+            f" ({summary.skipped_failed} of them recorded as failed; rerun with --retry-failed "
+            "to run them again)"
+        )
+    lines = [
         f"{summary.ran} runs done in {summary.elapsed:.1f} s ({len(summary.failed)} failed), "
-        f"{summary.skipped} already there; {summary.total} in the sweep."
-    )
+        f"{summary.skipped} already there{kept}; {summary.total} in the sweep."
+    ]
+    if summary.corrupt:
+        lines.append(
+            f"{len(summary.corrupt)} corrupt record(s) found and run again: "
+            + ", ".join(k for k, _ in summary.corrupt[:5])
+            + (" ..." if len(summary.corrupt) > 5 else "")
+        )
+    if summary.worker_deaths:
+        lines.append(
+            f"{len(summary.worker_deaths)} run(s) were in flight when a worker process died and "
+            "were run again one at a time."
+        )
     if summary.failed:
         shown = ", ".join(summary.failed[:5]) + (" ..." if len(summary.failed) > 5 else "")
-        print(
+        lines.append(
             f"failed: {shown}\n  (errors in table.csv and each record; after a fix, rerun with "
             "--retry-failed)"
         )
-    print(f"table: {out / 'table.csv'}  (and table.parquet); figures: aippms plot {out}")
-    return 0
+    if summary.total and summary.succeeded == 0:
+        counts: dict[str, int] = {}
+        for message in summary.errors.values():
+            counts[message] = counts.get(message, 0) + 1
+        top = sorted(counts.items(), key=lambda kv: -kv[1])[:3]
+        lines.append(
+            f"aippms: error: every run of the sweep failed ({len(summary.errors)} error records):"
+        )
+        lines += [f"  {n} x {message}" for message, n in top]
+        lines.append(
+            "  fix the cause (see the tracebacks in the records), then rerun with --retry-failed."
+        )
+        return "\n".join(lines)
+    lines.append(f"table: {out / 'table.csv'}  (and table.parquet); figures: aippms plot {out}")
+    return "\n".join(lines)
+
+
+def _sweep_dir(text: str) -> Path:
+    path = Path(text)
+    if not path.is_dir():
+        raise AippmsError(f"no sweep folder at {text}; run 'aippms bench --out {text}'.")
+    return path
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    try:
+        path.resolve().relative_to(folder.resolve())
+    except ValueError:
+        return False
+    return True
+
+
+def _audited_tables(folder: Path, allow_partial: bool, outputs: list[Path]):
+    """The checked tables of ``folder`` (refusing a partial folder unless ``allow_partial``);
+    ``table.csv`` and the Parquet tables are rewritten only when every output goes into the
+    folder anyway (so a read-only folder works with outputs elsewhere)."""
+    import sys
+
+    from aippms_opt.experiments.table import checked_tables, write_tables
+
+    tables, audit = checked_tables(folder, allow_partial=allow_partial)
+    for line in audit.problems():
+        print(f"aippms: warning: {line}", file=sys.stderr)
+    if audit.complete and all(_inside(p, folder) for p in outputs):
+        write_tables(folder, tables)
+    return tables, audit
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """``aippms plot``: every figure as PNG and the Markdown report that embeds them."""
     from aippms_opt.experiments.figures import plot_sweep
     from aippms_opt.experiments.report import write_report
-    from aippms_opt.experiments.table import load_tables
 
-    if not Path(args.dir).is_dir():
-        raise AippmsError(f"no sweep folder at {args.dir}; run 'aippms bench --out {args.dir}'.")
-    tables = load_tables(args.dir)
+    folder = _sweep_dir(args.dir)
+    fig_dir = Path(args.figures) if args.figures else folder / "figures"
+    report_path = Path(args.report) if args.report else folder / "report.md"
+    tables, audit = _audited_tables(folder, args.allow_partial, [fig_dir, report_path])
     paths = plot_sweep(
-        args.dir, args.figures, tables=tables, example=parse_example(args.example), dpi=args.dpi
+        folder, fig_dir, tables=tables, example=parse_example(args.example), dpi=args.dpi
     )
     report = write_report(
-        args.dir, args.report, tables=tables, figures=paths, reference=args.reference
+        folder, report_path, tables=tables, figures=paths, reference=args.reference, audit=audit
     )
     for p in paths.values():
         print(f"wrote {p}")
@@ -260,8 +338,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     """``aippms report``: the Markdown report alone (tables, and links to existing figures)."""
     from aippms_opt.experiments.report import write_report
 
-    if not Path(args.dir).is_dir():
-        raise AippmsError(f"no sweep folder at {args.dir}; run 'aippms bench --out {args.dir}'.")
-    path = write_report(args.dir, args.out, reference=args.reference, title=args.title)
+    folder = _sweep_dir(args.dir)
+    report_path = Path(args.out) if args.out else folder / "report.md"
+    tables, audit = _audited_tables(folder, args.allow_partial, [report_path])
+    path = write_report(
+        folder,
+        report_path,
+        tables=tables,
+        reference=args.reference,
+        title=args.title,
+        audit=audit,
+    )
     print(f"wrote {path}")
     return 0

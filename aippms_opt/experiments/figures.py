@@ -21,7 +21,7 @@ import pandas as pd
 
 from aippms_opt.experiments.spec import case_name
 from aippms_opt.experiments.store import SweepFolderError
-from aippms_opt.experiments.table import SweepTables, load_tables
+from aippms_opt.experiments.table import SweepTables, checked_tables
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -341,15 +341,21 @@ def plot_sweep(
     tables: SweepTables | None = None,
     example: tuple[float, float, int] | None = None,
     dpi: int = 110,
+    allow_partial: bool = False,
 ) -> dict[str, Path]:
     """Write every figure of the sweep in ``out`` to ``fig_dir`` (default ``out/figures``).
+
+    Without ``tables`` they are built from the valid records; a folder with missing, corrupt,
+    duplicated or foreign runs is refused unless ``allow_partial``
+    (:func:`~aippms_opt.experiments.table.checked_tables`). Nothing is written into ``out`` when
+    ``fig_dir`` is elsewhere.
 
     Returns ``{name: path}`` for names "trace", "rmse", "ei", "drill_fractions",
     "drill_positions" and "examples".
     """
     out = Path(out)
     fig_dir = out / "figures" if fig_dir is None else Path(fig_dir)
-    tables = load_tables(out) if tables is None else tables
+    tables = checked_tables(out, allow_partial=allow_partial)[0] if tables is None else tables
     if (tables.runs["status"] != "error").sum() == 0:
         raise SweepFolderError(f"{out} has no successful runs to plot.")
     paths = {}

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from aippms_opt.experiments.store import load_manifest
-from aippms_opt.experiments.table import SweepTables, load_tables
+from aippms_opt.experiments.table import FolderAudit, SweepTables, checked_tables
 
 __all__ = [
     "markdown_table",
@@ -68,8 +68,9 @@ def summary_table(
 ) -> pd.DataFrame:
     """``mean ± std`` of ``column`` per case (rows) and method (columns); the best mean in bold.
 
-    Cells are empty for a method with no successful run in a case; ``n`` is the largest number of
-    successful seeds in the row.
+    Cells are empty for a method with no successful run in a case; ``n`` is the number of
+    successful seeds of the row's cells (``"2-3"`` when they differ; a cell with fewer seeds than
+    the most in its row then says ``(n = 2)``), so a partial sweep shows the n it has.
     """
     ok = _ok(runs)
     methods = _methods(runs)
@@ -79,14 +80,17 @@ def summary_table(
         means = {m: stats.loc[m, "mean"] * scale for m in methods if m in stats.index}
         finite = {m: v for m, v in means.items() if np.isfinite(v)}
         best = (max if higher_is_better else min)(finite, key=finite.get) if finite else None
-        row: dict[str, Any] = {"case": _case_label(b, s), "n": int(stats["count"].max())}
+        counts = {m: int(stats.loc[m, "count"]) for m in methods if m in stats.index}
+        lo, hi = min(counts.values()), max(counts.values())
+        row: dict[str, Any] = {"case": _case_label(b, s), "n": hi if lo == hi else f"{lo}-{hi}"}
         for m in methods:
             if m not in stats.index:
                 row[m] = ""
                 continue
             mean, std = stats.loc[m, "mean"] * scale, stats.loc[m, "std"] * scale
             cell = f"{mean:.{digits}f}" + (f" ± {std:.{digits}f}" if np.isfinite(std) else "")
-            row[m] = f"**{cell}**" if m == best and len(finite) > 1 else cell
+            cell = f"**{cell}**" if m == best and len(finite) > 1 else cell
+            row[m] = cell + (f" (n = {counts[m]})" if counts[m] < hi else "")
         rows.append(row)
     return pd.DataFrame(rows, columns=["case", "n", *methods])
 
@@ -211,13 +215,27 @@ def render_report(
     reference: str | None = None,
     title: str = "Benchmark sweep",
     max_errors: int = 20,
+    audit: FolderAudit | None = None,
 ) -> str:
-    """The report as Markdown text; ``figures`` maps names to (relative) image paths."""
+    """The report as Markdown text; ``figures`` maps names to (relative) image paths.
+
+    With the ``audit`` of an incomplete folder (a report made with ``allow_partial``) the report
+    opens with what is missing, corrupt, duplicated or foreign, and how many runs it is based on.
+    """
     runs = tables.runs
     methods = _methods(runs)
     if reference is None:
         reference = "gp-pto" if "gp-pto" in methods else (methods[0] if methods else "")
     parts = [f"# {title}", ""]
+    if audit is not None and not audit.complete:
+        asked = f" of the {audit.expected} the sweep asks for" if audit.expected else ""
+        parts += [
+            f"**Incomplete sweep: this report is based on {len(audit.records)} runs{asked}.** "
+            "Every table states the n it has.",
+            "",
+            *[f"- {line}" for line in audit.problems()],
+            "",
+        ]
     if manifest:
         spec = manifest["spec"]
         sessions = manifest.get("sessions", [])
@@ -225,7 +243,8 @@ def render_report(
         parts += [
             f"Methods: {', '.join(spec['methods'])}. Budgets: {_nums(spec['budgets'])}. "
             f"σ_s: {_nums(spec['sigmas'])}. {spec['trials']} trials "
-            f"(seeds 0..{spec['trials'] - 1}) per case; seed k is the same world for every method.",
+            f"(seeds 0..{spec['trials'] - 1}) per case asked; {len(runs)} runs recorded; seed k "
+            "is the same world for every method.",
             "",
         ]
         opts = {m: o for m, o in spec.get("options", {}).items() if o}
@@ -332,17 +351,28 @@ def write_report(
     figures: dict[str, Path] | None = None,
     reference: str | None = None,
     title: str = "Benchmark sweep",
+    allow_partial: bool = False,
+    audit: FolderAudit | None = None,
 ) -> Path:
     """Write the report of the sweep in ``out`` to ``path`` (default ``out/report.md``).
 
     ``figures`` (name -> PNG path, as :func:`~aippms_opt.experiments.figures.plot_sweep` returns)
     are linked relative to the report; by default the PNGs found in ``out/figures`` are used.
+    Without ``tables`` they are built in memory from the valid records (nothing but ``path`` is
+    written); a folder with missing, corrupt, duplicated or foreign runs, or one a sweep is still
+    writing into, is refused unless ``allow_partial``, and the report then says what is missing.
+
+    Raises
+    ------
+    IncompleteSweepError
+        See above.
     """
     from aippms_opt.record import atomic_write_text
 
     out = Path(out)
     path = out / "report.md" if path is None else Path(path)
-    tables = load_tables(out) if tables is None else tables
+    if tables is None:
+        tables, audit = checked_tables(out, allow_partial=allow_partial)
     if figures is None:
         found = sorted((out / "figures").glob("*.png"))
         order = ["trace", "rmse", "ei", "drill_fractions", "drill_positions", "examples"]
@@ -353,7 +383,12 @@ def write_report(
         for k, p in figures.items()
     }
     text = render_report(
-        tables, manifest=load_manifest(out), figures=rel, reference=reference, title=title
+        tables,
+        manifest=load_manifest(out),
+        figures=rel,
+        reference=reference,
+        title=title,
+        audit=audit,
     )
     atomic_write_text(path, text)
     return path

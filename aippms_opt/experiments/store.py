@@ -21,12 +21,13 @@ import json
 import os
 import platform
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from aippms_opt.errors import AippmsError
+from aippms_opt.errors import AippmsError, RecordError
 from aippms_opt.experiments.spec import SweepSpec, Task, record_path
-from aippms_opt.record import atomic_write_text
+from aippms_opt.record import atomic_write_text, load_record_dict
 
 __all__ = [
     "SWEEP_FILE",
@@ -37,6 +38,9 @@ __all__ = [
     "prepare_folder",
     "add_session",
     "record_state",
+    "record_status",
+    "RecordState",
+    "sweep_running",
 ]
 
 SWEEP_FILE = "sweep.json"
@@ -92,11 +96,16 @@ def load_manifest(out: str | Path) -> dict[str, Any] | None:
     if not path.exists():
         return None
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise SweepFolderError(
+            f"{path} is not text (binary bytes at offset {exc.start}): the file is damaged; "
+            "restore it from a copy or start a new --out folder."
+        ) from None
     except json.JSONDecodeError as exc:
         raise SweepFolderError(
             f"{path} is not valid JSON ({exc}); restore it or start a new --out folder."
-        ) from exc
+        ) from None
     if not isinstance(data, dict) or "spec" not in data:
         raise SweepFolderError(f"{path} is not an aippms sweep description.")
     return data
@@ -219,39 +228,88 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def record_state(out: str | Path, task: Task) -> str:
-    """``"missing"``, ``"done"`` or ``"failed"`` (an error record) for ``task`` in ``out``.
+@dataclass(frozen=True)
+class RecordState:
+    """What the file at a task's record path holds.
 
-    A file that does not parse (impossible with atomic writes, but a user may have edited one)
-    counts as missing and will be rerun.
+    Attributes
+    ----------
+    state
+        ``"missing"`` (no file), ``"done"`` (a valid record of a finished run), ``"failed"`` (a
+        valid error record) or ``"corrupt"`` (a file that does not parse or fails
+        :func:`~aippms_opt.record.check_record`; it is rerun).
+    reason
+        Why a ``"corrupt"`` file is corrupt (empty otherwise).
+    record
+        The parsed record of a ``"done"`` or ``"failed"`` file.
+    """
+
+    state: str
+    reason: str = ""
+    record: dict[str, Any] | None = None
+
+
+def record_status(out: str | Path, task: Task) -> RecordState:
+    """The :class:`RecordState` of ``task`` in ``out``, checked by the one record validator.
 
     Raises
     ------
     SweepFolderError
-        When the file at the task's path belongs to another method or world.
+        When the file at the task's path is a valid record of another run (another method, case
+        or seed: a file copied or moved by hand).
     """
     path = record_path(out, task)
+    if not path.exists():
+        return RecordState("missing")
     try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        return "missing"
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        return "missing"
-    if not isinstance(data, dict):
-        return "missing"
-    case = data.get("case", {})
+        data = load_record_dict(path)
+    except RecordError as exc:
+        return RecordState("corrupt", str(exc).removeprefix(f"{path}: "))
+    case = data["case"]
     same = (
-        data.get("method") == task.method
-        and _close(case.get("budget"), task.budget)
-        and _close(case.get("sigma_s"), task.sigma_s)
-        and case.get("seed") == task.seed
+        data["method"] == task.method
+        and _close(case["budget"], task.budget)
+        and _close(case["sigma_s"], task.sigma_s)
+        and case["seed"] == task.seed
     )
     if not same:
         raise SweepFolderError(
-            f"{path} is the record of {data.get('method')!r} on {case}, not of {task.key}; the "
+            f"{path} is the record of {data['method']!r} on {case}, not of {task.key}; the "
             "folder was edited by hand. Move the file away and rerun."
         )
-    return "failed" if data.get("status") == "error" else "done"
+    return RecordState("failed" if data.get("status") == "error" else "done", record=data)
+
+
+def record_state(out: str | Path, task: Task) -> str:
+    """``"missing"``, ``"done"``, ``"failed"`` or ``"corrupt"`` for ``task`` in ``out``.
+
+    The state of :func:`record_status`; a corrupt file (cut off, not JSON, a stub, a metric out of
+    range) will be rerun by the next ``aippms bench``.
+    """
+    return record_status(out, task).state
+
+
+def sweep_running(out: str | Path) -> str | None:
+    """The process id (as text) of an ``aippms bench`` running in ``out`` now, else ``None``.
+
+    Reads the lock of :func:`folder_lock` without taking it (works on a read-only folder).
+    """
+    path = Path(out) / LOCK_FILE
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - no advisory locks on this platform
+        return None
+    try:
+        fh = open(path)
+    except OSError:
+        return None
+    with fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError:
+            return fh.read().strip() or "unknown"
+        fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+    return None
 
 
 def _close(a: object, b: float) -> bool:

@@ -10,10 +10,19 @@ Guarantees
 * **Nothing finished is lost.** Each record is written (atomically) by this process as soon as its
   run returns. Ctrl-C cancels what is pending, stops the workers and re-raises ``KeyboardInterrupt``
   after writing the tables of what is done; rerunning the same command completes the rest.
+* **SIGTERM is Ctrl-C.** ``run_sweep`` (in the main thread) turns SIGTERM into
+  ``KeyboardInterrupt`` while it runs, so ``kill PID`` stops a sweep the same way.
+* **No orphaned workers.** Each worker process exits when the sweep's process dies, however it
+  dies (SIGKILL included): ``PR_SET_PDEATHSIG`` on Linux plus a watchdog thread polling the
+  parent's process id (:func:`~aippms_opt.experiments.worker.exit_with_parent`).
 * **A failing run does not stop the sweep.** An exception inside a run becomes an error record
   (``status = "error"``); a worker process that dies (killed, out of memory, a crash in native
-  code) is replaced, the runs it took down are retried one at a time, and a run that kills its
-  worker again is recorded as an error. Reruns skip error records unless ``retry_failed=True``.
+  code) is replaced, the runs it took down are retried one at a time (with a warning naming them),
+  and a run that kills its worker again is recorded as an error. Reruns skip error records unless
+  ``retry_failed=True`` and say how many there are.
+* **Damaged records are redone, and said so.** A record file that does not pass the record checks
+  (:func:`~aippms_opt.record.check_record`: cut off, not JSON, a stub, a metric out of range) is
+  listed in :attr:`SweepSummary.corrupt` and run again.
 * **Same results serially, with processes or on Dask.** A run's randomness comes only from its seed
   (the world's streams), every worker runs BLAS single-threaded, and the tables are sorted, so only
   the timing columns differ between executions.
@@ -21,11 +30,16 @@ Guarantees
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
+import os
+import signal
+import sys
+import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -35,7 +49,7 @@ from typing import Any
 
 from aippms_opt.errors import AippmsError
 from aippms_opt.experiments.spec import SweepSpec, Task, record_path
-from aippms_opt.experiments.store import add_session, folder_lock, prepare_folder, record_state
+from aippms_opt.experiments.store import add_session, folder_lock, prepare_folder, record_status
 from aippms_opt.experiments.worker import error_record, execute_task, init_worker
 from aippms_opt.record import atomic_write_text
 
@@ -73,6 +87,16 @@ class SweepSummary:
         Keys (``method/case/seedK``) of the runs of this call that ended in an error record.
     elapsed
         Seconds this call took.
+    interrupted
+        Whether Ctrl-C or SIGTERM stopped the call.
+    skipped_failed
+        Of ``skipped``, the runs kept as error records (rerun them with ``retry_failed=True``).
+    corrupt
+        ``(key, reason)`` of the record files found corrupt and run again.
+    worker_deaths
+        Keys of the runs in flight when a worker process died (they were retried one at a time).
+    errors
+        ``{key: first line of the error}`` of every error record of the sweep (kept or new).
     """
 
     out: Path
@@ -82,6 +106,15 @@ class SweepSummary:
     failed: list[str] = field(default_factory=list)
     elapsed: float = 0.0
     interrupted: bool = False
+    skipped_failed: int = 0
+    corrupt: list[tuple[str, str]] = field(default_factory=list)
+    worker_deaths: list[str] = field(default_factory=list)
+    errors: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def succeeded(self) -> int:
+        """Runs of the sweep with a successful record (kept or new)."""
+        return self.skipped - self.skipped_failed + self.ran - len(self.failed)
 
 
 def run_sweep(
@@ -132,7 +165,7 @@ def run_sweep(
     targets = spec.check_planners()
     client, own_client = _connect(scheduler) if scheduler is not None else (None, False)
     try:
-        with folder_lock(out):  # one sweep per folder: no duplicate runs, no lost sweep.json
+        with folder_lock(out), _sigterm_as_interrupt():  # one sweep per folder
             return _sweep(
                 spec,
                 out,
@@ -165,14 +198,26 @@ def _sweep(
 ) -> SweepSummary:
     prepare_folder(out, spec, targets)
     started = time.perf_counter()
-    todo, skipped = [], 0
+    todo: list[Task] = []
+    summary = SweepSummary(out=out, total=spec.n_tasks, skipped=0)
     for task in spec.tasks(targets):
-        state = record_state(out, task)
-        if state == "missing" or (state == "failed" and retry_failed):
+        st = record_status(out, task)
+        if st.state == "corrupt":
+            summary.corrupt.append((task.key, st.reason))
+        if st.state in ("missing", "corrupt") or (st.state == "failed" and retry_failed):
             todo.append(task)
-        else:
-            skipped += 1
-    summary = SweepSummary(out=out, total=spec.n_tasks, skipped=skipped)
+            continue
+        summary.skipped += 1
+        if st.state == "failed":
+            summary.skipped_failed += 1
+            summary.errors[task.key] = _first_line((st.record or {}).get("error"))
+    if summary.corrupt:
+        shown = "; ".join(f"{k}: {r}" for k, r in summary.corrupt[:5])
+        more = f"; ... and {len(summary.corrupt) - 5} more" if len(summary.corrupt) > 5 else ""
+        _warn(
+            f"{len(summary.corrupt)} record(s) in {out} are corrupt and will be run again: "
+            f"{shown}{more}"
+        )
     bar = _progress_bar(summary, enabled=progress and bool(todo))
 
     def handle(task: Task, record: dict[str, Any]) -> None:
@@ -180,6 +225,7 @@ def _sweep(
         summary.ran += 1
         if record.get("status") == "error":
             summary.failed.append(task.key)
+            summary.errors[task.key] = _first_line(record.get("error"))
         if bar is not None:
             if record.get("status") == "error":
                 bar.set_postfix_str(f"failed {len(summary.failed)}", refresh=False)
@@ -204,7 +250,17 @@ def _sweep(
             for task in todo:
                 handle(task, execute_task(task))
         else:
-            _run_processes(todo, workers, handle, mp_context)
+
+            def died(tasks: list[Task]) -> None:
+                summary.worker_deaths.extend(t.key for t in tasks)
+                _warn(
+                    f"a worker process died while running {', '.join(t.key for t in tasks)}; "
+                    "running them again one at a time (a run that kills its worker again is "
+                    "recorded as failed)",
+                    bar,
+                )
+
+            _run_processes(todo, workers, handle, mp_context, died)
     except KeyboardInterrupt:
         summary.interrupted = True
         finish(write_tables)  # the tables of what is done
@@ -214,6 +270,37 @@ def _sweep(
         raise
     finish(write_tables)
     return summary
+
+
+def _first_line(text: object) -> str:
+    lines = str(text or "").strip().splitlines()
+    return lines[0] if lines else "(no message)"
+
+
+def _warn(message: str, bar: Any = None) -> None:
+    """A warning on stderr that does not break the progress bar."""
+    text = f"aippms: warning: {message}"
+    if bar is not None:
+        bar.write(text, file=sys.stderr)
+    else:
+        print(text, file=sys.stderr)
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises ``KeyboardInterrupt`` while the block runs (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _session(summary: SweepSummary, workers: int, scheduler: Any) -> dict[str, Any]:
@@ -259,7 +346,11 @@ def _context(name: str | None):
 
 
 def _run_processes(
-    tasks: Iterable[Task], workers: int, handle: ResultHandler, mp_context: str | None
+    tasks: Iterable[Task],
+    workers: int,
+    handle: ResultHandler,
+    mp_context: str | None,
+    on_death: Callable[[list[Task]], None] | None = None,
 ) -> None:
     """Run ``tasks`` on ``workers`` processes, surviving worker deaths (see module docstring).
 
@@ -270,7 +361,9 @@ def _run_processes(
     queue: deque[Task] = deque(tasks)
     suspects: deque[Task] = deque()
     while queue or suspects:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker)
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=init_worker, initargs=(os.getpid(),)
+        )
         inflight: dict[Future, Task] = {}
         isolated = False
         died: list[Task] = []
@@ -323,6 +416,8 @@ def _run_processes(
         if died and isolated and len(died) == 1:
             handle(died[0], error_record(died[0], WORKER_DIED))
         else:
+            if died and on_death is not None:
+                on_death(died)
             suspects.extend(died)
 
 

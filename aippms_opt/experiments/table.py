@@ -14,26 +14,33 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from aippms_opt.errors import RecordError
 from aippms_opt.experiments.spec import case_name
-from aippms_opt.experiments.store import SweepFolderError, load_manifest
+from aippms_opt.experiments.store import SweepFolderError, load_manifest, sweep_running
+from aippms_opt.record import FILE_MODE, load_record_dict
 
 __all__ = [
     "RUN_COLUMNS",
     "TIMING_COLUMNS",
     "SweepTables",
+    "FolderAudit",
+    "IncompleteSweepError",
+    "audit_folder",
     "iter_records",
     "build_tables",
     "write_tables",
     "load_tables",
+    "checked_tables",
 ]
 
 #: Columns of the per-run table, in order.
@@ -96,19 +103,181 @@ class SweepTables:
     drills: pd.DataFrame
 
 
-def iter_records(out: str | Path) -> Iterator[tuple[Path, dict[str, Any]]]:
-    """``(path, record dict)`` of every record under ``out/records``, in path order.
+class IncompleteSweepError(SweepFolderError):
+    """A report or figures were asked of a sweep folder with missing, corrupt, duplicated or
+    foreign runs (pass ``allow_partial`` to make them from the valid runs anyway)."""
 
-    Files that do not parse are skipped (they count as missing and a rerun redoes them).
+
+@dataclass(frozen=True)
+class FolderAudit:
+    """What the records of a sweep folder hold, against what its ``sweep.json`` asked for.
+
+    Attributes
+    ----------
+    records
+        ``(path, record)`` of every valid record filed at its own path and belonging to the sweep.
+    expected
+        Runs ``sweep.json`` asks for (``None`` without one).
+    missing
+        Keys ``method/case/seedK`` of asked-for runs with no file.
+    corrupt
+        ``(file, reason)`` of files that do not parse or fail the record checks.
+    duplicated
+        ``(file, reason)`` of valid records filed under another run's path (a copy of that run).
+    foreign
+        ``(file, reason)`` of valid records that are not part of the sweep (other cases, seeds or
+        methods than ``sweep.json`` lists, or other world or planner settings): mixing them would
+        make a mixed report.
+    running
+        The process id of an ``aippms bench`` still writing into the folder, else ``None``.
     """
-    root = Path(out) / "records"
-    for path in sorted(root.glob("*/*/seed*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+
+    out: Path
+    records: list[tuple[Path, dict[str, Any]]] = field(default_factory=list)
+    expected: int | None = None
+    missing: list[str] = field(default_factory=list)
+    corrupt: list[tuple[str, str]] = field(default_factory=list)
+    duplicated: list[tuple[str, str]] = field(default_factory=list)
+    foreign: list[tuple[str, str]] = field(default_factory=list)
+    running: str | None = None
+
+    @property
+    def complete(self) -> bool:
+        """True when every asked-for run has a valid record and nothing else is there."""
+        bad = self.missing or self.corrupt or self.duplicated or self.foreign
+        return not bad and self.running is None
+
+    def problems(self, limit: int = 10) -> list[str]:
+        """One line per kind of problem, naming up to ``limit`` files or runs."""
+
+        def show(items: list[str]) -> str:
+            more = f"; ... and {len(items) - limit} more" if len(items) > limit else ""
+            return "; ".join(items[:limit]) + more
+
+        lines = []
+        if self.running is not None:
+            lines.append(
+                f"the sweep is still running (aippms bench, process {self.running}): the folder "
+                "is incomplete"
+            )
+        if self.missing:
+            lines.append(f"{len(self.missing)} missing run(s): {show(self.missing)}")
+        for label, items in (
+            ("corrupt", self.corrupt),
+            ("duplicated", self.duplicated),
+            ("foreign (not of this sweep)", self.foreign),
+        ):
+            if items:
+                lines.append(
+                    f"{len(items)} {label} record(s): " + show([f"{f} ({r})" for f, r in items])
+                )
+        return lines
+
+    def check(self, allow_partial: bool = False) -> None:
+        """Raise :class:`IncompleteSweepError` unless complete (or ``allow_partial``)."""
+        if self.complete or allow_partial:
+            return
+        have = f"{len(self.records)} valid of {self.expected}" if self.expected else ""
+        raise IncompleteSweepError(
+            f"{self.out} is not a complete sweep ({have} runs):\n  - "
+            + "\n  - ".join(self.problems())
+            + "\nRerun 'aippms bench' with the same settings to redo what is missing or corrupt "
+            "(move duplicated and foreign files away first), or pass --allow-partial to report on "
+            "the valid runs only (every table then states its n)."
+        )
+
+
+_SEED_FILE = re.compile(r"^seed(\d+)\.json$")
+
+
+def _plain(value: Any) -> Any:
+    return json.loads(json.dumps(value, allow_nan=False))
+
+
+def audit_folder(out: str | Path) -> FolderAudit:
+    """Check every record of sweep folder ``out`` (:func:`aippms_opt.record.check_record`, its
+    path, its sweep) and list what is missing, corrupt, duplicated or foreign."""
+    out = Path(out)
+    root = out / "records"
+    if not root.is_dir():
+        raise SweepFolderError(
+            f"{out} has no records/ folder; run 'aippms bench --out {out}' first."
+        )
+    manifest = load_manifest(out)
+    expected: dict[str, tuple[str, float, float, int]] | None = None
+    world: dict[str, Any] = {}
+    options: dict[str, dict[str, Any]] = {}
+    if manifest is not None:
+        spec = manifest["spec"]
+        world, options = dict(spec.get("world", {})), dict(spec.get("options", {}))
+        expected = {
+            f"{m}/{case_name(float(b), float(s))}/seed{k}": (m, float(b), float(s), k)
+            for k in range(int(spec["trials"]))
+            for b in spec["budgets"]
+            for s in spec["sigmas"]
+            for m in spec["methods"]
+        }
+    audit = FolderAudit(
+        out, expected=None if expected is None else len(expected), running=sweep_running(out)
+    )
+    seen: set[str] = set()
+    for path in sorted(root.glob("*/*/*.json")):
+        rel = path.relative_to(out).as_posix()
+        seed_match = _SEED_FILE.match(path.name)
+        if seed_match is None:
+            audit.foreign.append((rel, "not named seed<k>.json"))
             continue
-        if isinstance(data, dict) and "method" in data and "case" in data:
-            yield path, data
+        key = f"{path.parent.parent.name}/{path.parent.name}/seed{int(seed_match[1])}"
+        try:
+            data = load_record_dict(path)
+        except RecordError as exc:
+            audit.corrupt.append((rel, str(exc).removeprefix(f"{path}: ")))
+            continue
+        case = data["case"]
+        own = f"{data['method']}/{case_name(float(case['budget']), float(case['sigma_s']))}"
+        own += f"/seed{case['seed']}"
+        if own != key:
+            audit.duplicated.append((rel, f"a copy of the record of {own}"))
+            continue
+        if expected is not None and key not in expected:
+            audit.foreign.append((rel, "a run sweep.json does not list"))
+            continue
+        why = _mismatch(data, world, options.get(data["method"], {}))
+        if why:
+            audit.foreign.append((rel, why))
+            continue
+        seen.add(key)
+        audit.records.append((path, data))
+    if expected is not None:
+        audit.missing.extend(k for k in expected if k not in seen and not _has_file(out, k))
+    return audit
+
+
+def _has_file(out: Path, key: str) -> bool:
+    return (out / "records" / f"{key}.json").exists()
+
+
+def _mismatch(data: dict[str, Any], world: dict[str, Any], options: dict[str, Any]) -> str:
+    """Why a record was made with other world or planner settings than the sweep's ("" if not)."""
+    case, settings = data["case"], data.get("settings") or {}
+    for k, v in world.items():
+        if k in case and _plain(case[k]) != _plain(v):
+            return f"world {k} = {case[k]!r}, the sweep's is {v!r}"
+    if data.get("status") == "error":
+        return ""
+    for k, v in options.items():
+        if k in settings and _plain(settings[k]) != _plain(v):
+            return f"setting {k} = {settings[k]!r}, the sweep's is {v!r}"
+    return ""
+
+
+def iter_records(out: str | Path) -> Iterator[tuple[Path, dict[str, Any]]]:
+    """``(path, record dict)`` of every valid record of the sweep in ``out``, in path order.
+
+    Only records that pass :func:`audit_folder` (valid, at their own path, of this sweep); use
+    :func:`audit_folder` to see what was left out and why.
+    """
+    yield from audit_folder(out).records
 
 
 def _first_line(text: str | None) -> str | None:
@@ -145,15 +314,15 @@ def _method_order(out: Path, methods: list[str]) -> list[str]:
     return first + sorted(set(methods) - set(first))
 
 
-def build_tables(out: str | Path) -> SweepTables:
-    """Read every record of the sweep folder ``out`` into :class:`SweepTables`."""
+def build_tables(out: str | Path, audit: FolderAudit | None = None) -> SweepTables:
+    """Read every valid record of the sweep folder ``out`` into :class:`SweepTables`.
+
+    ``audit`` (from :func:`audit_folder`) saves reading the folder twice.
+    """
     out = Path(out)
-    if not (out / "records").is_dir():
-        raise SweepFolderError(
-            f"{out} has no records/ folder; run 'aippms bench --out {out}' first."
-        )
+    audit = audit_folder(out) if audit is None else audit
     runs, hist, times, drills = [], [], [], []
-    for path, d in iter_records(out):
+    for path, d in audit.records:
         row = _run_row(path, out, d)
         runs.append(row)
         if row["status"] == "error":
@@ -200,6 +369,7 @@ def _atomic(path: Path, write: Callable[[str], None]) -> None:
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, FILE_MODE)  # mkstemp makes 0600; the tables get the records' usual mode
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -207,10 +377,11 @@ def _atomic(path: Path, write: Callable[[str], None]) -> None:
         raise
 
 
-def write_tables(out: str | Path) -> SweepTables:
-    """Rebuild the tables of ``out`` from its records and write them (atomically)."""
+def write_tables(out: str | Path, tables: SweepTables | None = None) -> SweepTables:
+    """Write the tables of ``out`` (atomically, mode 0666 less the umask), rebuilt from its
+    records unless ``tables`` are given."""
     out = Path(out)
-    tables = build_tables(out)
+    tables = build_tables(out) if tables is None else tables
     _atomic(out / "table.csv", lambda p: tables.runs.to_csv(p, index=False))
     for name in ("runs", "histories", "plan_times", "drills"):
         target = out / ("table.parquet" if name == "runs" else f"{name}.parquet")
@@ -235,3 +406,19 @@ def load_tables(out: str | Path, *, rebuild: bool = True) -> SweepTables:
         raise SweepFolderError(
             f"{out} has no tables yet ({exc}); run 'aippms plot {out}'."
         ) from exc
+
+
+def checked_tables(
+    out: str | Path, *, allow_partial: bool = False
+) -> tuple[SweepTables, FolderAudit]:
+    """The tables of ``out`` built in memory (nothing is written) and the folder's audit.
+
+    Raises
+    ------
+    IncompleteSweepError
+        When the folder has missing, corrupt, duplicated or foreign runs or a sweep is still
+        running there, unless ``allow_partial`` (then the tables hold the valid runs only).
+    """
+    audit = audit_folder(out)
+    audit.check(allow_partial)
+    return build_tables(out, audit), audit

@@ -10,6 +10,9 @@ another machine needs no shared disk).
 from __future__ import annotations
 
 import os
+import signal
+import sys
+import threading
 import time
 import traceback
 from typing import Any
@@ -19,7 +22,7 @@ import numpy as np
 from aippms_opt.experiments.spec import Task
 from aippms_opt.record import EpisodeRecord
 
-__all__ = ["execute_task", "error_record", "init_worker", "BLAS_ENV"]
+__all__ = ["execute_task", "error_record", "init_worker", "exit_with_parent", "BLAS_ENV"]
 
 #: Environment variables that pin BLAS / OpenMP pools to one thread in worker processes.
 BLAS_ENV = {
@@ -32,14 +35,67 @@ BLAS_ENV = {
 }
 
 
-def init_worker() -> None:
+def init_worker(parent_pid: int | None = None) -> None:
     """Process-pool initializer: single-threaded BLAS (parallelism is across runs, docs/method.md
-    §7)."""
+    §7), and, given the sweep's process id, exit when that process dies
+    (:func:`exit_with_parent`)."""
     os.environ.update(BLAS_ENV)
     from threadpoolctl import threadpool_limits
 
     # a plain call (not a context manager) keeps the limit for the life of the process
     threadpool_limits(1)
+    if parent_pid is not None:
+        exit_with_parent(parent_pid)
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, counts as dead)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - someone else's process: it exists
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            state = fh.read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):  # no /proc (macOS): the kill above is all we know
+        return True
+    return state not in ("Z", "X")
+
+
+def _set_parent_death_signal(sig: int = signal.SIGKILL) -> bool:
+    """Linux ``prctl(PR_SET_PDEATHSIG, sig)``: the kernel sends ``sig`` when our parent exits."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(1, int(sig), 0, 0, 0) == 0  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):  # pragma: no cover - no libc prctl
+        return False
+
+
+def exit_with_parent(pid: int, interval: float = 0.5) -> None:
+    """Make this process exit soon after process ``pid`` (the sweep) dies, however it dies.
+
+    Two mechanisms: on Linux ``PR_SET_PDEATHSIG`` (SIGKILL as soon as this process's own parent,
+    the sweep or its forkserver, exits), and everywhere a daemon thread that checks every
+    ``interval`` seconds that ``pid`` is alive and ends the process with ``os._exit`` when not
+    (the forkserver may outlive the sweep for a while, and pid 1 adopts orphans).
+    """
+    _set_parent_death_signal()
+    if not _alive(pid):
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(interval)
+            if not _alive(pid):
+                os._exit(1)
+
+    threading.Thread(target=watch, name="aippms-parent-watchdog", daemon=True).start()
 
 
 def _ensure_registered(task: Task) -> None:
