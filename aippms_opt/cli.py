@@ -99,7 +99,7 @@ def _writable_folder(out: Path) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from aippms_opt.planners import make_planner
     from aippms_opt.problems import RoverProblem
-    from aippms_opt.simulate import run_episode
+    from aippms_opt.simulate import EpisodeInterrupted, run_episode
 
     problem = RoverProblem(
         budget=args.budget,
@@ -113,7 +113,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
     make_planner(args.method, **settings).reset(problem.make_facts(), problem.planner_rng())
     out = Path(args.out)
     _writable_folder(out)
-    record = run_episode(problem, args.method, planner_settings=settings)
+    try:
+        record = run_episode(
+            problem, args.method, planner_settings=settings, progress=sys.stderr.isatty()
+        )
+    except EpisodeInterrupted as stop:  # Ctrl-C: keep what was run, marked as partial
+        stop.record.save(out / "episode.json")
+        print(
+            f"aippms: interrupted after {len(stop.record.observations)} steps; the partial record "
+            f"(status 'interrupted') is in {out / 'episode.json'}.",
+            file=sys.stderr,
+        )
+        return 130
     record.save(out / "episode.json")
     m = record.metrics
     print(f"method {record.method}  b={args.budget:g}  sigma_s={args.sigma:g}  seed={args.seed}")
@@ -131,7 +142,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(
             f"aippms: warning: the rover ended {m['goal_distance']:.3f} from the goal, outside "
             f"the 0.05 goal region (status {record.status}; goal_reached is false in the "
-            "record). Grid planners need 10 sqrt(2) = 14.14 energy units from corner to corner.",
+            "record).",
             file=sys.stderr,
         )
     print(f"wrote {out / 'episode.json'}")

@@ -37,6 +37,7 @@ re-exported here (``posterior_trace``, ``TraceObjective``, ``TraceGradient``, ``
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -71,6 +72,7 @@ __all__ = [
     "check_points",
     "check_vector",
     "check_scalar",
+    "InconsistentReadingsWarning",
 ]
 
 _OBJECTIVE_NAMES = (
@@ -153,6 +155,52 @@ def check_vector(name: str, v: object, k: int, *, nonnegative: bool = False) -> 
             "sensor such as the drill."
         )
     return arr
+
+
+class InconsistentReadingsWarning(UserWarning):
+    """Two readings at the same point differ by more than their noise allows (e.g. two exact
+    drill readings of different values): the sensor model is wrong for that point."""
+
+
+def _warn_inconsistent(
+    X: np.ndarray, y: np.ndarray, v: np.ndarray, Xn: np.ndarray, yn: np.ndarray, vn: np.ndarray
+) -> None:
+    """Warn when a new reading and an earlier one (old or new) at the same point (within 1e-9)
+    differ by more than 6 standard deviations of their difference (plus 1e-9).
+
+    The belief still conditions on both: with the drill's noise floor (variance 1e-9) and the
+    jitter, the posterior there is their precision-weighted mean with a small positive variance,
+    finite and positive semidefinite, but it is only as sound as the readings.
+    """
+    allX, ally, allv = np.vstack([X, Xn]), np.concatenate([y, yn]), np.concatenate([v, vn])
+    k = len(X)
+    for i in range(len(Xn)):
+        prev = allX[: k + i]
+        if not len(prev):
+            continue
+        same = np.flatnonzero(np.max(np.abs(prev - Xn[i]), axis=1) <= 1e-9)
+        if not len(same):
+            continue
+        gap = np.abs(ally[same] - yn[i])
+        allowed = 6.0 * np.sqrt(allv[same] + vn[i]) + 1e-9
+        bad = same[gap > allowed]
+        if len(bad):
+            j = int(bad[0])
+            point = ", ".join(f"{c:.6g}" for c in Xn[i])
+            sd = math.sqrt(allv[j] + vn[i])
+            apart = (
+                f"{abs(ally[j] - yn[i]) / sd:.3g} standard deviations apart" if sd else "both exact"
+            )
+            warnings.warn(
+                f"two readings at the same point ({point}) disagree beyond their noise: "
+                f"{ally[j]:.6g} (noise variance {allv[j]:.3g}) and {yn[i]:.6g} (noise variance "
+                f"{vn[i]:.3g}), {apart}. The posterior there becomes their precision-weighted "
+                "mean with a tiny variance; if the sensor is not exact, give its readings their "
+                "real noise variance.",
+                InconsistentReadingsWarning,
+                stacklevel=4,
+            )
+            return
 
 
 # ----------------------------------------------------------------------------------------------
@@ -392,6 +440,9 @@ class GPBelief:
         nn = check_vector("noise_var", noise_var, b, nonnegative=True)
         if b == 0:
             return
+        _warn_inconsistent(
+            self._X[: self._k], self._y[: self._k], self._noise[: self._k], Xn, yn, nn
+        )
         k, ls, s2 = self._k, self.kernel.length_scale, self.kernel.variance
         S = se_kernel(Xn, Xn, ls, s2)
         S[np.diag_indices(b)] += nn + self.jitter

@@ -14,7 +14,10 @@ Guarantees, whatever the planner does:
   its cost less the sensor's own cost (``|dx| <= max_speed * (cost - sensor.cost) / step_cost``:
   a drill's 3 units buy no motion); a planner that tries raises :class:`PlannerError`;
 * the readings come from a stream seeded by the world's seed alone, so every method sees the same
-  world and the same command gives the same numbers.
+  world and the same command gives the same numbers;
+* the status says how the episode ended: ``completed`` (the planner stopped at the goal),
+  ``goal_missed`` (it stopped outside the goal region), ``budget_stop``, ``max_steps``, or
+  ``interrupted`` (Ctrl-C: :class:`EpisodeInterrupted` carries the partial record).
 """
 
 from __future__ import annotations
@@ -34,7 +37,17 @@ from aippms_opt.planners import Planner, RoverState, make_planner
 from aippms_opt.problems import RoverProblem
 from aippms_opt.record import EpisodeRecord, Observation
 
-__all__ = ["run_episode", "make_belief"]
+__all__ = ["run_episode", "make_belief", "EpisodeInterrupted"]
+
+
+class EpisodeInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_episode`; ``record`` is the partial record (``status =
+    "interrupted"``, the steps executed so far, metrics over them)."""
+
+    def __init__(self, record: EpisodeRecord) -> None:
+        super().__init__(f"episode interrupted after {len(record.observations)} steps")
+        self.record = record
+
 
 _EPS = 1e-9
 
@@ -56,6 +69,7 @@ def run_episode(
     evaluation: EvaluationSettings = DEFAULT_EVALUATION,
     on_step: Callable[[RoverState, EpisodeRecord], None] | None = None,
     single_thread: bool = True,
+    progress: bool = False,
 ) -> EpisodeRecord:
     """Run one episode of ``planner`` on the world of ``problem`` and return its record.
 
@@ -77,6 +91,14 @@ def run_episode(
         Called after every executed step with the new state and the record so far.
     single_thread
         Run BLAS single-threaded (small matrices are ~20x faster so; see BENCHMARKS.md).
+    progress
+        Show a progress bar on stderr (tqdm): energy spent of the budget, steps, ETA.
+
+    Raises
+    ------
+    EpisodeInterrupted
+        On Ctrl-C (a ``KeyboardInterrupt``), carrying the partial record marked
+        ``status = "interrupted"``.
     """
     method = planner if isinstance(planner, str) else None
     if isinstance(planner, str):
@@ -102,59 +124,75 @@ def run_episode(
     t_start = time.perf_counter()
 
     limiter = threadpool_limits(1) if single_thread else contextlib.nullcontext()
-    with limiter:
-        planner.reset(facts, problem.planner_rng())
-        while len(positions) - 1 < max_steps:
-            if facts.budget - spent < min_cost - _EPS:
-                break
-            state = RoverState(
-                position=positions[-1].copy(),
-                budget_spent=spent,
-                budget=facts.budget,
-                step=len(positions) - 1,
-                trajectory=np.array(positions),
-            )
-            t0 = time.perf_counter()
-            plan = planner.plan(state, belief)
-            record.plan_times.append(time.perf_counter() - t0)
-            if len(plan.steps) == 0:
-                break
-            steps = plan.steps if plan.open_loop else plan.steps[:1]
-            stop = False
-            for step in steps:
-                if spent + step.cost > facts.budget + _EPS:
-                    status = "budget_stop"
-                    stop = True
+    bar = _progress_bar(facts.budget) if progress else None
+    interrupted = False
+    try:
+        with limiter:
+            planner.reset(facts, problem.planner_rng())
+            while len(positions) - 1 < max_steps:
+                if facts.budget - spent < min_cost - _EPS:
                     break
-                _check_speed(positions[-1], step, facts)
-                # the rover cannot leave the mapped domain: a plan that grazes the border (the
-                # boundary penalty is soft) is executed at the nearest point inside it
-                position = np.clip(step.position, *facts.bounds)
-                value, noise_var = world.read(position, step.sensor, noise_rng)
-                belief.add(position, value, noise_var)
-                spent += step.cost
-                positions.append(position)
-                if step.sensor == "drill":
-                    record.drills.append(len(positions) - 1)
-                record.observations.append(
-                    Observation(position, value, noise_var, step.sensor, min(spent, facts.budget))
+                state = RoverState(
+                    position=positions[-1].copy(),
+                    budget_spent=spent,
+                    budget=facts.budget,
+                    step=len(positions) - 1,
+                    trajectory=np.array(positions),
                 )
-                if on_step is not None:
-                    record.trajectory = np.array(positions)
-                    on_step(
-                        RoverState(
-                            positions[-1],
-                            spent,
-                            facts.budget,
-                            len(positions) - 1,
-                            np.array(positions),
-                        ),
-                        record,
+                t0 = time.perf_counter()
+                plan = planner.plan(state, belief)
+                record.plan_times.append(time.perf_counter() - t0)
+                if len(plan.steps) == 0:
+                    break
+                steps = plan.steps if plan.open_loop else plan.steps[:1]
+                stop = False
+                for step in steps:
+                    if spent + step.cost > facts.budget + _EPS:
+                        status = "budget_stop"
+                        stop = True
+                        break
+                    _check_speed(positions[-1], step, facts)
+                    # the rover cannot leave the mapped domain: a plan that grazes the border (the
+                    # boundary penalty is soft) is executed at the nearest point inside it
+                    position = np.clip(step.position, *facts.bounds)
+                    value, noise_var = world.read(position, step.sensor, noise_rng)
+                    belief.add(position, value, noise_var)
+                    spent += step.cost
+                    positions.append(position)
+                    if step.sensor == "drill":
+                        record.drills.append(len(positions) - 1)
+                    record.observations.append(
+                        Observation(
+                            position, value, noise_var, step.sensor, min(spent, facts.budget)
+                        )
                     )
-            if stop or plan.open_loop:
-                break
-        else:
-            status = "max_steps"
+                    if bar is not None:
+                        bar.update(step.cost)
+                        bar.set_postfix_str(f"step {len(positions) - 1}", refresh=False)
+                    if on_step is not None:
+                        record.trajectory = np.array(positions)
+                        on_step(
+                            RoverState(
+                                positions[-1],
+                                spent,
+                                facts.budget,
+                                len(positions) - 1,
+                                np.array(positions),
+                            ),
+                            record,
+                        )
+                if stop or plan.open_loop:
+                    break
+            else:
+                status = "max_steps"
+    except KeyboardInterrupt:
+        status, interrupted = "interrupted", True
+        # keep what was fully executed: one trajectory row per reading (plus the start)
+        del positions[len(record.observations) + 1 :]
+        record.drills = [d for d in record.drills if d < len(positions)]
+    finally:
+        if bar is not None:
+            bar.close()
 
     record.trajectory = np.array(positions)
     record.status = status
@@ -162,9 +200,26 @@ def run_episode(
     record.wall_time = time.perf_counter() - t_start
     goal_distance = float(np.linalg.norm(record.trajectory[-1] - facts.goal))
     record.goal_reached = goal_distance <= evaluation.goal_tolerance
+    if status == "completed" and not record.goal_reached:
+        record.status = "goal_missed"  # the planner stopped, but outside the goal region
     if evaluate:
         record.metrics = episode_metrics(record, evaluation)
+    if interrupted:
+        raise EpisodeInterrupted(record)
     return record
+
+
+def _progress_bar(budget: float):
+    """A tqdm bar over the energy budget (steps in the postfix; tqdm adds rate and ETA)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=budget,
+        desc="energy",
+        unit="energy",
+        dynamic_ncols=True,
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:g} energy [{elapsed}<{remaining}{postfix}]",
+    )
 
 
 def _check_speed(prev: np.ndarray, step: Any, facts: Any) -> None:

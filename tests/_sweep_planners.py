@@ -79,7 +79,19 @@ class DyingPlanner(LinePlanner):
             os._exit(13)
 
 
+class SlowPlanner(LinePlanner):
+    """A LinePlanner that sleeps a minute before planning (for killing a sweep mid-run)."""
+
+    name = "test-slow"
+
+    def _check(self) -> None:
+        import time
+
+        time.sleep(60.0)
+
+
 def register() -> None:
     register_planner("test-line", LinePlanner)
     register_planner("test-fail", FailingPlanner)
     register_planner("test-die", DyingPlanner)
+    register_planner("test-slow", SlowPlanner)

@@ -265,6 +265,8 @@ def record_status(out: str | Path, task: Task) -> RecordState:
         data = load_record_dict(path)
     except RecordError as exc:
         return RecordState("corrupt", str(exc).removeprefix(f"{path}: "))
+    if data.get("status") == "interrupted":
+        return RecordState("corrupt", "the partial record of an interrupted run")
     case = data["case"]
     same = (
         data["method"] == task.method

@@ -233,6 +233,9 @@ def audit_folder(out: str | Path) -> FolderAudit:
         except RecordError as exc:
             audit.corrupt.append((rel, str(exc).removeprefix(f"{path}: ")))
             continue
+        if data.get("status") == "interrupted":
+            audit.corrupt.append((rel, "the partial record of an interrupted run"))
+            continue
         case = data["case"]
         own = f"{data['method']}/{case_name(float(case['budget']), float(case['sigma_s']))}"
         own += f"/seed{case['seed']}"

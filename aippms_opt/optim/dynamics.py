@@ -164,19 +164,25 @@ class Dynamics(abc.ABC):
 
     def _check_state(self, x0: np.ndarray) -> np.ndarray:
         x0 = self._as_float_array("x0", x0)
-        if x0.shape != (self.n,) or not np.all(np.isfinite(x0)):
+        if x0.shape != (self.n,):
             raise ProblemError(
                 f"{type(self).__name__}: x0 must be a finite vector of shape ({self.n},), "
                 f"got shape {x0.shape}."
             )
+        if not np.all(np.isfinite(x0)):
+            raise ProblemError(f"{type(self).__name__}: x0 must be finite; {nonfinite('x0', x0)}.")
         return x0
 
     def _check_controls(self, u: np.ndarray) -> np.ndarray:
         u = self._as_float_array("controls", u)
-        if u.ndim != 2 or u.shape[1] != self.m or not np.all(np.isfinite(u)):
+        if u.ndim != 2 or u.shape[1] != self.m:
             raise ProblemError(
                 f"{type(self).__name__}: controls must be a finite array of shape [T, {self.m}], "
                 f"got shape {u.shape}."
+            )
+        if not np.all(np.isfinite(u)):
+            raise ProblemError(
+                f"{type(self).__name__}: controls must be finite; {nonfinite('u', u)}."
             )
         return u
 
@@ -190,6 +196,17 @@ class Dynamics(abc.ABC):
                 "trajectory)."
             )
         return x, u
+
+
+def nonfinite(name: str, arr: np.ndarray) -> str:
+    """``"x0[1] is nan"``: the first non-finite entry of ``arr`` and its index (and how many)."""
+    bad = np.argwhere(~np.isfinite(arr))
+    if not len(bad):
+        return f"{name} is finite"
+    idx = tuple(int(i) for i in bad[0])
+    where = ", ".join(str(i) for i in idx)
+    more = f" ({len(bad)} non-finite entries in all)" if len(bad) > 1 else ""
+    return f"{name}[{where}] is {arr[idx]}{more}"
 
 
 def _build_ad_jacobians(builder: Callable[[Any, Any], Any], n: int, m: int) -> Any:

@@ -68,11 +68,16 @@ def as_weight_matrix(W: float | np.ndarray, d: int, what: str) -> np.ndarray:
             f"{what} must be a finite scalar or a [{d}, {d}] matrix, got {W!r}."
         ) from exc
     if W.ndim == 0:
+        if not math.isfinite(float(W)):
+            raise ProblemError(f"{what} must be a finite scalar or a [{d}, {d}] matrix, got {W}.")
         W = float(W) * np.eye(d)
-    if W.shape != (d, d) or not np.all(np.isfinite(W)):
+    if W.shape != (d, d):
         raise ProblemError(
             f"{what} must be a finite scalar or a [{d}, {d}] matrix, got shape {W.shape}."
         )
+    if not np.all(np.isfinite(W)):
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(W))[0])
+        raise ProblemError(f"{what} must be finite; entry [{bad[0]}, {bad[1]}] is {W[bad]}.")
     if not np.allclose(W, W.T, rtol=1e-10, atol=1e-12):
         raise ProblemError(
             f"{what} must be symmetric; pass (W + W.T) / 2 if that is what you mean."

@@ -73,6 +73,8 @@ __all__ = [
     "initial_plan",
     "pay_steps",
     "straight_controls",
+    "variance_weight",
+    "PAPER_LATTICE_POINTS",
     "DRILL_PAYMENTS",
 ]
 
@@ -89,7 +91,10 @@ class GPPTOSettings:
     max_iters : int
         Optimiser iterations per plan (50 online; the offline planner's default is 5000).
     q, Q_f, R : float
-        Variance weight (1), goal weight (1000, times I), control weight (0.1, times I).
+        Variance weight (1), goal weight (1000, times I), control weight (0.1, times I). The
+        variance term is ``q * 121 / N * Tr`` over the N lattice points
+        (:func:`variance_weight`): a mean over the lattice in the units of the paper's 11 x 11
+        lattice, so its balance against Q_f does not depend on n (at n = 11 it is exactly q).
     boundary_c : float
         Weight of the squared distance outside the domain per state and axis (1e5).
     drill_fractions : tuple of float
@@ -199,6 +204,20 @@ class GPPTOSettings:
 
 # ----------------------------------------------------------------------------------------------
 # pure helpers
+
+
+#: Lattice points of the paper's world (n = 11): the variance weight q is per this many points.
+PAPER_LATTICE_POINTS = 121
+
+
+def variance_weight(q: float, n_points: int) -> float:
+    """The weight of the lattice-variance term: ``q * 121 / n_points``.
+
+    Without the factor the term grows with the number of lattice points (4x at n = 21) while the
+    goal weight Q_f stays 1000, and GP-PTO misses the goal beyond n = 11. The factor is exactly 1.0
+    at n = 11, so the paper's episodes are unchanged bit for bit.
+    """
+    return q * (PAPER_LATTICE_POINTS / n_points)
 
 
 def gp_pto_horizon(left: float, n_drills: int, step_cost: float, drill_cost: float) -> int:
@@ -401,7 +420,7 @@ class GPPTOPlanner(Planner):
         variance = GPVarianceTerm(
             belief,
             facts.lattice,
-            q=s.q,
+            q=variance_weight(s.q, len(facts.lattice)),
             noise_var=facts.spectrometer.noise_var,
             drills=drills,
             drill_var=facts.drill.noise_var,

@@ -112,7 +112,11 @@ class GridWorld:
     ------
     PlannerError
         If a lattice move is longer than ``max_speed`` (lattice spacing ``1/(n-1)`` > max_speed,
-        e.g. n < 11 at the default speed): grid moves would then break the speed limit.
+        e.g. n < 11 at the default speed): grid moves would then break the speed limit. And if
+        the budget cannot pay the cheapest lattice path from the start to the goal cell
+        (:meth:`min_budget`; one cell per move, so at n = 51 the corner-to-corner path costs
+        50 sqrt(2) = 70.7, not the 14.14 of n = 11), as the continuous planners' worlds refuse a
+        budget below the straight-line distance.
     """
 
     def __init__(self, facts: WorldFacts) -> None:
@@ -128,6 +132,34 @@ class GridWorld:
         self.model = GridModel.from_facts(facts)
         self.n = facts.n
         self.lattice = np.asarray(facts.lattice, dtype=float)
+        need = self.min_budget()
+        if need > facts.budget + _TOL:
+            start = np.asarray(facts.start, dtype=float)
+            raise PlannerError(
+                f"the goal is out of reach for a grid planner: the cheapest lattice path from the "
+                f"start ({start[0]:.4f}, {start[1]:.4f}) to the goal cell {self.model.goal_cell} "
+                f"costs {need:.2f} energy units at n = {self.n} (one cell of 1/{self.n - 1} per "
+                f"move, 1 per straight and sqrt(2) per diagonal move), more than the budget "
+                f"{facts.budget:g}. Raise the budget to at least {math.ceil(need * 100) / 100:g}, "
+                "use a smaller n, or use a continuous planner (gp-pto, ergodic)."
+            )
+
+    def min_budget(self) -> float:
+        """The least energy that takes the rover from the world's start to the goal cell on the
+        lattice (the first move priced from the actual start, see the module docstring)."""
+        start = np.asarray(self.facts.start, dtype=float)
+        cell = self.model.cell_of(start)
+        if cell == self.model.goal_cell:
+            return 0.0
+        best = math.inf
+        for action in MOVES:
+            if action in ("wait", "drill"):
+                continue
+            nxt = self.model.apply(cell, action)
+            if self.model.in_bounds(nxt):
+                gs = self.resolve(start, cell, action)
+                best = min(best, gs.step.cost + self.model.cost_to_goal(gs.cell))
+        return best
 
     def index(self, cell: tuple[int, int]) -> int:
         """Row of ``cell`` in ``facts.lattice`` (``i * n + j``)."""

@@ -83,9 +83,20 @@ def select_drills(
         Method options: greedy ``iterations, p, initial, refine_evals``; relaxed ``solver,
         fw_iters, refine_evals``; exact ``max_subsets``. Unknown names raise
         :class:`~aippms_opt.errors.ProblemError`.
+
+    Raises
+    ------
+    ProblemError
+        For an unknown method or option, or a budget below one step (nothing can be visited).
     """
     if not isinstance(problem, DrillProblem):
         raise ProblemError(f"problem must be a DrillProblem, got {type(problem).__name__}.")
+    if problem.n_points and problem.n_keep(0) < 1:
+        raise ProblemError(
+            f"the budget {problem.budget:g} is below one step ({problem.step_cost:g}): no point of "
+            "the trajectory can be visited, so there is nothing to drill. Raise the budget to at "
+            f"least {problem.step_cost:g}."
+        )
     allowed = {
         "greedy": ("iterations", "p", "initial", "refine_evals"),
         "relaxed": ("solver", "fw_iters", "refine_evals"),
