@@ -90,8 +90,18 @@ class SlowPlanner(LinePlanner):
         time.sleep(60.0)
 
 
+class StopPlanner(LinePlanner):
+    """Stops at once, at the start: the episode ends off the goal."""
+
+    name = "test-stop"
+
+    def plan(self, state, belief) -> Plan:
+        return Plan(())
+
+
 def register() -> None:
     register_planner("test-line", LinePlanner)
     register_planner("test-fail", FailingPlanner)
     register_planner("test-die", DyingPlanner)
     register_planner("test-slow", SlowPlanner)
+    register_planner("test-stop", StopPlanner)

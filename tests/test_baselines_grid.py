@@ -182,16 +182,16 @@ def test_random_without_drill_or_wait():
     assert seen == set(GRID_ACTIONS) - {"drill", "wait"}
 
 
-def test_too_small_budget_heads_for_the_goal_and_says_it_cannot_reach_it():
+def test_too_small_budget_is_refused_and_a_short_state_heads_for_the_goal():
     problem = RoverProblem(budget=14.0, seed=0)  # the grid path needs 10 sqrt(2) > 14
-    facts = problem.make_facts()
+    with pytest.raises(PlannerError, match=r"costs 14\.14 energy units at n = 11"):
+        RandomPlanner().reset(problem.make_facts(), np.random.default_rng(0))
+    # a state with less energy left than the path needs (handed in by hand): head for the goal
+    facts = RoverProblem(budget=60.0, seed=0).make_facts()
     planner = RandomPlanner()
     planner.reset(facts, np.random.default_rng(0))
     plan = planner.plan(state_at(facts.start, budget=14.0), GPBelief())
     assert plan.info["goal_reachable"] is False and plan.info["action"] == "NE"
-    record = run_episode(problem, "random", evaluate=False)
-    assert record.observations[-1].budget_spent <= 14.0 + 1e-9
-    assert not record.goal_reached
 
 
 # ---------------------------------------------------------------------------------------------

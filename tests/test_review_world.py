@@ -183,14 +183,15 @@ def test_bad_run_arguments_do_not_create_the_out_folder(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_missed_goal_is_reported_on_stderr(tmp_path, capsys):
-    """Fix in cli.py: b = 14 passes the straight-line budget check, but the grid path needs
-    10 sqrt(2) > 14, so Random ends short of the goal; ``aippms run`` said so only in passing."""
-    argv = ["run", "--method", "random", "--budget", "14", "--out", str(tmp_path), "--no-plot"]
+def test_missed_goal_is_reported_on_stderr(tmp_path, capsys, test_planners):
+    """Fix in cli.py: a run that ends short of the goal was said so only in passing. (Random at
+    b = 14, below the grid path's 10 sqrt(2), is now refused before the run.)"""
+    argv = ["run", "--method", "test-stop", "--budget", "14", "--out", str(tmp_path), "--no-plot"]
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert "warning" in err and "goal" in err
-    assert json.loads((tmp_path / "episode.json").read_text())["goal_reached"] is False
+    assert "warning" in err and "goal" in err and "status goal_missed" in err
+    record = json.loads((tmp_path / "episode.json").read_text())
+    assert record["goal_reached"] is False and record["status"] == "goal_missed"
 
 
 def test_reached_goal_gives_no_warning(tmp_path, capsys):

@@ -4,8 +4,10 @@ At every step the rover picks uniformly among the grid actions (8 moves, wait, d
 goal reachable within the budget left (:class:`~aippms_opt.planners.grid_common.GridWorld`). Since
 the first move of a shortest path is always feasible while the goal is reachable, the walk ends in
 the goal cell: the episode stops when no action is feasible, which happens only there (with less
-than one unit of energy left). If the budget is too small for the grid path from the start, the
-rover heads straight for the goal as far as it can and ``Plan.info["goal_reachable"]`` is False.
+than one unit of energy left). A world whose budget is too small for the lattice path from the start
+is refused at ``reset`` (:class:`~aippms_opt.planners.grid_common.GridWorld`); handed a state with
+too little energy left, the rover heads straight for the goal as far as it can and
+``Plan.info["goal_reachable"]`` is False.
 """
 
 from __future__ import annotations
