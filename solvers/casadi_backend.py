@@ -8,9 +8,7 @@ when their values change (in the optimiser's loop only ``g`` and the bounds chan
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +18,7 @@ import numpy as np
 from aippms_opt.errors import CapabilityError, SolverNotAvailableError
 
 from . import qp
+from .cache import SetupCache
 from .options import merge_options
 from .problem import LQProblem
 from .solution import LQSolution, LQStatus
@@ -105,18 +104,15 @@ class _Entry:
     a: ca.DM | None = None
 
 
-_cache: OrderedDict[tuple, _Entry] = OrderedDict()
-_lock = threading.Lock()
+_cache: SetupCache[_Entry] = SetupCache(CACHE_SIZE)
 
 
 def _entry(T: int, n: int, m: int, settings: dict[str, Any]) -> _Entry:
     opts = settings["plugin_options"]
-    key = (threading.get_ident(), T, n, m, settings["plugin"], repr(sorted(opts.items())))
-    with _lock:
-        entry = _cache.get(key)
-        if entry is not None:
-            _cache.move_to_end(key)
-            return entry
+    key = SetupCache.key(T, n, m, settings["plugin"], repr(sorted(opts.items())))
+    entry = _cache.get(key)
+    if entry is not None:
+        return entry
     h_sp = _sparsity(qp.cost_pattern(T, n, m, False))
     a_sp = _sparsity(qp.constraint_pattern(T, n, m, b"", b""))
     try:
@@ -126,12 +122,7 @@ def _entry(T: int, n: int, m: int, settings: dict[str, Any]) -> _Entry:
             f"CasADi could not build a {settings['plugin']!r} QP solver with options {opts}: "
             f"{str(exc).strip().splitlines()[-1]}"
         ) from exc
-    entry = _Entry(function, h_sp, a_sp)
-    with _lock:
-        _cache[key] = entry
-        while len(_cache) > CACHE_SIZE:
-            _cache.popitem(last=False)
-    return entry
+    return _cache.put(key, _Entry(function, h_sp, a_sp))
 
 
 def solve(

@@ -9,9 +9,7 @@ An interior-point method cannot use a warm start, so none is taken.
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import OrderedDict
 from typing import Any
 
 import clarabel
@@ -20,6 +18,7 @@ import numpy as np
 from aippms_opt.errors import CapabilityError
 
 from . import qp
+from .cache import SetupCache, settings_key
 from .options import merge_options
 from .problem import LQProblem
 from .solution import LQSolution, LQStatus
@@ -70,8 +69,7 @@ def _settings(settings: dict[str, Any]) -> clarabel.DefaultSettings:
     return s
 
 
-_cache: OrderedDict[tuple, clarabel.DefaultSolver] = OrderedDict()
-_lock = threading.Lock()
+_cache: SetupCache[clarabel.DefaultSolver] = SetupCache(CACHE_SIZE)
 
 
 def solve(
@@ -96,19 +94,8 @@ def solve(
     if b.size > rhs.size:
         cones.append(clarabel.NonnegativeConeT(b.size - rhs.size))
 
-    key = (
-        threading.get_ident(),
-        T,
-        n,
-        m,
-        ukey,
-        lkey,
-        tuple(sorted((k, repr(v)) for k, v in settings.items())),
-    )
-    with _lock:
-        solver = _cache.get(key)
-        if solver is not None:
-            _cache.move_to_end(key)
+    key = SetupCache.key(T, n, m, ukey, lkey, settings_key(settings))
+    solver = _cache.get(key)
     if solver is None:
         try:
             solver = clarabel.DefaultSolver(
@@ -120,10 +107,7 @@ def solve(
             raise CapabilityError(
                 f"Clarabel rejected the settings {settings}: {type(exc).__name__} {exc}"
             ) from exc
-        with _lock:
-            _cache[key] = solver
-            while len(_cache) > CACHE_SIZE:
-                _cache.popitem(last=False)
+        _cache.put(key, solver)
     else:
         solver.update(P=P_data, q=c, A=A_data, b=b)
     try:
@@ -131,8 +115,7 @@ def solve(
     except BaseException as exc:  # noqa: BLE001 - Rust panics surface as BaseException
         if isinstance(exc, KeyboardInterrupt | SystemExit):
             raise
-        with _lock:
-            _cache.pop(key, None)
+        _cache.pop(key)
         return qp.finish(
             problem, None, LQStatus.SOLVER_ERROR, solver="clarabel", iterations=0, t0=t0, raw=exc
         )

@@ -14,10 +14,8 @@ A quadratic form with a parameter matrix is not DPP; the square-root factor is.
 from __future__ import annotations
 
 import functools
-import threading
 import time
 import warnings
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +25,7 @@ import numpy as np
 from aippms_opt.errors import CapabilityError, SolverNotAvailableError
 
 from . import qp
+from .cache import SetupCache
 from .options import merge_options
 from .problem import LQProblem
 from .solution import LQSolution, LQStatus
@@ -133,8 +132,7 @@ def _sqrt_factor(M: np.ndarray) -> np.ndarray:
     return np.sqrt(np.clip(w, 0.0, None))[:, :, None] * np.swapaxes(V, 1, 2)
 
 
-_cache: OrderedDict[tuple, _Built] = OrderedDict()
-_lock = threading.Lock()
+_cache: SetupCache[_Built] = SetupCache(CACHE_SIZE)
 
 
 def solve(
@@ -147,17 +145,8 @@ def solve(
     T, n, m = problem.T, problem.n, problem.m
     lo, hi = qp.flat_bounds(problem)
     upper, lower = np.flatnonzero(np.isfinite(hi)), np.flatnonzero(np.isfinite(lo))
-    key = (threading.get_ident(), T, n, m, upper.tobytes(), lower.tobytes())
-    with _lock:
-        built = _cache.get(key)
-        if built is not None:
-            _cache.move_to_end(key)
-    if built is None:
-        built = _build(T, n, m, upper, lower)
-        with _lock:
-            _cache[key] = built
-            while len(_cache) > CACHE_SIZE:
-                _cache.popitem(last=False)
+    key = SetupCache.key(T, n, m, upper.tobytes(), lower.tobytes())
+    built, _ = _cache.get_or_build(key, lambda: _build(T, n, m, upper, lower))
     built.A.value = problem.A.reshape(T, n * n)
     built.B.value = problem.B.reshape(T, n * m)
     built.FQ.value = _sqrt_factor(problem.Q).reshape(T + 1, n * n)

@@ -8,9 +8,7 @@ symbolic factorisation and warm-start from the previous solution.
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +18,7 @@ import osqp
 from aippms_opt.errors import CapabilityError
 
 from . import qp
+from .cache import SetupCache, settings_key
 from .options import merge_options
 from .problem import LQProblem
 from .solution import LQSolution, LQStatus
@@ -73,23 +72,7 @@ class _Entry:
     A_data: np.ndarray
 
 
-_cache: OrderedDict[tuple, _Entry] = OrderedDict()
-_lock = threading.Lock()
-
-
-def _get(key: tuple) -> _Entry | None:
-    with _lock:
-        entry = _cache.get(key)
-        if entry is not None:
-            _cache.move_to_end(key)
-        return entry
-
-
-def _put(key: tuple, entry: _Entry) -> None:
-    with _lock:
-        _cache[key] = entry
-        while len(_cache) > CACHE_SIZE:
-            _cache.popitem(last=False)
+_cache: SetupCache[_Entry] = SetupCache(CACHE_SIZE)
 
 
 def solve(
@@ -112,15 +95,8 @@ def solve(
     lower = np.concatenate((rhs, lo[bounded]))
     upper = np.concatenate((rhs, hi[bounded]))
 
-    key = (
-        threading.get_ident(),
-        T,
-        n,
-        m,
-        bkey,
-        tuple(sorted((k, repr(v)) for k, v in settings.items())),
-    )
-    entry = _get(key)
+    key = SetupCache.key(T, n, m, bkey, settings_key(settings))
+    entry = _cache.get(key)
     if entry is None:
         solver = osqp.OSQP()
         try:
@@ -131,7 +107,7 @@ def solve(
                 "solver-settings documentation for the valid values"
             ) from exc
         entry = _Entry(solver, P_data, A_data)
-        _put(key, entry)
+        _cache.put(key, entry)
     else:
         update: dict[str, Any] = {"q": c, "l": lower, "u": upper}
         if not np.array_equal(P_data, entry.P_data):
@@ -147,8 +123,7 @@ def solve(
     try:
         result = entry.solver.solve(raise_error=False)
     except Exception as exc:  # noqa: BLE001 - any native failure becomes a status
-        with _lock:
-            _cache.pop(key, None)
+        _cache.pop(key)
         return qp.finish(
             problem, None, LQStatus.SOLVER_ERROR, solver="osqp", iterations=0, t0=t0, raw=exc
         )

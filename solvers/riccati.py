@@ -20,9 +20,7 @@ banded triangular solve each (``dtbtrs``), and everything else is batched over t
 from __future__ import annotations
 
 import functools
-import threading
 import time
-from collections import OrderedDict
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -30,6 +28,7 @@ from scipy.linalg.lapack import dtbtrs
 
 from aippms_opt.errors import ProblemError, SolverError
 
+from .cache import SetupCache
 from .options import merge_options
 from .problem import LQProblem
 from .solution import LQSolution, LQStatus
@@ -184,8 +183,7 @@ def riccati_gains(
     return gains.K.copy(), gains.P.copy()
 
 
-_cache: OrderedDict[bytes, Gains] = OrderedDict()
-_cache_lock = threading.Lock()
+_cache: SetupCache[Gains] = SetupCache(GAIN_CACHE_SIZE)
 
 
 def cached_gains(problem: LQProblem) -> Gains:
@@ -194,16 +192,9 @@ def cached_gains(problem: LQProblem) -> Gains:
         (np.array(problem.B.shape).tobytes(), problem.A.tobytes(), problem.B.tobytes())
         + (problem.Q.tobytes(), problem.R.tobytes())
     )
-    with _cache_lock:
-        hit = _cache.get(key)
-        if hit is not None:
-            _cache.move_to_end(key)
-            return hit
-    gains = _compute_gains(problem.A, problem.B, problem.Q, problem.R)
-    with _cache_lock:
-        _cache[key] = gains
-        while len(_cache) > GAIN_CACHE_SIZE:
-            _cache.popitem(last=False)
+    gains, _ = _cache.get_or_build(
+        key, lambda: _compute_gains(problem.A, problem.B, problem.Q, problem.R)
+    )
     return gains
 
 

@@ -27,6 +27,9 @@ class LQStatus(str, enum.Enum):
     MAX_ITERATIONS = "max_iterations"
     SOLVER_ERROR = "solver_error"
 
+    def __str__(self) -> str:
+        return self.value
+
     @property
     def ok(self) -> bool:
         """Whether a solution with this status may be used."""

@@ -241,12 +241,12 @@ def test_stopping_rules():
     stalled = optimize(dyn, J, x0, u0, PTOSettings(stall_tol=1e9, stall_iters=3))
     assert stalled.status == "stalled" and stalled.iterations == 3
     none = optimize(dyn, J, x0, u0, PTOSettings(max_iters=0))
-    assert none.status == "max_iters" and none.iterations == 0 and none.best_iteration == 0
+    assert none.status == "max_iterations" and none.iterations == 0 and none.best_iteration == 0
     np.testing.assert_allclose(none.x, dyn.rollout(x0, u0))
     cb = optimize(dyn, J, x0, u0, callback=lambda rec: rec.iteration == 2)
     assert cb.status == "callback" and cb.iterations == 2
     watched_total = optimize(dyn, J, x0, u0, PTOSettings(stall_term="missing", max_iters=3))
-    assert watched_total.status == "max_iters"
+    assert watched_total.status == "max_iterations"
 
 
 def test_line_search_fails_on_an_ascent_gradient():
@@ -371,5 +371,5 @@ def test_history_arrays_for_plots():
     res = optimize(dyn, J, x0, u0, PTOSettings(max_iters=5))
     var = res.history_array("variance")
     np.testing.assert_array_equal(var, [r.terms["variance"] for r in res.history])
-    assert res.history_array("value").shape == (6,) and res.status == "max_iters"
+    assert res.history_array("value").shape == (6,) and res.status == "max_iterations"
     assert np.all(res.history_array("t_gradient") >= 0)

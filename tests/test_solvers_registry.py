@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -284,3 +286,37 @@ def test_solution_fields_for_every_backend(name):
     assert sol.solve_time > 0 and sol.iterations >= 0 and sol.raw is not None
     np.testing.assert_allclose(sol.z[0], 0.0, atol=1e-9)
     assert sol.objective < 0  # the zero direction costs 0, so the optimum is below it
+
+
+def test_setup_cache_keeps_the_most_recently_used_entries_per_thread():
+    import threading
+
+    from aippms_opt.solvers.cache import SetupCache
+
+    cache = SetupCache(2)
+    for k in "abc":
+        cache.put(k, k.upper())
+    assert cache.get("a") is None and len(cache) == 2  # the oldest was dropped
+    assert cache.get("b") == "B"  # b is now the most recent, so c goes next
+    cache.put("d", "D")
+    assert cache.get("c") is None and cache.get("b") == "B"
+    built = []
+    value, hit = cache.get_or_build("e", lambda: built.append(1) or "E")
+    assert (value, hit, built) == ("E", False, [1])
+    assert cache.get_or_build("e", lambda: built.append(1) or "X") == ("E", True)
+    keys = []
+    worker = threading.Thread(target=lambda: keys.append(SetupCache.key(1)))
+    worker.start()
+    worker.join()
+    assert keys[0] != SetupCache.key(1) and keys[0][1:] == (1,)
+
+
+def test_status_vocabularies_share_words_and_read_as_strings():
+    from aippms_opt.optim import PTOStatus
+
+    assert PTOStatus.MAX_ITERATIONS == LQStatus.MAX_ITERATIONS == "max_iterations"
+    assert PTOStatus("max_iters") is PTOStatus.MAX_ITERATIONS  # records written before
+    assert f"{PTOStatus.CONVERGED}" == "converged" and f"{LQStatus.OPTIMAL}" == "optimal"
+    assert json.dumps({"s": PTOStatus.STALLED}) == '{"s": "stalled"}'
+    with pytest.raises(ValueError):
+        PTOStatus("finished")

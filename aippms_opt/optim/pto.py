@@ -12,7 +12,8 @@ One iteration from a feasible trajectory ``(x, u)`` with objective ``J``:
    :func:`project`) and accept the first ``g`` with ``J(proj) <= J + c g D`` where
    ``D = sum a'z + b'v < 0`` is the directional derivative (:mod:`aippms_opt.optim.linesearch`).
 
-Stopping (docs/method.md §3): ``max_iters``; ``-D < dd_tol`` ("converged"); the watched term
+Stopping (docs/method.md §3, statuses :class:`PTOStatus`): ``max_iters`` ("max_iterations");
+``-D < dd_tol`` ("converged"); the watched term
 (``stall_term``,
 the variance) unchanged by ``stall_tol`` for ``stall_iters`` accepted iterations ("stalled"); no
 acceptable step ("line_search_failed"); the wall-clock ``time_limit`` ("time_limit", anytime:
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import enum
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -45,6 +47,7 @@ from aippms_opt.optim.objectives import Objective, ObjectiveTerm
 from aippms_opt.solvers import LQProblem, LQSolution, riccati_gains, solve_lq
 
 __all__ = [
+    "PTOStatus",
     "PTOSettings",
     "IterationRecord",
     "PTOResult",
@@ -55,7 +58,34 @@ __all__ = [
 ]
 
 LINE_SEARCHES = ("halving", "warm", "expand")
-STATUSES = ("max_iters", "converged", "stalled", "time_limit", "line_search_failed", "callback")
+
+
+class PTOStatus(str, enum.Enum):
+    """Why :func:`optimize` stopped (a ``str``: ``res.status == "converged"`` holds).
+
+    The words are those of :class:`~aippms_opt.solvers.LQStatus` where the meaning is the same
+    (``"max_iterations"``: the iteration budget was spent). Records written before this vocabulary
+    said ``"max_iters"``; ``PTOStatus("max_iters")`` still reads as ``MAX_ITERATIONS``.
+    """
+
+    MAX_ITERATIONS = "max_iterations"
+    CONVERGED = "converged"
+    STALLED = "stalled"
+    TIME_LIMIT = "time_limit"
+    LINE_SEARCH_FAILED = "line_search_failed"
+    CALLBACK = "callback"
+
+    def __str__(self) -> str:
+        return self.value
+
+    @classmethod
+    def _missing_(cls, value: object) -> PTOStatus | None:
+        return _LEGACY_STATUS.get(value) if isinstance(value, str) else None
+
+
+#: Words of earlier records, still readable through ``PTOStatus(word)``.
+_LEGACY_STATUS = {"max_iters": PTOStatus.MAX_ITERATIONS}
+STATUSES = tuple(PTOStatus)
 
 Perturb = Callable[
     [int, np.ndarray, np.ndarray, Objective], "tuple[np.ndarray, np.ndarray, Objective] | None"
@@ -214,7 +244,7 @@ class PTOResult:
     value: float
     terms: Mapping[str, float]
     history: tuple[IterationRecord, ...]
-    status: str
+    status: PTOStatus
     iterations: int
     best_iteration: int
     objective: Objective
@@ -377,12 +407,12 @@ def _optimize(
     best = (J, x, u, terms, objective, 0)
     have_grad = True
     watch, same = _watched(terms, s.stall_term), 0
-    status = "max_iters"
+    status = PTOStatus.MAX_ITERATIONS
     steps = (s.step0 * np.float64(0.5) ** np.arange(s.max_halvings + 1)).tolist()
     last_k: int | None = None  # grid index of the last accepted step (warm_step)
     for it in range(1, s.max_iters + 1):
         if clock() >= deadline:
-            status = "time_limit"
+            status = PTOStatus.TIME_LIMIT
             break
         t_grad = 0.0
         if not have_grad:
@@ -399,7 +429,7 @@ def _optimize(
             history.append(
                 IterationRecord(it, J, terms, 0.0, dd, False, 0, t_grad, t_desc, 0.0, 0.0)
             )
-            status = "converged" if math.isfinite(dd) else "line_search_failed"
+            status = PTOStatus.CONVERGED if math.isfinite(dd) else PTOStatus.LINE_SEARCH_FAILED
             break
         # Armijo search on the projected candidate (docs/method.md §3).
         k0 = 0 if s.line_search == "halving" or last_k is None else max(0, last_k - 1)
@@ -430,16 +460,16 @@ def _optimize(
         if perturbed and J < best[0]:
             best = (J, x, u, terms, objective, it)
         if not accepted:
-            status = "time_limit" if timed_out else "line_search_failed"
+            status = PTOStatus.TIME_LIMIT if timed_out else PTOStatus.LINE_SEARCH_FAILED
             break
         w = _watched(terms, s.stall_term)
         same = same + 1 if abs(w - watch) < s.stall_tol else 0
         watch = w
         if callback is not None and callback(rec):
-            status = "callback"
+            status = PTOStatus.CALLBACK
             break
         if s.stall_iters and same >= s.stall_iters:
-            status = "stalled"
+            status = PTOStatus.STALLED
             break
     bJ, bx, bu, bterms, bobj, bit = best
     return PTOResult(
