@@ -27,35 +27,39 @@ Adding observations appends rows to L (block Cholesky): with ``L21^T = L^{-1} K_
 ``1e-6 s^2``; the amount added per observation is kept in :attr:`GPBelief.jitter_used`, so the
 incremental factor is always the batch factor of the same matrix.
 
-The building blocks (``se_kernel``, ``cholesky_escalating``, ``tri_solve``, ``tri_inverse`` and the
-``check_*`` validators) are public: other modules build their own GP algebra on them.
-
-The trace objective of GP-PTO and its gradient live in :mod:`aippms_opt.gp_objective` and are
-re-exported here (``posterior_trace``, ``TraceObjective``, ``TraceGradient``, ``trace_and_grad``).
+The kernel lives in :mod:`aippms_opt.kernels` and the building blocks
+(``cholesky_escalating``, ``tri_solve``, ``tri_inverse`` and the ``check_*`` validators) in
+:mod:`aippms_opt.linalg`; the trace objective of GP-PTO and its gradient live in
+:mod:`aippms_opt.gp_objective`. All are re-exported here. Imports flow one way:
+``linalg -> kernels -> gp_objective -> gp``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.linalg import lapack
-from scipy.spatial.distance import cdist
 
 from aippms_opt.errors import BeliefError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from aippms_opt.gp_objective import (
-        TraceGradient,
-        TraceObjective,
-        expected_improvement,
-        posterior_trace,
-        trace_and_grad,
-    )
+from aippms_opt.gp_objective import (
+    TraceGradient,
+    TraceObjective,
+    expected_improvement,
+    posterior_trace,
+    trace_and_grad,
+)
+from aippms_opt.kernels import Kernel, SquaredExponential, se_kernel
+from aippms_opt.linalg import (
+    check_points,
+    check_scalar,
+    check_vector,
+    cholesky_escalating,
+    tri_inverse,
+    tri_solve,
+)
 
 __all__ = [
+    "Kernel",
     "SquaredExponential",
     "GPBelief",
     "expected_improvement",
@@ -63,7 +67,7 @@ __all__ = [
     "TraceGradient",
     "TraceObjective",
     "trace_and_grad",
-    # numerical building blocks, shared with gp_objective, optim and sensing
+    # numerical building blocks (aippms_opt.kernels, aippms_opt.linalg), shared with optim, sensing
     "se_kernel",
     "cholesky_escalating",
     "tri_solve",
@@ -72,199 +76,6 @@ __all__ = [
     "check_vector",
     "check_scalar",
 ]
-
-_OBJECTIVE_NAMES = (
-    "posterior_trace",
-    "TraceGradient",
-    "TraceObjective",
-    "trace_and_grad",
-    "expected_improvement",
-)
-_MAX_JITTER_FACTOR = 1e-6  # the escalating jitter stops at this multiple of the signal variance
-
-
-def __getattr__(name: str) -> Any:
-    # Lazy re-export (PEP 562): gp_objective imports this module, so importing it eagerly here would
-    # be circular whichever module a user imports first.
-    if name in _OBJECTIVE_NAMES:
-        from aippms_opt import gp_objective
-
-        return getattr(gp_objective, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-# ----------------------------------------------------------------------------------------------
-# validation helpers (shared with gp_objective)
-
-
-def check_scalar(
-    name: str, value: object, *, minimum: float | None = None, strict: bool = False
-) -> float:
-    """Return ``value`` as a finite float, ``> minimum`` (``strict``) or ``>= minimum``."""
-    try:
-        out = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise BeliefError(f"{name} must be a finite number, got {value!r}.") from exc
-    if not math.isfinite(out):
-        raise BeliefError(f"{name} must be a finite number, got {out!r}.")
-    if minimum is not None and (out <= minimum if strict else out < minimum):
-        relation = ">" if strict else ">="
-        raise BeliefError(f"{name} must be {relation} {minimum:g}, got {out!r}.")
-    return out
-
-
-def check_points(name: str, X: object, dim: int | None) -> np.ndarray:
-    """Return ``X`` as a finite float array ``[k, dim]`` (a single point ``[dim]`` is accepted)."""
-    try:
-        arr = np.asarray(X, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise BeliefError(f"{name} must be an array of points [k, d], got {X!r}.") from exc
-    if arr.ndim == 1 and dim is not None:  # a single point
-        arr = arr[None, :]
-    if arr.ndim != 2:
-        raise BeliefError(
-            f"{name} must have shape [k, d] (one point a row), got shape {arr.shape}."
-        )
-    if dim is not None and arr.shape[1] != dim:
-        raise BeliefError(
-            f"{name} has points of dimension {arr.shape[1]} but {dim} is expected; "
-            f"pass points of shape [k, {dim}] (or build the belief with dim={arr.shape[1]})."
-        )
-    if not np.all(np.isfinite(arr)):
-        raise BeliefError(f"{name} must be finite; it contains NaN or inf.")
-    return arr
-
-
-def check_vector(name: str, v: object, k: int, *, nonnegative: bool = False) -> np.ndarray:
-    """Return ``v`` as a finite float array ``[k]``; a scalar is broadcast."""
-    try:
-        arr = np.asarray(v, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise BeliefError(f"{name} must be a number or an array of {k} numbers.") from exc
-    if arr.ndim == 0:
-        arr = np.full(k, float(arr))
-    if arr.shape != (k,):
-        raise BeliefError(f"{name} must have shape [{k}] (or be a scalar), got shape {arr.shape}.")
-    if not np.all(np.isfinite(arr)):
-        raise BeliefError(f"{name} must be finite; it contains NaN or inf.")
-    if nonnegative and np.any(arr < 0):
-        raise BeliefError(
-            f"{name} must be >= 0 (a variance), got minimum {arr.min():g}; use 1e-9 for an exact "
-            "sensor such as the drill."
-        )
-    return arr
-
-
-# ----------------------------------------------------------------------------------------------
-# kernel and linear algebra (pure functions)
-
-
-def se_kernel(
-    X1: np.ndarray,
-    X2: np.ndarray,
-    length_scale: float,
-    variance: float,
-    out: np.ndarray | None = None,
-) -> np.ndarray:
-    """``s^2 exp(-|x1 - x2|^2 / (2 l^2))`` for all pairs, ``[a, b]``; no validation (hot path).
-
-    ``out`` (C-contiguous float ``[a, b]``) receives the result without a new allocation.
-    """
-    K = cdist(X1, X2, "sqeuclidean", out=out)
-    K *= -0.5 / (length_scale * length_scale)
-    np.exp(K, out=K)
-    if variance != 1.0:
-        K *= variance
-    return K
-
-
-def cholesky_escalating(
-    A: np.ndarray, jitter: float, scale: float, *, what: str = "the kernel matrix"
-) -> tuple[np.ndarray, float]:
-    """Lower Cholesky factor of ``A + e I`` with the smallest ``e`` in the ladder that works.
-
-    The ladder is ``0, 10 j, 100 j, ...`` with ``j = max(jitter, 1e-12 scale)``, stopping at
-    ``1e-6 scale``. ``A`` (symmetric, only its lower triangle is read) is not modified.
-
-    Returns
-    -------
-    L, e
-        The factor (C-contiguous, upper triangle zero) and the extra diagonal ``e`` that was added.
-
-    Raises
-    ------
-    BeliefError
-        If ``A`` is not positive definite even with the largest jitter.
-    """
-    base = max(jitter, 1e-12 * scale)
-    ladder = [0.0]
-    while ladder[-1] < _MAX_JITTER_FACTOR * scale or len(ladder) < 2:
-        ladder.append(base * 10.0 ** len(ladder))
-    info = 0
-    for extra in ladder:
-        M = A if extra == 0.0 else A + extra * np.eye(A.shape[0])
-        # Fortran LAPACK on the transpose: a C-order array read as Fortran is A^T = A, and its upper
-        # factor U (U^T U = A) transposed is the C-order lower factor, without copying to F order.
-        U, info = lapack.dpotrf(M.T, lower=0, clean=1, overwrite_a=0)
-        if info == 0:
-            return U.T, extra
-    raise BeliefError(
-        f"Cholesky of {what} ({A.shape[0]} x {A.shape[0]}) failed even with jitter "
-        f"{ladder[-1]:.1e} added to the diagonal (leading minor {info} not positive). The points "
-        "are probably coincident with zero noise, or the kernel/noise values are extreme; give "
-        "every observation a noise variance of at least 1e-9 or raise `jitter`."
-    )
-
-
-def tri_inverse(L: np.ndarray) -> np.ndarray:
-    """``L^{-1}`` (C-contiguous, lower) of a lower-triangular ``L`` with positive diagonal.
-
-    For the small factors here, an explicit triangular inverse and matrix products are faster than
-    OpenBLAS's triangular solve (``dtrsm``) and, in practice, as accurate: the tests check the
-    objective built on it against a 40-digit reference in an ill-conditioned drill case.
-    """
-    Ui, info = lapack.dtrtri(L.T, lower=0)
-    if info != 0:  # pragma: no cover - only for a singular factor, which potrf never returns
-        raise BeliefError(
-            f"triangular inverse failed (LAPACK info {info}); the factor is singular."
-        )
-    return Ui.T
-
-
-def tri_solve(L: np.ndarray, B: np.ndarray, *, trans: bool = False) -> np.ndarray:
-    """Solve ``L X = B`` (or ``L^T X = B`` with ``trans``) for lower-triangular ``L``."""
-    # L^T is F-contiguous (upper), so LAPACK reads it in place: L X = B is (L^T)^T X = B.
-    X, info = lapack.dtrtrs(L.T, B, lower=0, trans=0 if trans else 1)
-    if info != 0:  # pragma: no cover - only for a singular factor, which potrf never returns
-        raise BeliefError(f"triangular solve failed (LAPACK info {info}); the factor is singular.")
-    return X
-
-
-@dataclass(frozen=True)
-class SquaredExponential:
-    """Squared-exponential kernel ``k(x, x') = variance * exp(-|x - x'|^2 / (2 length_scale^2))``.
-
-    Defaults are docs/method.md §2 (length scale 0.1 on the unit square, signal variance 1); the
-    same kernel as scikit-learn's ``ConstantKernel(variance) * RBF(length_scale)``.
-    """
-
-    length_scale: float = 0.1
-    variance: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("length_scale", "variance"):
-            value = check_scalar(name, getattr(self, name), minimum=0.0, strict=True)
-            object.__setattr__(self, name, value)
-
-    def __call__(self, X1: np.ndarray, X2: np.ndarray) -> np.ndarray:
-        """Kernel matrix ``[a, b]`` between points ``X1 [a, d]`` and ``X2 [b, d]``."""
-        A = check_points("X1", X1, None)
-        B = check_points("X2", X2, A.shape[1])
-        return se_kernel(A, B, self.length_scale, self.variance)
-
-    def diag(self, X: np.ndarray) -> np.ndarray:
-        """``k(x, x)`` for every row of ``X [a, d]``: the signal variance, ``[a]``."""
-        return np.full(check_points("X", X, None).shape[0], self.variance)
 
 
 class GPBelief:
@@ -392,13 +203,13 @@ class GPBelief:
         nn = check_vector("noise_var", noise_var, b, nonnegative=True)
         if b == 0:
             return
-        k, ls, s2 = self._k, self.kernel.length_scale, self.kernel.variance
-        S = se_kernel(Xn, Xn, ls, s2)
+        k, kern, s2 = self._k, self.kernel, self.kernel.variance
+        S = kern.matrix(Xn, Xn)
         S[np.diag_indices(b)] += nn + self.jitter
         r = yn - self.prior_mean
         if k:
             L = self._L[:k, :k]
-            L21t = tri_solve(L, se_kernel(self._X[:k], Xn, ls, s2))  # [k, b] = L^{-1} K_X,new
+            L21t = tri_solve(L, kern.matrix(self._X[:k], Xn))  # [k, b] = L^{-1} K_X,new
             S -= L21t.T @ L21t
             r -= L21t.T @ self._z[:k]
         L22, extra = cholesky_escalating(S, self.jitter, s2, what="the new observations' block")
@@ -440,10 +251,10 @@ class GPBelief:
         q, k, s2 = Q.shape[0], self._k, self.kernel.variance
         mean = np.full(q, self.prior_mean)
         if k:
-            V = tri_solve(self._L[:k, :k], se_kernel(self._X[:k], Q, self.kernel.length_scale, s2))
+            V = tri_solve(self._L[:k, :k], self.kernel.matrix(self._X[:k], Q))
             mean += V.T @ self._z[:k]
         if full_cov:
-            cov = se_kernel(Q, Q, self.kernel.length_scale, s2)
+            cov = self.kernel.matrix(Q, Q)
             if k:
                 cov -= V.T @ V
                 cov = 0.5 * (cov + cov.T)
@@ -463,7 +274,5 @@ class GPBelief:
     def expected_improvement(self, Xq: object) -> np.ndarray:
         """Expected improvement (minimisation, docs/method.md §2) at ``Xq`` against
         :attr:`y_min`."""
-        from aippms_opt.gp_objective import expected_improvement
-
         mean, var = self.predict(Xq)
         return expected_improvement(mean, var, self.y_min)

@@ -66,21 +66,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.linalg import lapack
 from scipy.special import ndtr
 
 from aippms_opt.errors import BeliefError
-from aippms_opt.gp import (
-    GPBelief,
+from aippms_opt.linalg import (
     check_points,
     check_vector,
     cholesky_escalating,
-    se_kernel,
     tri_inverse,
     tri_solve,
 )
+
+if TYPE_CHECKING:  # pragma: no cover - the belief module imports this one, not the reverse
+    from aippms_opt.gp import GPBelief
 
 __all__ = [
     "TraceGradient",
@@ -100,6 +102,15 @@ class TraceGradient:
     d_noise: np.ndarray  # [mc]
 
 
+_BELIEF_ATTRIBUTES = ("kernel", "X", "cholesky", "jitter", "n_obs", "dim", "posterior_trace")
+
+
+def _check_belief(belief: object) -> None:
+    # duck-typed: this module sits below aippms_opt.gp in the import order (no circle)
+    if not all(hasattr(belief, a) for a in _BELIEF_ATTRIBUTES):
+        raise BeliefError(f"belief must be a GPBelief, got {type(belief).__name__}.")
+
+
 class TraceObjective:
     """Precomputes everything that depends only on (belief, Xq), so repeated evaluations for new
     candidates are fast.
@@ -107,6 +118,12 @@ class TraceObjective:
     The belief is snapshotted: observations added to it later do not change this objective.
     Candidates get the belief's ``jitter`` on top of ``noise_c``, like observations. Scratch arrays
     are reused between calls, so one objective must not be shared between threads.
+
+    Weighted mode: :meth:`variances` gives the posterior variance at every query point and
+    ``value_and_grad(..., weights=w)`` the value and exact gradient of ``sum_j w_j var_j`` for
+    weights chosen per call (e.g. ``dEI/dvar`` of
+    :class:`~aippms_opt.optim.ExpectedImprovementTerm`); with ``w_j = 1`` it is the trace. Both
+    reuse the forward pass of the same inputs.
 
     Parameters
     ----------
@@ -117,8 +134,8 @@ class TraceObjective:
     """
 
     def __init__(self, belief: GPBelief, Xq: np.ndarray) -> None:
-        if not isinstance(belief, GPBelief):
-            raise BeliefError(f"belief must be a GPBelief, got {type(belief).__name__}.")
+        _check_belief(belief)
+        self.kernel = belief.kernel
         self.Xq = np.array(check_points("Xq", Xq, belief.dim))  # a private copy
         self.Xq.flags.writeable = False
         self.dim = belief.dim
@@ -132,12 +149,14 @@ class TraceObjective:
         self._Z = np.ascontiguousarray(np.vstack([self.Xq, belief.X]))
         if k:
             L = np.array(belief.cholesky)
-            Kxq = se_kernel(np.asarray(belief.X), self.Xq, self.length_scale, self.variance)
+            Kxq = self.kernel.matrix(np.asarray(belief.X), self.Xq)
             self._Vq = np.ascontiguousarray(tri_solve(L, Kxq))  # L^{-1} K_Xq, [k, q]
             self._Mq_T = np.ascontiguousarray(tri_solve(L, self._Vq, trans=True).T)  # [q, k]
             self._Linv = tri_inverse(L)  # [k, k]
             self._Linv_T = np.ascontiguousarray(self._Linv.T)
             var -= np.einsum("kq,kq->q", self._Vq, self._Vq)
+        self._var0 = var.copy()  # prior variance per query point (unclipped), weighted mode
+        self._var0.flags.writeable = False
         self.prior_trace = float(np.maximum(var, 0.0).sum())  # t_0: the trace with no candidates
         self._workspaces: dict[int, _Workspace] = {}
 
@@ -154,9 +173,44 @@ class TraceObjective:
         """``J``: the summed posterior variance at ``Xq`` after conditioning on ``Xc``."""
         return self._evaluate(*self._check(Xc, noise_c), grad=False).value
 
-    def value_and_grad(self, Xc: np.ndarray, noise_c: np.ndarray | float) -> TraceGradient:
-        """``J`` with ``dJ/dXc`` (``[m, d]``) and ``dJ/dnoise_c`` (``[m]``), exact."""
-        return self._evaluate(*self._check(Xc, noise_c), grad=True)
+    def value_and_grad(
+        self,
+        Xc: np.ndarray,
+        noise_c: np.ndarray | float,
+        weights: np.ndarray | None = None,
+    ) -> TraceGradient:
+        """``J`` with ``dJ/dXc`` (``[m, d]``) and ``dJ/dnoise_c`` (``[m]``), exact.
+
+        With ``weights`` (``[q]``), ``J_w = sum_j w_j var_j`` and its gradient instead: the
+        algebra of the module docstring with ``G_cq = -2 W diag(w)`` and ``P = W diag(w) W^T``.
+        """
+        X, nc = self._check(Xc, noise_c)
+        if weights is None:
+            return self._evaluate(X, nc, grad=True)
+        w = check_vector("weights", weights, self.n_query)
+        if X.shape[0] == 0:
+            return TraceGradient(float(w @ self._var0), np.zeros((0, self.dim)), np.zeros(0))
+        ws = self._workspace(X.shape[0])
+        self._ensure_forward(X, nc, ws)
+        value = float(w @ self._posterior_var(ws))
+        return self._gradient(X, ws, value, w)
+
+    def variances(self, Xc: np.ndarray, noise_c: np.ndarray | float) -> np.ndarray:
+        """Posterior variance at every query point after conditioning on ``Xc``, ``[q]``."""
+        X, nc = self._check(Xc, noise_c)
+        if X.shape[0] == 0:
+            return self._var0.copy()
+        ws = self._workspace(X.shape[0])
+        self._ensure_forward(X, nc, ws)
+        return self._posterior_var(ws)
+
+    def _posterior_var(self, ws: _Workspace) -> np.ndarray:
+        return self._var0 - np.einsum("ij,ij->j", ws.V, ws.V)
+
+    def _ensure_forward(self, Xc: np.ndarray, nc: np.ndarray, ws: _Workspace) -> float:
+        if ws.key_X is not None and np.array_equal(ws.key_X, Xc) and np.array_equal(ws.key_n, nc):
+            return ws.value
+        return self._forward(Xc, nc, ws)
 
     def _workspace(self, m: int) -> _Workspace:
         ws = self._workspaces.get(m)
@@ -170,12 +224,9 @@ class TraceObjective:
         if Xc.shape[0] == 0:
             return TraceGradient(self.prior_trace, np.zeros((0, self.dim)), np.zeros(0))
         ws = self._workspace(Xc.shape[0])
-        if ws.key_X is not None and np.array_equal(ws.key_X, Xc) and np.array_equal(ws.key_n, nc):
-            # the forward pass of exactly these inputs is still in the scratch arrays (the line
-            # search values the accepted candidate last, then the optimiser asks its gradient)
-            value = ws.value
-        else:
-            value = self._forward(Xc, nc, ws)
+        # the forward pass of exactly these inputs may still be in the scratch arrays (the line
+        # search values the accepted candidate last, then the optimiser asks its gradient)
+        value = self._ensure_forward(Xc, nc, ws)
         if not grad:
             return TraceGradient(value, np.zeros((0, self.dim)), np.zeros(0))
         return self._gradient(Xc, ws, value)
@@ -183,11 +234,11 @@ class TraceObjective:
     def _forward(self, Xc: np.ndarray, nc: np.ndarray, ws: _Workspace) -> float:
         """Kernels, the candidates' posterior covariance, its inverse factor and ``J``."""
         m, q = Xc.shape[0], self.Xq.shape[0]
-        ls, s2 = self.length_scale, self.variance
+        s2 = self.variance
         Kz, Kcc, B, C, Lc, V = ws.Kz, ws.Kcc, ws.B, ws.C, ws.Lc, ws.V
         ws.key_X = None  # the scratch arrays are about to change
-        se_kernel(Xc, self._Z, ls, s2, out=Kz)  # [m, q + k] = [K_cq | K_cX]
-        se_kernel(Xc, Xc, ls, s2, out=Kcc)
+        self.kernel.matrix(Xc, self._Z, out=Kz)  # [m, q + k] = [K_cq | K_cX]
+        self.kernel.matrix(Xc, Xc, out=Kcc)
         if self.n_obs:
             Vc_T = np.matmul(Kz[:, q:], self._Linv_T, out=ws.Vc_T)  # (L^{-1} K_Xc)^T, [m, k]
             np.subtract(Kz[:, :q], np.matmul(Vc_T, self._Vq, out=B), out=B)  # Sigma_cq
@@ -208,28 +259,25 @@ class TraceObjective:
         ws.key_X, ws.key_n, ws.value = Xc.copy(), nc.copy(), value
         return value
 
-    def _gradient(self, Xc: np.ndarray, ws: _Workspace, value: float) -> TraceGradient:
-        """``dJ/dXc`` and ``dJ/dnoise_c`` from the forward pass held in ``ws``."""
+    def _gradient(
+        self, Xc: np.ndarray, ws: _Workspace, value: float, weights: np.ndarray | None = None
+    ) -> TraceGradient:
+        """``dJ/dXc`` and ``dJ/dnoise_c`` (of ``J_w`` with ``weights``) from the forward pass held
+        in ``ws``."""
         q = self.Xq.shape[0]
-        ls = self.length_scale
         Kz, Kcc, Lc, V = ws.Kz, ws.Kcc, ws.Lc, ws.V
         W = np.matmul(Lc.T, V, out=ws.W)  # C^{-1} B, [m, q]
-        P = np.matmul(W, W.T, out=ws.P)  # [m, m]
-        # Half the block gradients: E = [-W | W M_q^T - P M_c^T] o [K_cq | K_cX], E_c = P o K_cc.
+        Ww = W if weights is None else np.multiply(W, weights, out=ws.B)  # B is free now
+        P = np.matmul(Ww, W.T, out=ws.P)  # [m, m]
+        # Half the block gradients: E = [-Ww | Ww M_q^T - P M_c^T] o [K_cq | K_cX], E_c = P o K_cc.
         E, Ec = ws.E, ws.Ec
-        np.negative(W, out=E[:, :q])
+        np.negative(Ww, out=E[:, :q])
         if self.n_obs:
-            np.matmul(W, self._Mq_T, out=E[:, q:])
+            np.matmul(Ww, self._Mq_T, out=E[:, q:])
             Mc_T = np.matmul(ws.Vc_T, self._Linv, out=ws.Mc_T)  # M_c^T = V_c^T L^{-1}
             E[:, q:] -= np.matmul(P, Mc_T, out=ws.PMc_T)
-        E *= Kz
-        np.multiply(P, Kcc, out=Ec)
-        row = E.sum(axis=1)
-        row += Ec.sum(axis=1)
-        d_x = E @ self._Z
-        d_x += Ec @ Xc
-        d_x -= row[:, None] * Xc
-        d_x *= 2.0 / (ls * ls)
+        np.copyto(Ec, P)
+        d_x = self.kernel.grad_first(Xc, ((E, Kz, self._Z), (Ec, Kcc, Xc)), scale=2.0)
         return TraceGradient(value, d_x, P.diagonal().copy())
 
 
@@ -268,8 +316,7 @@ def posterior_trace(
     if Xc is None:
         if noise_c is not None:
             raise BeliefError("noise_c was given without Xc; pass the candidate points Xc too.")
-        if not isinstance(belief, GPBelief):
-            raise BeliefError(f"belief must be a GPBelief, got {type(belief).__name__}.")
+        _check_belief(belief)
         return belief.posterior_trace(Xq)
     if noise_c is None:
         raise BeliefError("Xc was given without noise_c; pass one noise variance per candidate.")

@@ -29,10 +29,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.linalg import LinAlgError, cholesky, solve_triangular
+from scipy.linalg import solve_triangular
 
-from aippms_opt.errors import RecordError
-from aippms_opt.gp import SquaredExponential, expected_improvement
+from aippms_opt.errors import BeliefError, RecordError
+from aippms_opt.gp import SquaredExponential, cholesky_escalating, expected_improvement
 from aippms_opt.problems import nearest_cells
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -92,20 +92,6 @@ def lattice_value(true_map: np.ndarray, X: np.ndarray) -> np.ndarray:
     return true_map[idx[:, 0], idx[:, 1]]
 
 
-def _stable_cholesky(K: np.ndarray, jitter: float) -> np.ndarray:
-    scale = max(float(np.mean(np.diag(K))), 1.0) if len(K) else 1.0
-    eps = jitter
-    for _ in range(12):
-        try:
-            return cholesky(K + eps * scale * np.eye(len(K)), lower=True, check_finite=False)
-        except LinAlgError:
-            eps = max(eps * 10.0, 1e-12)
-    raise RecordError(
-        "could not factor the observation covariance even with jitter 1e-1; the record's "
-        "observations are degenerate (check the noise variances)."
-    )
-
-
 def prefix_posteriors(
     X: np.ndarray,
     y: np.ndarray,
@@ -129,8 +115,15 @@ def prefix_posteriors(
     var[0] = prior_var
     if k == 0:
         return mean, var
-    K = kernel(X, X) + np.diag(noise_var)
-    L = _stable_cholesky(K, settings.jitter)
+    K = kernel(X, X) + np.diag(noise_var + settings.jitter)
+    try:  # the belief's own factorisation: the same jitter ladder as GPBelief
+        L, _ = cholesky_escalating(
+            K, settings.jitter, settings.signal_variance, what="the observation covariance"
+        )
+    except BeliefError as exc:
+        raise RecordError(
+            f"{exc} The record's observations are degenerate (check the noise variances)."
+        ) from exc
     V = solve_triangular(L, kernel(X, grid), lower=True, check_finite=False)
     w = solve_triangular(L, y - settings.prior_mean, lower=True, check_finite=False)
     mean[1:] = settings.prior_mean + np.cumsum(w[:, None] * V, axis=0)

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from aippms_opt.errors import BeliefError, ProblemError
-from aippms_opt.gp import GPBelief, check_points, cholesky_escalating, se_kernel, tri_solve
+from aippms_opt.gp import GPBelief, check_points
 from aippms_opt.gp_objective import TraceObjective
 from aippms_opt.optim.objectives import (
     ObjectiveTerm,
@@ -276,7 +276,7 @@ class ExpectedImprovementTerm(_CandidateTerm):
         self.belief = belief
         self.query = np.array(check_points("query", query, belief.dim))  # a private copy
         self.query.flags.writeable = False
-        self._post = _PosteriorVariance(belief, self.query)
+        self._post = TraceObjective(belief, self.query)  # weighted mode: per-point variances
         self.mean = belief.predict(self.query)[0]
         self._setup_candidates(noise_var, drills, drill_var, include_x0, position_dims, belief.dim)
 
@@ -290,65 +290,14 @@ class ExpectedImprovementTerm(_CandidateTerm):
         return ei, np.where(var > self.min_std**2, pdf / (2.0 * s), 0.0)
 
     def value(self, x: np.ndarray, u: np.ndarray) -> float:
-        var, _ = self._post.evaluate(*self._candidates(x))
+        var = self._post.variances(*self._candidates(x))
         return self.weight * float(self._ei(var)[0].sum())
 
     def value_and_gradient(
         self, x: np.ndarray, u: np.ndarray
     ) -> tuple[float, np.ndarray, np.ndarray]:
         Xc, nc = self._candidates(x)
-        var, state = self._post.evaluate(Xc, nc)
+        var = self._post.variances(Xc, nc)
         ei, dvar = self._ei(var)
-        d_x = self._post.weighted_gradient(Xc, state, dvar)
+        d_x = self._post.value_and_grad(Xc, nc, weights=dvar).d_x
         return self.weight * float(ei.sum()), self._scatter(x, d_x, self.weight), np.zeros_like(u)
-
-
-class _PosteriorVariance:
-    """Posterior variance at each query point after candidates, and weighted-sum gradients.
-
-    The algebra of :mod:`aippms_opt.gp_objective` (see its docstring) with a weight per query
-    column: for ``J_w = sum_j w_j var_j``, ``G_cq = -2 W diag(w)``, ``G_cc = W diag(w) W^T``.
-    """
-
-    def __init__(self, belief: GPBelief, Xq: np.ndarray) -> None:
-        self.Xq, self.ls, self.s2 = Xq, belief.kernel.length_scale, belief.kernel.variance
-        self.jitter, self.k = belief.jitter, belief.n_obs
-        self.var0 = np.full(Xq.shape[0], self.s2)
-        if self.k:
-            self.X, self.L = np.array(belief.X), np.array(belief.cholesky)
-            self.Vq = tri_solve(self.L, se_kernel(self.X, Xq, self.ls, self.s2))
-            self.Mq_T = np.ascontiguousarray(tri_solve(self.L, self.Vq, trans=True).T)
-            self.var0 -= np.einsum("kq,kq->q", self.Vq, self.Vq)
-
-    def evaluate(self, Xc: np.ndarray, nc: np.ndarray) -> tuple[np.ndarray, tuple]:
-        Kcq = se_kernel(Xc, self.Xq, self.ls, self.s2)
-        Kcc = se_kernel(Xc, Xc, self.ls, self.s2)
-        Kxc = Vc = None
-        if self.k:
-            Kxc = se_kernel(self.X, Xc, self.ls, self.s2)
-            Vc = tri_solve(self.L, Kxc)
-            B, C = Kcq - Vc.T @ self.Vq, Kcc - Vc.T @ Vc
-        else:
-            B, C = Kcq, Kcc.copy()
-        C[np.diag_indices(Xc.shape[0])] += nc + self.jitter
-        Lc, _ = cholesky_escalating(C, self.jitter, self.s2, what="the candidates' covariance")
-        V = tri_solve(Lc, B)
-        var = self.var0 - np.einsum("ij,ij->j", V, V)
-        return var, (Kcq, Kcc, Kxc, Vc, Lc, V)
-
-    def weighted_gradient(self, Xc: np.ndarray, state: tuple, w: np.ndarray) -> np.ndarray:
-        Kcq, Kcc, Kxc, Vc, Lc, V = state
-        W = tri_solve(Lc, V, trans=True)  # C^{-1} B
-        Ww = W * w[None, :]
-        P = Ww @ W.T
-        l2 = self.ls**2
-
-        def row_grad(G: np.ndarray, K: np.ndarray, Z: np.ndarray) -> np.ndarray:
-            E = G * K
-            return (E @ Z - E.sum(axis=1)[:, None] * Xc) / l2
-
-        d_x = row_grad(-2.0 * Ww, Kcq, self.Xq) + row_grad(2.0 * P, Kcc, Xc)
-        if self.k:
-            Mc_T = tri_solve(self.L, Vc, trans=True).T
-            d_x += row_grad(2.0 * (Ww @ self.Mq_T - P @ Mc_T), Kxc.T, self.X)
-        return d_x
