@@ -134,7 +134,7 @@ def _run_conflicts(args: argparse.Namespace) -> list[str]:
 def _cmd_run(args: argparse.Namespace) -> int:
     from aippms_opt.planners import make_planner
     from aippms_opt.problems import RoverProblem
-    from aippms_opt.simulate import run_episode
+    from aippms_opt.simulate import EpisodeInterrupted, run_episode
 
     conflicts = _run_conflicts(args)
     if conflicts:
@@ -161,9 +161,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
             + ("" if args.no_plot else " and " + ", ".join(f"episode.{f}" for f in formats))
         )
         return 0
-    record = run_episode(
-        problem, args.method, planner_settings=settings, keep_plans=args.keep_plans
-    )
+    try:
+        record = run_episode(
+            problem,
+            args.method,
+            planner_settings=settings,
+            progress=sys.stderr.isatty(),
+            keep_plans=args.keep_plans,
+        )
+    except EpisodeInterrupted as stop:  # Ctrl-C: keep what was run, marked as partial
+        stop.record.save(out / "episode.json")
+        print(
+            f"aippms: interrupted after {len(stop.record.observations)} steps; the partial record "
+            f"(status 'interrupted') is in {out / 'episode.json'}.",
+            file=sys.stderr,
+        )
+        return 130
     record.save(out / "episode.json")
     m = record.metrics
     print(f"method {record.method}  b={args.budget:g}  sigma_s={args.sigma:g}  seed={args.seed}")
@@ -181,7 +194,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(
             f"aippms: warning: the rover ended {m['goal_distance']:.3f} from the goal, outside "
             f"the 0.05 goal region (status {record.status}; goal_reached is false in the "
-            "record). Grid planners need 10 sqrt(2) = 14.14 energy units from corner to corner.",
+            "record).",
             file=sys.stderr,
         )
     print(f"wrote {out / 'episode.json'}")

@@ -79,7 +79,29 @@ class DyingPlanner(LinePlanner):
             os._exit(13)
 
 
+class SlowPlanner(LinePlanner):
+    """A LinePlanner that sleeps a minute before planning (for killing a sweep mid-run)."""
+
+    name = "test-slow"
+
+    def _check(self) -> None:
+        import time
+
+        time.sleep(60.0)
+
+
+class StopPlanner(LinePlanner):
+    """Stops at once, at the start: the episode ends off the goal."""
+
+    name = "test-stop"
+
+    def plan(self, state, belief) -> Plan:
+        return Plan(())
+
+
 def register() -> None:
     register_planner("test-line", LinePlanner)
     register_planner("test-fail", FailingPlanner)
     register_planner("test-die", DyingPlanner)
+    register_planner("test-slow", SlowPlanner)
+    register_planner("test-stop", StopPlanner)

@@ -21,7 +21,7 @@ import pandas as pd
 
 from aippms_opt.experiments.spec import case_name
 from aippms_opt.experiments.store import SweepFolderError
-from aippms_opt.experiments.table import SweepTables, load_tables
+from aippms_opt.experiments.table import SweepTables, checked_tables
 from aippms_opt.plotting import colorbar_extend, fit_suptitle, save_figure
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -357,9 +357,15 @@ def plot_sweep(
     example: tuple[float, float, int] | None = None,
     dpi: int = 110,
     formats: tuple[str, ...] = ("png",),
+    allow_partial: bool = False,
 ) -> dict[str, Path]:
     """Write every figure of the sweep in ``out`` to ``fig_dir`` (default ``out/figures``), once
     per format of ``formats`` (any of "png", "svg", "pdf").
+
+    Without ``tables`` they are built from the valid records; a folder with missing, corrupt,
+    duplicated or foreign runs is refused unless ``allow_partial``
+    (:func:`~aippms_opt.experiments.table.checked_tables`). Nothing is written into ``out`` when
+    ``fig_dir`` is elsewhere.
 
     Returns ``{name: path}`` for names "trace", "rmse", "ei", "drill_fractions",
     "drill_positions" and "examples": the PNG when one was written (the report embeds it),
@@ -367,7 +373,7 @@ def plot_sweep(
     """
     out = Path(out)
     fig_dir = out / "figures" if fig_dir is None else Path(fig_dir)
-    tables = load_tables(out) if tables is None else tables
+    tables = checked_tables(out, allow_partial=allow_partial)[0] if tables is None else tables
     if (tables.runs["status"] != "error").sum() == 0:
         raise SweepFolderError(f"{out} has no successful runs to plot.")
     formats = tuple(formats) or ("png",)
