@@ -334,3 +334,12 @@ def test_planned_positions_are_the_plans_the_rover_followed(tmp_path):
     for a, b in zip(loaded.planned, kept.planned, strict=True):
         np.testing.assert_array_equal(a["trajectory"], b["trajectory"])
         assert a["drills"] == b["drills"]
+
+
+@pytest.mark.parametrize(
+    "method", ["gp-pto", "gp-pto-offline", "mcts-dpw", "ergodic", "ergodic-gp"]
+)
+def test_every_setting_of_a_built_in_planner_has_a_documentation_line(method):
+    rows = planner_settings(method)
+    assert rows, f"{method} shows no settings"
+    assert [r.name for r in rows if not r.doc] == [], "document it in the settings' Attributes"
