@@ -343,3 +343,29 @@ def test_every_setting_of_a_built_in_planner_has_a_documentation_line(method):
     rows = planner_settings(method)
     assert rows, f"{method} shows no settings"
     assert [r.name for r in rows if not r.doc] == [], "document it in the settings' Attributes"
+
+
+def test_every_sweep_figure_of_a_one_case_sweep_keeps_its_title_inside(sweep):
+    """One method, one budget, one sigma: the narrowest figures; no title may be cut off."""
+    import matplotlib.pyplot as plt
+
+    from aippms_opt.experiments import figures
+    from aippms_opt.experiments.table import load_tables
+
+    tables = load_tables(sweep)
+    drawn = [
+        figures.plot_metric_panels(tables, "trace"),
+        figures.plot_drill_fractions(tables),
+        figures.plot_drill_positions(tables),
+        figures.plot_examples(sweep, tables),
+    ]
+    for fig in drawn:
+        fig.canvas.draw()
+        box = fig._suptitle.get_window_extent(fig.canvas.get_renderer())
+        assert box.x0 >= -0.5 and box.x1 <= fig.bbox.width + 0.5, fig._suptitle.get_text()
+        for ax in fig.axes:
+            if ax.get_label() == "<colorbar>":
+                continue
+            if ax.get_subplotspec() is not None and ax.get_subplotspec().is_last_row():
+                assert ax.get_xlabel(), f"{fig._suptitle.get_text()}: an x axis without label"
+        plt.close(fig)
