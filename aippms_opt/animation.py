@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from aippms_opt.errors import AippmsError
+from aippms_opt.errors import RecordError, UsageError
 from aippms_opt.metrics import (
     DEFAULT_EVALUATION,
     EvaluationSettings,
@@ -82,15 +82,15 @@ def animate_episode(
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower()
     if fmt not in ANIMATION_FORMATS:
-        raise AippmsError(f"animations are .gif or .mp4 files, got {path.name!r}.")
+        raise UsageError(f"animations are .gif or .mp4 files, got {path.name!r}.")
     if not (isinstance(fps, (int, float)) and np.isfinite(fps) and fps > 0):
-        raise AippmsError(f"fps must be a positive number, got {fps!r}.")
+        raise UsageError(f"fps must be a positive number, got {fps!r}.")
     plt = _mpl()
     from matplotlib import animation
 
     if fmt == "mp4":
         if not ffmpeg_available():
-            raise AippmsError(
+            raise UsageError(
                 "MP4 needs ffmpeg on the PATH, which was not found; install it or write a .gif."
             )
         writer = animation.FFMpegWriter(fps=fps)
@@ -104,7 +104,7 @@ def animate_episode(
     traj = record.trajectory
     n_frames = len(traj)
     if len(X) != n_frames - 1:
-        raise AippmsError(
+        raise RecordError(
             f"the record has {len(X)} readings for {n_frames - 1} steps; an animation needs one "
             "reading per executed step (an aippms episode record)."
         )

@@ -24,7 +24,7 @@ from aippms_opt.cli_options import (
     register_planners,
     writable_folder,
 )
-from aippms_opt.errors import AippmsError
+from aippms_opt.errors import AippmsError, PlannerError, RecordError, UsageError
 
 __all__ = ["main", "build_parser", "parse_options", "version"]
 
@@ -138,7 +138,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     conflicts = _run_conflicts(args)
     if conflicts:
-        raise AippmsError(" ".join(conflicts))
+        raise UsageError(" ".join(conflicts))
     formats = parse_formats(args.format)
     register_planners(args.register)
     problem = RoverProblem(
@@ -220,10 +220,15 @@ def _cmd_methods(args: argparse.Namespace) -> int:
 
     try:
         make_planner(args.name)
-    except ImportError as exc:
-        raise AippmsError(
+    except (ImportError, AttributeError) as exc:
+        raise PlannerError(
             f"method {args.name!r} is registered as {PLANNERS[args.name]!r} but does not import "
             f"({exc})."
+        ) from None
+    except TypeError as exc:
+        raise PlannerError(
+            f"method {args.name!r} cannot be built without arguments ({exc}); its settings "
+            "cannot be listed."
         ) from None
     rows = planner_settings(args.name)
     print(f"{args.name} ({PLANNERS[args.name]})")
@@ -245,7 +250,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     folder = Path(args.dir)
     source = folder if folder.is_file() else folder / "episode.json"
     if not source.exists():
-        raise AippmsError(
+        raise RecordError(
             f"no episode record at {source}; run 'aippms run --out {args.dir}' first."
         )
     out = Path(args.out) if args.out else source.with_suffix(".gif")

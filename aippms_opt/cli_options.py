@@ -15,7 +15,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from aippms_opt.errors import AippmsError, PlannerError
+from aippms_opt.errors import PlannerError, UsageError
 
 __all__ = [
     "FIGURE_FORMATS",
@@ -40,7 +40,7 @@ def parse_options(items: Sequence[str] | None) -> dict[str, object]:
     for item in items or ():
         key, sep, raw = item.partition("=")
         if not sep or not key:
-            raise AippmsError(f"planner options are KEY=VALUE, got {item!r}.")
+            raise UsageError(f"planner options are KEY=VALUE, got {item!r}.")
         lowered = raw.strip().lower()
         if lowered in _WORDS:
             value: object = _WORDS[lowered]
@@ -61,7 +61,7 @@ def parse_formats(text: str | None) -> tuple[str, ...]:
     items = [t.strip().lower().lstrip(".") for t in text.split(",") if t.strip()]
     bad = [t for t in items if t not in FIGURE_FORMATS]
     if not items or bad:
-        raise AippmsError(
+        raise UsageError(
             f"--format takes a comma-separated list of {', '.join(FIGURE_FORMATS)}, got {text!r}."
         )
     return tuple(dict.fromkeys(items))

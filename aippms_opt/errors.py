@@ -15,6 +15,7 @@ __all__ = [
     "CapabilityError",
     "RecordError",
     "PlannerError",
+    "UsageError",
 ]
 
 
@@ -48,3 +49,8 @@ class RecordError(AippmsError, ValueError):
 
 class PlannerError(AippmsError, ValueError):
     """A planner was configured with invalid settings or asked to plan in an invalid state."""
+
+
+class UsageError(AippmsError, ValueError):
+    """A command, an option or a file format was asked for in a way that cannot work (options
+    that conflict, an unknown figure format, an animation without its writer)."""

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from aippms_opt.cli_options import parse_formats, parse_options, register_planners
-from aippms_opt.errors import AippmsError, PlannerError, ProblemError
+from aippms_opt.errors import AippmsError, PlannerError, ProblemError, UsageError
 
 __all__ = ["add_parsers", "parse_method_options", "parse_list", "parse_example"]
 
@@ -224,7 +224,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         targets = spec.check_planners()
         conflicts = bench_conflicts(args, spec, targets)
         if conflicts:
-            raise AippmsError(
+            raise UsageError(
                 f"the sweep would refuse to run ({len(conflicts)} problem"
                 f"{'s' if len(conflicts) > 1 else ''}):\n  " + "\n  ".join(conflicts)
             )
