@@ -329,8 +329,7 @@ def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
     unless the run failed (``status = "error"``), that the observations, trajectory and drills
     agree, the energy spent stays within the budget, the histories ``trace``, ``rmse``, ``ei``
     have one finite value >= 0 per budget unit 0..b with ``trace`` never above its prior value,
-    and the
-    statistics are finite and in range (``variance_reduction`` in [0, 1] and equal to the
+    and the statistics are finite and in range (``variance_reduction`` in [0, 1] and equal to the
     history's (max - min) / max, ``final_*`` equal to the histories' last values).
 
     Raises

@@ -298,6 +298,8 @@ def test_predict_rejects_bad_queries():
         belief.predict([[0.0, np.inf]])
 
 
+# random values at coincident exact points on purpose: the InconsistentReadingsWarning is expected
+@pytest.mark.filterwarnings("ignore::aippms_opt.gp.InconsistentReadingsWarning")
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), jitter=st.sampled_from([0.0, 1e-10]))
 def test_property_clustered_points_stay_sound(seed, jitter):

@@ -124,6 +124,7 @@ def _decimal_trace(X: np.ndarray, noise: np.ndarray, Xq: np.ndarray, jitter: flo
     return total
 
 
+@pytest.mark.filterwarnings("ignore::aippms_opt.gp.InconsistentReadingsWarning")  # on purpose
 def test_ill_conditioned_trace_matches_40_digit_reference():
     """Drills (1e-9) on a stationary rover, coincident candidates and near-duplicates."""
     rng = np.random.default_rng(1)
