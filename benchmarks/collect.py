@@ -20,8 +20,7 @@ Every figure below was measured on this project's machine (2 cores, `Intel(R) Xe
 the command given in its section. The cores were shared with other jobs during most runs, so
 absolute times are inflated and noisy; the ratios, always measured in the same run, are the figures
 to compare. Small matrices run single-threaded on purpose (docs/method.md §7: OpenBLAS threading
-makes the
-GP objective 10-400x slower at these sizes). Regenerate this file with
+makes the GP objective 10-400x slower at these sizes). Regenerate this file with
 `.venv/bin/python benchmarks/collect.py` after rerunning the scripts.
 
 ## Summary
