@@ -184,6 +184,21 @@ def test_missing_runs_and_foreign_records_make_no_silent_report(sweep, capsys):
     assert "1 foreign (not of this sweep) record(s): records/test-line/b30_s0.5/seed5.json" in err
 
 
+def test_records_of_other_settings_or_partial_runs_are_not_mixed_in(sweep, capsys):
+    edit(rec(sweep, seed=0), lambda d: d["settings"].update(drills=5))  # another experiment's run
+    edit(rec(sweep, "test-fail", 1), lambda d: d.update(status="interrupted"))  # a partial record
+    assert main(["report", str(sweep)]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "seed0.json (planner settings differ from the other runs of test-line: drills = 5 " in err
+    )
+    assert "test-fail/b30_s0.5/seed1.json (the partial record of an interrupted run)" in err
+    assert main(bench_args(sweep, "test-line,test-fail")) == 0  # bench redoes the partial one
+    assert "1 corrupt record(s) found and run again: test-fail/b30_s0.5/seed1" in (
+        capsys.readouterr().out
+    )
+
+
 def test_outputs_elsewhere_leave_the_sweep_folder_untouched(sweep, tmp_path, capsys):
     def snapshot():
         return sorted(

@@ -9,7 +9,8 @@ Layout of a sweep folder ``DIR``::
     DIR/histories.parquet, DIR/plan_times.parquet, DIR/drills.parquet
 
 Every file is written atomically (temporary file + rename), so an interrupted sweep leaves only
-whole files. A rerun with the same settings skips the runs whose record exists; a rerun with
+whole files. A rerun with the same settings skips the runs whose record exists and passes the record
+checks (:func:`record_status`; a corrupt file is named and run again); a rerun with
 *different* planner options or world settings for a method already in the folder is refused, because
 it would mix two experiments in one table.
 """

@@ -251,9 +251,39 @@ def audit_folder(out: str | Path) -> FolderAudit:
             continue
         seen.add(key)
         audit.records.append((path, data))
+    _split_mixed_settings(audit)
     if expected is not None:
         audit.missing.extend(k for k in expected if k not in seen and not _has_file(out, k))
     return audit
+
+
+def _split_mixed_settings(audit: FolderAudit) -> None:
+    """Records of one method whose planner settings differ from the method's other runs are
+    foreign (a run copied in from another experiment); the most common settings stay."""
+    groups: dict[str, dict[str, list[int]]] = {}
+    for i, (_, data) in enumerate(audit.records):
+        if data.get("status") != "error":
+            key = json.dumps(_plain(data.get("settings") or {}), sort_keys=True)
+            groups.setdefault(data["method"], {}).setdefault(key, []).append(i)
+    drop: dict[int, str] = {}
+    for method, by_settings in groups.items():
+        if len(by_settings) < 2:
+            continue
+        keep = max(by_settings, key=lambda k: len(by_settings[k]))  # ties: the first in path order
+        common = json.loads(keep)
+        for key, rows in by_settings.items():
+            if key == keep:
+                continue
+            other = json.loads(key)
+            diff = sorted(k for k in set(common) | set(other) if common.get(k) != other.get(k))
+            text = ", ".join(f"{k} = {other.get(k)!r} (others: {common.get(k)!r})" for k in diff)
+            for i in rows:
+                drop[i] = f"planner settings differ from the other runs of {method}: {text}"
+    if drop:
+        for i, (path, _) in enumerate(audit.records):
+            if i in drop:
+                audit.foreign.append((path.relative_to(audit.out).as_posix(), drop[i]))
+        audit.records[:] = [r for i, r in enumerate(audit.records) if i not in drop]
 
 
 def _has_file(out: Path, key: str) -> bool:
