@@ -70,6 +70,7 @@ def run_episode(
     on_step: Callable[[RoverState, EpisodeRecord], None] | None = None,
     single_thread: bool = True,
     progress: bool = False,
+    keep_plans: bool = False,
 ) -> EpisodeRecord:
     """Run one episode of ``planner`` on the world of ``problem`` and return its record.
 
@@ -93,6 +94,9 @@ def run_episode(
         Run BLAS single-threaded (small matrices are ~20x faster so; see BENCHMARKS.md).
     progress
         Show a progress bar on stderr (tqdm): energy spent of the budget, steps, ETA.
+    keep_plans
+        Keep every planning call's plan in ``record.planned`` (the positions from the rover's
+        position and the drilled ones; for animations). Off by default: records stay small.
 
     Raises
     ------
@@ -144,6 +148,8 @@ def run_episode(
                 record.plan_times.append(time.perf_counter() - t0)
                 if len(plan.steps) == 0:
                     break
+                if keep_plans:
+                    record.planned = (record.planned or []) + [_plan_entry(state, plan)]
                 steps = plan.steps if plan.open_loop else plan.steps[:1]
                 stop = False
                 for step in steps:
@@ -220,6 +226,13 @@ def _progress_bar(budget: float):
         dynamic_ncols=True,
         bar_format="{l_bar}{bar}| {n:.1f}/{total:g} energy [{elapsed}<{remaining}{postfix}]",
     )
+
+
+def _plan_entry(state: RoverState, plan: Any) -> dict[str, Any]:
+    """A plan as ``record.planned`` keeps it: positions from the rover's, drilled indices."""
+    positions = [state.position] + [s.position for s in plan.steps]
+    drills = [i + 1 for i, s in enumerate(plan.steps) if s.sensor == "drill"]
+    return {"step": state.step, "trajectory": np.array(positions), "drills": drills}
 
 
 def _check_speed(prev: np.ndarray, step: Any, facts: Any) -> None:
