@@ -103,7 +103,7 @@ def as_row(selection, **keys):
 
 # %%
 points = rover_path(14, np.random.default_rng(0))
-problem = DrillProblem(points, LATTICE, spec_var=0.5**2, budget=14 + 3 * 3.0)
+problem = DrillProblem(points, LATTICE, noise_var=0.5**2, budget=14 + 3 * 3.0)
 print(
     f"{problem.n_points} points, up to {problem.max_drills} drills, "
     f"{count_selections(problem)} feasible selections, prior trace {problem.prior_trace:.2f}"
@@ -127,7 +127,7 @@ GRID = lattice_points(61)
 
 def planned_variance(problem, drills):
     """Posterior variance on GRID after a selection's readings (a drill replaces one)."""
-    noise = np.full(problem.n_keep(len(drills)), problem.spec_var)
+    noise = np.full(problem.n_keep(len(drills)), problem.noise_var)
     noise[list(drills)] = problem.drill_var
     X = problem.points[: len(noise)]
     _, var = problem.belief.conditioned(X, np.zeros(len(X)), noise).predict(GRID)
@@ -185,7 +185,7 @@ for rule, shorten in RULES.items():
             # fixed: energy for 3 drills; coupling: 2 drills free, each further one costs
             # the last 3 points of the path
             budget = n_points + 2 * 3.0 if shorten else n_points + 3 * 3.0
-            p = DrillProblem(path, LATTICE, spec_var=sigma**2, budget=budget, shorten=shorten)
+            p = DrillProblem(path, LATTICE, noise_var=sigma**2, budget=budget, shorten=shorten)
             keys = {"rule": rule, "N": n_points, "sigma_s": sigma, "subsets": count_selections(p)}
             rows += [as_row(select(p, m), **keys) for m in METHODS]
 cases = pd.DataFrame(rows)
@@ -270,7 +270,7 @@ excess.round(4)
 
 # %%
 big = DrillProblem(
-    rover_path(40, np.random.default_rng(3)), LATTICE, spec_var=1.0, budget=40 + 5 * 3.0
+    rover_path(40, np.random.default_rng(3)), LATTICE, noise_var=1.0, budget=40 + 5 * 3.0
 )
 print(f"{count_selections(big)} feasible selections")
 try:
@@ -314,7 +314,7 @@ for budget in BUDGETS:
     path = record.trajectory[1:]  # row 0 is the start, which is not read
     online = tuple(d - 1 for d in record.drills)
     p = DrillProblem(
-        path, facts.lattice, spec_var=facts.spectrometer.noise_var, budget=budget, shorten=True
+        path, facts.lattice, noise_var=facts.spectrometer.noise_var, budget=budget, shorten=True
     )
     keys = {"budget": budget, "N": p.n_points, "subsets": count_selections(p)}
     rows.append({**keys, "method": "no drill", "drills": (), "trace": selection_trace(p, ())})

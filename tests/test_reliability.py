@@ -496,7 +496,11 @@ def test_select_drills_with_a_budget_below_one_step_is_an_error():
 
     rng = np.random.default_rng(0)
     problem = DrillProblem(
-        points=rng.random((5, 2)), query=rng.random((4, 2)), spec_var=0.25, budget=0.5, shorten=True
+        points=rng.random((5, 2)),
+        query=rng.random((4, 2)),
+        noise_var=0.25,
+        budget=0.5,
+        shorten=True,
     )
     with pytest.raises(ProblemError, match="budget 0.5 is below one step"):
         select_drills(problem, rng=np.random.default_rng(0))

@@ -47,7 +47,7 @@ def _belief_with_data(seed: int = 3) -> GPBelief:
 def _oracle_trace(problem: DrillProblem, drills) -> float:
     """Independent evaluation: condition a GPBelief on the kept points and sum the variances."""
     keep = problem.n_keep(len(drills))
-    noise = np.full(keep, problem.spec_var)
+    noise = np.full(keep, problem.noise_var)
     noise[list(drills)] = problem.drill_var
     b = problem.belief.conditioned(problem.points[:keep], np.zeros(keep), noise)
     return b.posterior_trace(problem.query)
@@ -256,9 +256,9 @@ def test_greedy_in_shorten_mode_pays_with_steps():
         ({"points": np.zeros((0, 2))}, "points"),
         ({"points": np.full((3, 2), np.nan)}, "finite"),
         ({"query": np.zeros((4, 3))}, "query"),
-        ({"spec_var": 0.0}, "spec_var"),
-        ({"spec_var": "a"}, "spec_var"),
-        ({"drill_var": 1.0, "spec_var": 0.5}, "drill_var"),
+        ({"noise_var": 0.0}, "noise_var"),
+        ({"noise_var": "a"}, "noise_var"),
+        ({"drill_var": 1.0, "noise_var": 0.5}, "drill_var"),
         ({"budget": -1.0}, "budget"),
         ({"budget": 2.0}, "fixed trajectory"),
         ({"candidates": [0, 9]}, "candidates"),
@@ -269,7 +269,7 @@ def test_greedy_in_shorten_mode_pays_with_steps():
     ],
 )
 def test_problem_validation(kwargs, match):
-    args = {"points": _path(4), "query": LATTICE, "spec_var": 0.25, "budget": 10.0}
+    args = {"points": _path(4), "query": LATTICE, "noise_var": 0.25, "budget": 10.0}
     args.update(kwargs)
     with pytest.raises(ProblemError, match=match):
         DrillProblem(**args)
@@ -313,3 +313,24 @@ def test_selection_result_validation():
         DrillSelection((), 1.0, 2.0, "exact", 3, 3.0, 0.0)
     with pytest.raises(ProblemError, match="finite"):
         DrillSelection((), float("nan"), None, "greedy", 3, 3.0, 0.0)
+
+
+def test_spec_var_is_a_deprecated_alias_of_noise_var():
+    with pytest.warns(DeprecationWarning, match="noise_var") as caught:
+        old = DrillProblem(_path(6), LATTICE, spec_var=0.25, budget=12.0)
+    assert caught[0].filename == __file__  # the warning points at the caller
+    new = DrillProblem(_path(6), LATTICE, noise_var=0.25, budget=12.0)
+    assert old.noise_var == new.noise_var == 0.25
+    with pytest.warns(DeprecationWarning, match="noise_var") as caught:
+        assert new.spec_var == 0.25
+    assert caught[0].filename == __file__
+    for method in ("greedy", "relaxed", "exact"):
+        extra = [{"rng": np.random.default_rng(0)} if method == "greedy" else {} for _ in "ab"]
+        a, b = (select_drills(p, method, **kw) for p, kw in zip((old, new), extra, strict=True))
+        assert a.drills == b.drills and a.trace == b.trace  # the same numbers
+    with pytest.raises(ProblemError, match="once"), pytest.warns(DeprecationWarning):
+        DrillProblem(_path(6), LATTICE, 0.25, 12.0, spec_var=0.25)
+    with pytest.raises(ProblemError, match="needs noise_var"):
+        DrillProblem(_path(6), LATTICE, budget=12.0)
+    with pytest.raises(ProblemError, match="needs budget"):
+        DrillProblem(_path(6), LATTICE, 0.25)

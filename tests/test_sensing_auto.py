@@ -14,7 +14,7 @@ from aippms_opt.sensing.relaxed import AUTO_CONE_MAX_POINTS
 def test_auto_solver_choice_and_bound(n_points):
     t = np.linspace(0.05, 0.95, n_points)
     points = np.column_stack([t, 0.5 + 0.3 * np.sin(6 * t)])
-    problem = DrillProblem(points, lattice_points(6), spec_var=0.25, budget=n_points + 6.0)
+    problem = DrillProblem(points, lattice_points(6), noise_var=0.25, budget=n_points + 6.0)
     sel = select_drills(problem, method="relaxed")
     expected = "clarabel" if n_points <= AUTO_CONE_MAX_POINTS else "frank-wolfe"
     assert sel.info["solver"] == expected

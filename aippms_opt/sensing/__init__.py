@@ -14,7 +14,7 @@ Example
 >>> import numpy as np
 >>> from aippms_opt.sensing import DrillProblem, select_drills
 >>> t = np.linspace(0.05, 0.95, 10)
->>> problem = DrillProblem(np.c_[t, t], np.c_[t, 1 - t], spec_var=0.25, budget=16.0)
+>>> problem = DrillProblem(np.c_[t, t], np.c_[t, 1 - t], noise_var=0.25, budget=16.0)
 >>> best = select_drills(problem, "exact")
 >>> relaxed = select_drills(problem, "relaxed")
 >>> relaxed.bound <= best.trace <= relaxed.trace

@@ -66,7 +66,7 @@ def select_exact(problem: DrillProblem, *, max_subsets: int = MAX_SUBSETS) -> Dr
     best: tuple[float, tuple[int, ...]] | None = None
     for k in range(problem.max_drills + 1):
         keep = problem.n_keep(k)
-        base = np.full(keep, problem.spec_var)
+        base = np.full(keep, problem.noise_var)
         for subset in itertools.combinations([c for c in problem.candidates if c < keep], k):
             noise = base.copy()
             noise[list(subset)] = problem.drill_var

@@ -147,7 +147,7 @@ def select_greedy(
 
     def evaluate(d: tuple[int, ...]) -> float:
         if d not in cache:
-            noise = np.full(problem.n_keep(len(d)), problem.spec_var)
+            noise = np.full(problem.n_keep(len(d)), problem.noise_var)
             noise[list(d)] = problem.drill_var
             cache[d] = trace_given_noise(problem, noise)
         return cache[d]

@@ -24,7 +24,7 @@ The objective of a selection ``S`` (drill indices) is
            (\Sigma_{OO} + D_S)^{-1}\Sigma_{Oq}\big),
 
 where ``Sigma`` is the posterior covariance of the belief's data (the prior when there is none),
-``O`` the kept points and ``D_S`` the diagonal noise: ``drill_var`` on ``S``, ``spec_var``
+``O`` the kept points and ``D_S`` the diagonal noise: ``drill_var`` on ``S``, ``noise_var``
 elsewhere (a drill *replaces* the spectrometer reading at its point, as in execution).
 :func:`selection_trace` evaluates it.
 """
@@ -33,8 +33,9 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from functools import cached_property
 from typing import Any, TypeVar
 
@@ -114,15 +115,18 @@ class DrillProblem:
     query
         Points ``[q, d]`` whose summed posterior variance is minimised (paper: the 121 lattice
         points).
-    spec_var
-        Spectrometer noise variance ``sigma_s^2``, > 0.
+    noise_var
+        The spectrometer's noise variance per reading, ``sigma_s^2`` (> 0), named as
+        ``Sensor.noise_var`` and ``GPVarianceTerm(noise_var=...)`` name it. (``spec_var``, its
+        former name, is still accepted as a keyword and an attribute, with a
+        ``DeprecationWarning``.)
     budget
-        Energy for the steps to these points and the drills, > 0.
+        Energy for the steps to these points and the drills, > 0 (required).
     belief
         Data observed so far (copied; not modified). ``None``: the prior of ``GPBelief()`` (paper
         kernel, length scale 0.1, variance 1).
     drill_var
-        Drill noise variance, >= 0 (paper: 1e-9), at most ``spec_var``.
+        Drill noise variance, >= 0 (paper: 1e-9), at most ``noise_var``.
     step_cost, drill_cost
         Energy of a step (1) and of a drill on top of its step (3), > 0.
     shorten
@@ -134,16 +138,28 @@ class DrillProblem:
 
     points: np.ndarray
     query: np.ndarray
-    spec_var: float
-    budget: float
+    noise_var: float | None = None  # required; a default only so that spec_var= still works
+    budget: float | None = None  # required
     belief: GPBelief | None = None
     drill_var: float = 1e-9
     step_cost: float = 1.0
     drill_cost: float = 3.0
     shorten: bool = False
     candidates: tuple[int, ...] | None = field(default=None)
+    spec_var: InitVar[float | None] = None  # deprecated name of noise_var
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, spec_var: float | None) -> None:
+        if spec_var is not None:
+            _deprecated_spec_var(stacklevel=4)  # user -> __init__ -> __post_init__ -> here
+            if self.noise_var is not None:
+                raise ProblemError(
+                    "pass the spectrometer's noise variance once: noise_var (spec_var is its "
+                    "deprecated name)."
+                )
+            object.__setattr__(self, "noise_var", spec_var)
+        for name in ("noise_var", "budget"):
+            if getattr(self, name) is None:
+                raise ProblemError(f"DrillProblem needs {name} (see its docstring).")
         belief = GPBelief() if self.belief is None else self.belief
         if not isinstance(belief, GPBelief):
             raise ProblemError(
@@ -152,14 +168,14 @@ class DrillProblem:
         object.__setattr__(self, "belief", belief.copy())
         object.__setattr__(self, "points", _points("points", self.points, belief.dim))
         object.__setattr__(self, "query", _points("query", self.query, belief.dim))
-        spec = _positive("spec_var", self.spec_var)
+        spec = _positive("noise_var", self.noise_var)
         drill = _positive("drill_var", self.drill_var, allow_zero=True)
         if drill > spec:
             raise ProblemError(
-                f"drill_var ({drill:g}) must not exceed spec_var ({spec:g}): the drill is the "
+                f"drill_var ({drill:g}) must not exceed noise_var ({spec:g}): the drill is the "
                 "exact sensor (paper: drill_var = 1e-9)."
             )
-        object.__setattr__(self, "spec_var", spec)
+        object.__setattr__(self, "noise_var", spec)
         object.__setattr__(self, "drill_var", drill)
         for name in ("budget", "step_cost", "drill_cost"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
@@ -261,7 +277,7 @@ def selection_trace(problem: DrillProblem, drills: Iterable[int] = ()) -> float:
     Raises :class:`ProblemError` when the selection is infeasible.
     """
     d = problem.check(drills)
-    noise = np.full(problem.n_keep(len(d)), problem.spec_var)
+    noise = np.full(problem.n_keep(len(d)), problem.noise_var)
     noise[list(d)] = problem.drill_var
     return trace_given_noise(problem, noise)
 
@@ -325,3 +341,23 @@ class DrillSelection:
     def gap(self) -> float | None:
         """``trace - bound``: how far this selection can be from the best one (None: unknown)."""
         return None if self.bound is None else max(self.trace - self.bound, 0.0)
+
+
+def _deprecated_spec_var(stacklevel: int) -> None:
+    warnings.warn(
+        "DrillProblem's spec_var is now noise_var (the spectrometer's noise variance, as "
+        "Sensor.noise_var and GPVarianceTerm name it); spec_var will be removed.",
+        DeprecationWarning,
+        stacklevel=stacklevel,
+    )
+
+
+def _spec_var(self: DrillProblem) -> float:
+    """Deprecated name of :attr:`DrillProblem.noise_var`."""
+    _deprecated_spec_var(stacklevel=3)
+    return self.noise_var  # type: ignore[return-value]
+
+
+# set after the class is built: as a class attribute before, dataclass would take the property
+# for the default of the spec_var init argument
+DrillProblem.spec_var = property(_spec_var)  # type: ignore[attr-defined,assignment]

@@ -70,7 +70,7 @@ RELAXED_SOLVERS = ("auto", "clarabel", "scs", "frank-wolfe")
 #: Frank-Wolfe steps give the same certified bound in about a second there).
 AUTO_CONE_MAX_POINTS = 24
 _SOLVER_PRECISION_CAP = 1e4  # drill precision the cvxpy model sees, times 1 / signal variance
-_LAMBDA_FLOOR = 1e-12  # precisions below this (relative to 1/spec_var) count as "not observed"
+_LAMBDA_FLOOR = 1e-12  # precisions below this (relative to 1/noise_var) count as "not observed"
 
 
 def _chol(problem: DrillProblem, A: np.ndarray) -> np.ndarray:
@@ -84,7 +84,7 @@ def relaxed_value_and_grad(problem: DrillProblem, lam: np.ndarray) -> tuple[floa
     over the observed points ``O`` (``lam > 0``); the gradient is the rank-one update formula.
     """
     n, S = problem.n_points, problem.covariance
-    obs = np.flatnonzero(lam > _LAMBDA_FLOOR / problem.spec_var)
+    obs = np.flatnonzero(lam > _LAMBDA_FLOOR / problem.noise_var)
     if obs.size == 0:
         cross = S[n:, :n]
         return problem.prior_trace, -np.einsum("qi,qi->i", cross, cross)
@@ -107,7 +107,7 @@ def spectral_bound(problem: DrillProblem) -> float:
         if m <= 0:
             best = min(best, problem.prior_trace)
             continue
-        L = _chol(problem, S[:m, :m] + problem.spec_var * np.eye(m))
+        L = _chol(problem, S[:m, :m] + problem.noise_var * np.eye(m))
         V = tri_solve(L, np.ascontiguousarray(S[:m, :]))  # [m, N + q]
         post_pp = S[:m, :m] - V[:, :m].T @ V[:, :m]
         post_pq = S[:m, n:] - V[:, :m].T @ V[:, n:]
@@ -162,7 +162,7 @@ class _Polytope:
             rows, rhs = [np.full(n, dc)], [problem.budget - n * sc]
             self.bounds = [(0.0, h) for h in w_hi]
         self.A, self.b = np.array(rows), np.array(rhs)
-        inv_s = 1.0 / problem.spec_var
+        inv_s = 1.0 / problem.noise_var
         self.delta = (1.0 / max(problem.drill_var, 1e-300)) - inv_s
         self.inv_s = inv_s
 
@@ -230,7 +230,7 @@ def _round(problem: DrillProblem, w: np.ndarray, refine_evals: int):
 
     def evaluate(d: tuple[int, ...]) -> float:
         if d not in cache:
-            noise = np.full(problem.n_keep(len(d)), problem.spec_var)
+            noise = np.full(problem.n_keep(len(d)), problem.noise_var)
             noise[list(d)] = problem.drill_var
             cache[d] = trace_given_noise(problem, noise)
         return cache[d]
