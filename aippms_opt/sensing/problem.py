@@ -42,6 +42,7 @@ from typing import Any, TypeVar
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from aippms_opt.checks import check_float
 from aippms_opt.errors import BeliefError, ProblemError
 from aippms_opt.gp import GPBelief, cholesky_escalating, tri_solve
 
@@ -64,14 +65,7 @@ def single_threaded(func: _F) -> _F:
 
 
 def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
-    try:
-        out = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} must be a finite number, got {value!r}.") from exc
-    if not math.isfinite(out) or out < 0 or (out == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ProblemError(f"{name} must be finite and {bound}, got {value!r}.")
-    return out
+    return check_float(name, value, minimum=0.0, strict_min=not allow_zero)
 
 
 def _points(name: str, value: object, dim: int) -> np.ndarray:
