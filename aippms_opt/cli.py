@@ -43,10 +43,14 @@ def version() -> str:
 
 def _add_world_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=float, default=60.0, help="energy budget b (default 60)")
-    p.add_argument("--sigma", type=float, default=0.5, help="spectrometer noise sigma_s (0.5)")
+    p.add_argument(
+        "--sigma", type=float, default=0.5, help="spectrometer noise std deviation sigma_s (0.5)"
+    )
     p.add_argument("--seed", type=int, default=0, help="world seed: map, start, noise (0)")
     p.add_argument("--n", type=int, default=11, help="lattice size n (11)")
-    p.add_argument("--map-family", default="paper", help="'paper' (method §1) or 'gp' (smooth)")
+    p.add_argument(
+        "--map-family", default="paper", help="'paper' (docs/method.md §1) or 'gp' (smooth)"
+    )
 
 
 def _add_register_arg(p: argparse.ArgumentParser) -> None:
