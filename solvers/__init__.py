@@ -4,13 +4,23 @@
 >>> sol = solve_lq(problem, solver="osqp")          # doctest: +SKIP
 >>> sol.z, sol.v, sol.K, sol.k, sol.status           # doctest: +SKIP
 
-Backends (see :func:`available_solvers`): ``riccati`` (default, no bounds), ``osqp``, ``clarabel``,
-``cvxpy`` (inner solver selectable) and ``casadi`` (plugin selectable). Every backend returns the
-same :class:`LQSolution`, with the Riccati feedback gains attached.
+Backends (see :func:`available_solvers`): ``riccati`` (default, no constraints), ``osqp``,
+``clarabel``, ``cvxpy`` (inner solver selectable), ``casadi`` (plugin selectable) and ``piqp``
+(multistage interior point). Constraints: box bounds, linear rows on controls and states, and a
+norm ball on the controls (native in clarabel and cvxpy, an inscribed polygon in the others).
+Every backend returns the same :class:`LQSolution`, with the Riccati feedback gains attached.
 """
 
-from .problem import LQProblem, descent_problem
-from .registry import BackendInfo, available_solvers, register_solver, solve_lq, solver_info
+from .problem import LQProblem, ball_as_polygon, descent_problem, polygon_rows
+from .registry import (
+    BackendInfo,
+    available_solvers,
+    capable_solvers,
+    check_capabilities,
+    register_solver,
+    solve_lq,
+    solver_info,
+)
 from .riccati import riccati_gains
 from .solution import LQSolution, LQSolveError, LQStatus
 
@@ -21,6 +31,10 @@ __all__ = [
     "LQSolveError",
     "BackendInfo",
     "descent_problem",
+    "ball_as_polygon",
+    "polygon_rows",
+    "capable_solvers",
+    "check_capabilities",
     "solve_lq",
     "available_solvers",
     "register_solver",

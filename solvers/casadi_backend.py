@@ -1,9 +1,10 @@
 """CasADi backend: the sparse QP of :mod:`.qp` through ``casadi.conic`` with a selectable plugin.
 
 A ``conic`` Function is built once per (thread, shape, plugin, options) from the fixed sparsity
-patterns of the Hessian and of the dynamics rows; the bounds go in ``lbx``/``ubx``. Converting
-numpy data to CasADi ``DM``s costs about 0.1 us per entry, so the matrix inputs are converted only
-when their values change (in the optimiser's loop only ``g`` and the bounds change).
+patterns of the Hessian and of the dynamics rows (then the linear rows of ``E`` and ``F``); the
+bounds go in ``lbx``/``ubx``, and a norm ball arrives as its inscribed polygon (``ball_sides``).
+Converting numpy data to CasADi ``DM``s costs about 0.1 us per entry, so the matrix inputs are
+converted only when their values change (in the optimiser's loop only ``g`` and the bounds change).
 """
 
 from __future__ import annotations
@@ -107,14 +108,14 @@ class _Entry:
 _cache: SetupCache[_Entry] = SetupCache(CACHE_SIZE)
 
 
-def _entry(T: int, n: int, m: int, settings: dict[str, Any]) -> _Entry:
+def _entry(T: int, n: int, m: int, p: int, r: int, settings: dict[str, Any]) -> _Entry:
     opts = settings["plugin_options"]
-    key = SetupCache.key(T, n, m, settings["plugin"], repr(sorted(opts.items())))
+    key = SetupCache.key(T, n, m, p, r, settings["plugin"], repr(sorted(opts.items())))
     entry = _cache.get(key)
     if entry is not None:
         return entry
     h_sp = _sparsity(qp.cost_pattern(T, n, m, False))
-    a_sp = _sparsity(qp.constraint_pattern(T, n, m, b"", b""))
+    a_sp = _sparsity(qp.constraint_pattern(T, n, m, b"", b"", p, r))
     try:
         function = ca.conic("lq", settings["plugin"], {"h": h_sp, "a": a_sp}, opts)
     except RuntimeError as exc:
@@ -133,16 +134,20 @@ def solve(
     """Solve through CasADi (see :func:`aippms_opt.solvers.solve_lq`)."""
     t0 = time.perf_counter()
     T, n, m = problem.T, problem.n, problem.m
-    entry = _entry(T, n, m, settings)
+    p, r, _ = qp.row_shape(problem)  # a ball arrives here as polygon rows (registry)
+    entry = _entry(T, n, m, p, r, settings)
     h_data = qp.cost_pattern(T, n, m, False).data(qp.cost_values(problem))
-    a_data = qp.constraint_pattern(T, n, m, b"", b"").data(qp.constraint_values(problem))
+    a_data = qp.constraint_pattern(T, n, m, b"", b"", p, r).data(qp.constraint_values(problem))
     if entry.h is None or not np.array_equal(h_data, entry.h_data):
         entry.h, entry.h_data = ca.DM(entry.h_sp, h_data), h_data
     if entry.a is None or not np.array_equal(a_data, entry.a_data):
         entry.a, entry.a_data = ca.DM(entry.a_sp, a_data), a_data
     rhs = qp.dynamics_rhs(problem)
+    lin = qp.linear_rhs(problem)
+    lba = np.concatenate((rhs, np.full(lin.size, -np.inf)))
+    uba = np.concatenate((rhs, lin))
     args: dict[str, Any] = {
-        "h": entry.h, "g": qp.linear_cost(problem), "a": entry.a, "lba": rhs, "uba": rhs,
+        "h": entry.h, "g": qp.linear_cost(problem), "a": entry.a, "lba": lba, "uba": uba,
     }  # fmt: skip
     if problem.has_bounds:
         lo, hi = qp.flat_bounds(problem)

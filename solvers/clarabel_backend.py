@@ -1,10 +1,11 @@
 """Clarabel backend: the sparse QP of :mod:`.qp` through Clarabel's interior-point method.
 
 Clarabel's form is ``min 1/2 x'Px + q'x`` s.t. ``Ax + s = b``, ``s`` in a product of cones: the
-dynamics rows go in the zero cone, and each finite bound becomes one nonnegative-cone row
-(``v_i + s = v_max_i`` or ``-v_i + s = -v_min_i``). One solver is built per (thread, shape, bound
-mask, settings) and later calls ``update`` its data (presolve is off so that updates are allowed).
-An interior-point method cannot use a warm start, so none is taken.
+dynamics rows go in the zero cone, and each finite bound becomes one nonnegative-cone row (``v_i + s
+= v_max_i`` or ``-v_i + s = -v_min_i``), as does each linear row of ``E`` and ``F``; a norm ball is
+one second-order cone per stage, taken natively. One solver is built per (thread, shape, bound mask,
+settings) and later calls ``update`` its data (presolve is off so that updates are allowed). An
+interior-point method cannot use a warm start, so none is taken.
 """
 
 from __future__ import annotations
@@ -83,18 +84,22 @@ def solve(
     lo, hi = qp.flat_bounds(problem)
     upper, lower = np.isfinite(hi), np.isfinite(lo)
     ukey, lkey = qp.index_key(upper), qp.index_key(lower)
+    p, r, ball = qp.row_shape(problem)
     P_pat = qp.cost_pattern(T, n, m, True)
-    A_pat = qp.constraint_pattern(T, n, m, ukey, lkey)
+    A_pat = qp.constraint_pattern(T, n, m, ukey, lkey, p, r, ball)
     P_data = P_pat.data(qp.cost_values(problem))
     A_data = A_pat.data(qp.constraint_values(problem))
     c = qp.linear_cost(problem)
     rhs = qp.dynamics_rhs(problem)
-    b = np.concatenate((rhs, hi[upper], -lo[lower]))
+    b = np.concatenate((rhs, hi[upper], -lo[lower], qp.linear_rhs(problem), qp.ball_rhs(problem)))
     cones = [clarabel.ZeroConeT(rhs.size)]
-    if b.size > rhs.size:
-        cones.append(clarabel.NonnegativeConeT(b.size - rhs.size))
+    n_nonneg = b.size - rhs.size - (T * (m + 1) if ball else 0)
+    if n_nonneg:
+        cones.append(clarabel.NonnegativeConeT(n_nonneg))
+    if ball:
+        cones += [clarabel.SecondOrderConeT(m + 1)] * T
 
-    key = SetupCache.key(T, n, m, ukey, lkey, settings_key(settings))
+    key = SetupCache.key(T, n, m, ukey, lkey, p, r, ball, settings_key(settings))
     solver = _cache.get(key)
     if solver is None:
         try:

@@ -8,7 +8,9 @@ afterwards only re-applies the parameter map):
     z[1:, i] == sum_j A[:, i, j] * z[:-1, j] + sum_k B[:, i, k] * v[:, k]
     1/2 z_t' Q_t z_t = 1/2 |F_t z_t|^2  with  F_t' F_t = Q_t  (F from an eigendecomposition)
 
-A quadratic form with a parameter matrix is not DPP; the square-root factor is.
+A quadratic form with a parameter matrix is not DPP; the square-root factor is. The linear rows
+``E_t v_t <= e_t`` and ``F_t z_t <= f_t`` enter the same way, and the norm ball natively as
+``cp.norm(v - c, 2, axis=1) <= rho`` (a second-order cone for the inner solver).
 """
 
 from __future__ import annotations
@@ -96,6 +98,12 @@ class _Built:
     z0: cp.Parameter
     hi: cp.Parameter | None
     lo: cp.Parameter | None
+    E: cp.Parameter | None = None  # [T, p*m]
+    e: cp.Parameter | None = None  # [T, p]
+    F: cp.Parameter | None = None  # [T+1, r*n]
+    f: cp.Parameter | None = None  # [T+1, r]
+    center: cp.Parameter | None = None  # [T, m]
+    radius: cp.Parameter | None = None  # [T]
 
 
 def _apply(F: cp.Parameter, x: cp.Expression, rows: int, cols: int) -> list[cp.Expression]:
@@ -103,11 +111,13 @@ def _apply(F: cp.Parameter, x: cp.Expression, rows: int, cols: int) -> list[cp.E
     return [sum(cp.multiply(F[:, i * cols + j], x[:, j]) for j in range(cols)) for i in range(rows)]
 
 
-def _build(T: int, n: int, m: int, upper: np.ndarray, lower: np.ndarray) -> _Built:
+def _build(
+    T: int, n: int, m: int, upper: np.ndarray, lower: np.ndarray, p: int, r: int, ball: bool
+) -> _Built:
     z, v = cp.Variable((T + 1, n)), cp.Variable((T, m))
     A, B = cp.Parameter((T, n * n)), cp.Parameter((T, n * m))
     FQ, FR = cp.Parameter((T + 1, n * n)), cp.Parameter((T, m * m))
-    q, r, z0 = cp.Parameter((T + 1, n)), cp.Parameter((T, m)), cp.Parameter(n)
+    q, rr, z0 = cp.Parameter((T + 1, n)), cp.Parameter((T, m)), cp.Parameter(n)
     Az, Bv = _apply(A, z[:-1], n, n), _apply(B, v, n, m)
     cons = [z[0] == z0] + [z[1:, i] == Az[i] + Bv[i] for i in range(n)]
     hi = lo = None
@@ -118,12 +128,24 @@ def _build(T: int, n: int, m: int, upper: np.ndarray, lower: np.ndarray) -> _Bui
     if lower.size:
         lo = cp.Parameter(lower.size)
         cons.append(v_flat[lower] >= lo)
+    rows: dict[str, cp.Parameter] = {}
+    if p:
+        rows["E"], rows["e"] = cp.Parameter((T, p * m)), cp.Parameter((T, p))
+        Ev = _apply(rows["E"], v, p, m)
+        cons += [Ev[i] <= rows["e"][:, i] for i in range(p)]
+    if r:
+        rows["F"], rows["f"] = cp.Parameter((T + 1, r * n)), cp.Parameter((T + 1, r))
+        Fz = _apply(rows["F"], z, r, n)
+        cons += [Fz[i] <= rows["f"][:, i] for i in range(r)]
+    if ball:
+        rows["center"], rows["radius"] = cp.Parameter((T, m)), cp.Parameter(T, nonneg=True)
+        cons.append(cp.norm(v - rows["center"], 2, axis=1) <= rows["radius"])
     quad = sum(cp.sum_squares(w) for w in _apply(FQ, z, n, n) + _apply(FR, v, m, m))
-    cost = 0.5 * quad + cp.sum(cp.multiply(q, z)) + cp.sum(cp.multiply(r, v))
+    cost = 0.5 * quad + cp.sum(cp.multiply(q, z)) + cp.sum(cp.multiply(rr, v))
     prob = cp.Problem(cp.Minimize(cost), cons)
     if not prob.is_dcp(dpp=True):  # pragma: no cover - guarded by construction
         raise CapabilityError("internal: the cvxpy LQ problem is not DPP")
-    return _Built(prob, z, v, A, B, FQ, FR, q, r, z0, hi, lo)
+    return _Built(prob, z, v, A, B, FQ, FR, q, rr, z0, hi, lo, **rows)
 
 
 def _sqrt_factor(M: np.ndarray) -> np.ndarray:
@@ -145,8 +167,9 @@ def solve(
     T, n, m = problem.T, problem.n, problem.m
     lo, hi = qp.flat_bounds(problem)
     upper, lower = np.flatnonzero(np.isfinite(hi)), np.flatnonzero(np.isfinite(lo))
-    key = SetupCache.key(T, n, m, upper.tobytes(), lower.tobytes())
-    built, _ = _cache.get_or_build(key, lambda: _build(T, n, m, upper, lower))
+    p, r, ball = qp.row_shape(problem)
+    key = SetupCache.key(T, n, m, upper.tobytes(), lower.tobytes(), p, r, ball)
+    built, _ = _cache.get_or_build(key, lambda: _build(T, n, m, upper, lower, p, r, ball))
     built.A.value = problem.A.reshape(T, n * n)
     built.B.value = problem.B.reshape(T, n * m)
     built.FQ.value = _sqrt_factor(problem.Q).reshape(T + 1, n * n)
@@ -156,6 +179,12 @@ def solve(
         built.hi.value = hi[upper]
     if built.lo is not None:
         built.lo.value = lo[lower]
+    if p:
+        built.E.value, built.e.value = problem.E.reshape(T, p * m), problem.e
+    if r:
+        built.F.value, built.f.value = problem.F.reshape(T + 1, r * n), problem.f
+    if ball:
+        built.center.value, built.radius.value = problem.ball_center, problem.ball_radius
     if warm_start is not None:
         built.z.value, built.v.value = warm_start
     try:

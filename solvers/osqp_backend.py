@@ -1,6 +1,8 @@
 """OSQP backend: the sparse QP of :mod:`.qp` through OSQP's own API.
 
-One ``osqp.OSQP`` object is set up per (thread, shape, bound mask, settings) and kept in a small
+The box bounds are two-sided rows, the linear rows of ``E`` and ``F`` one-sided rows; a norm ball
+arrives as its inscribed polygon (``ball_sides``, see :func:`~aippms_opt.solvers.solve_lq`). One
+``osqp.OSQP`` object is set up per (thread, shape, bound mask, rows, settings) and kept in a small
 LRU cache; later calls only ``update`` the vectors (and the matrices when their values changed,
 which costs a numerical refactorisation), so the optimiser's repeated descent problems reuse the
 symbolic factorisation and warm-start from the previous solution.
@@ -86,16 +88,18 @@ def solve(
     lo, hi = qp.flat_bounds(problem)
     bounded = np.isfinite(lo) | np.isfinite(hi)
     bkey = qp.index_key(bounded)
+    p, r, _ = qp.row_shape(problem)  # a ball arrives here as polygon rows (registry)
     P_pat = qp.cost_pattern(T, n, m, True)
-    A_pat = qp.constraint_pattern(T, n, m, bkey, b"")
+    A_pat = qp.constraint_pattern(T, n, m, bkey, b"", p, r)
     P_data = P_pat.data(qp.cost_values(problem))
     A_data = A_pat.data(qp.constraint_values(problem))
     c = qp.linear_cost(problem)
     rhs = qp.dynamics_rhs(problem)
-    lower = np.concatenate((rhs, lo[bounded]))
-    upper = np.concatenate((rhs, hi[bounded]))
+    lin = qp.linear_rhs(problem)
+    lower = np.concatenate((rhs, lo[bounded], np.full(lin.size, -np.inf)))
+    upper = np.concatenate((rhs, hi[bounded], lin))
 
-    key = SetupCache.key(T, n, m, bkey, settings_key(settings))
+    key = SetupCache.key(T, n, m, bkey, p, r, settings_key(settings))
     entry = _cache.get(key)
     if entry is None:
         solver = osqp.OSQP()
@@ -119,7 +123,8 @@ def solve(
         entry.solver.update(**update)
     if warm_start is not None:  # primal and the duals that make it stationary
         y, mu = qp.dual_estimate(problem, *warm_start)
-        entry.solver.warm_start(x=qp.stack(*warm_start), y=np.concatenate((y, mu.ravel()[bounded])))
+        duals = np.concatenate((y, mu.ravel()[bounded], np.zeros(lin.size)))
+        entry.solver.warm_start(x=qp.stack(*warm_start), y=duals)
     try:
         result = entry.solver.solve(raise_error=False)
     except Exception as exc:  # noqa: BLE001 - any native failure becomes a status

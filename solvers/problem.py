@@ -4,7 +4,13 @@ Notation (ARCHITECTURE.md): T controls, states ``z_0 .. z_T``; n states, m contr
 
     minimise    sum_{t=0}^{T}   (1/2 z_t' Q_t z_t + q_t' z_t)
               + sum_{t=0}^{T-1} (1/2 v_t' R_t v_t + r_t' v_t)
-    subject to  z_{t+1} = A_t z_t + B_t v_t,   z_0 = z0,   v_min <= v_t <= v_max.
+    subject to  z_{t+1} = A_t z_t + B_t v_t,   z_0 = z0,   v_min <= v_t <= v_max,
+                E_t v_t <= e_t (control rows),   F_t z_t <= f_t (state rows),
+                |v_t - c_t|_2 <= rho_t (a norm ball on the controls: a second-order cone).
+
+Every constraint is optional; :attr:`LQProblem.constraint_kinds` says which are present, and
+:func:`aippms_opt.solvers.solve_lq` refuses, before solving, a kind the chosen backend cannot take.
+A polyhedral backend takes the ball as the inscribed regular polygon of :func:`ball_as_polygon`.
 
 The descent direction of projection-based trajectory optimisation (GP-PTO, docs/method.md §3) is
 this
@@ -14,13 +20,19 @@ problem with ``Q_t = R_t = I``, ``q_t = a_t = dJ/dx_t``, ``r_t = b_t = dJ/du_t``
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from aippms_opt.errors import ProblemError
+from aippms_opt.errors import CapabilityError, ProblemError
 
-__all__ = ["LQProblem", "descent_problem"]
+__all__ = ["LQProblem", "descent_problem", "ball_as_polygon", "polygon_rows", "CONSTRAINT_KINDS"]
+
+#: The constraint kinds a backend may declare: box bounds, linear rows (E and F), the norm ball.
+CONSTRAINT_KINDS = ("box", "linear", "soc")
+#: Sides of the inscribed polygon that stands for a ball on polyhedral backends.
+DEFAULT_BALL_SIDES = 16
 
 # Relative tolerances of the construction checks (scaled by the largest entry of each matrix).
 SYMMETRY_RTOL = 1e-9
@@ -111,12 +123,20 @@ class LQProblem:
         Initial state (zero for a descent direction, the default).
     v_min, v_max : array ``[T, m]``, optional
         Box bounds on the controls; ``-inf`` / ``+inf`` entries mean no bound on that entry.
+    E, e : arrays ``[T, p, m]``, ``[T, p]``, optional (both or neither)
+        Linear rows on the controls, ``E_t v_t <= e_t``.
+    F, f : arrays ``[T+1, r, n]``, ``[T+1, r]``, optional (both or neither)
+        Linear rows on the states, ``F_t z_t <= f_t`` (a row at ``t = 0`` acts on the fixed
+        ``z0``: it must hold there or the problem is infeasible).
+    ball_center, ball_radius : arrays ``[T, m]``, ``[T]``, optional (both or neither)
+        A norm ball on the controls, ``|v_t - c_t|_2 <= rho_t`` with ``rho_t >= 0``. The
+        linearised speed limit of the rover is the ball around ``-u_t`` of radius ``max_speed``.
 
     Raises
     ------
     ProblemError
-        On a wrong shape, a non-finite entry, an asymmetric or indefinite Hessian, or
-        ``v_min > v_max``.
+        On a wrong shape, a non-finite entry, an asymmetric or indefinite Hessian,
+        ``v_min > v_max``, a negative radius, or half of a pair (``E`` without ``e``, ...).
 
     Notes
     -----
@@ -133,6 +153,12 @@ class LQProblem:
     z0: np.ndarray | None = None
     v_min: np.ndarray | None = None
     v_max: np.ndarray | None = None
+    E: np.ndarray | None = None
+    e: np.ndarray | None = None
+    F: np.ndarray | None = None
+    f: np.ndarray | None = None
+    ball_center: np.ndarray | None = None
+    ball_radius: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         B = np.asarray(self.B)
@@ -167,6 +193,33 @@ class LQProblem:
             )
         put(self, "v_min", lo)
         put(self, "v_max", hi)
+        for mat, vec, shape in (("E", "e", (T, m)), ("F", "f", (T + 1, n))):
+            M, c = getattr(self, mat), getattr(self, vec)
+            if (M is None) != (c is None):
+                raise ProblemError(
+                    f"LQProblem.{mat} and LQProblem.{vec} come together (rows "
+                    f"{mat}_t . <= {vec}_t); got only {mat if c is None else vec}"
+                )
+            if M is None:
+                continue
+            M = np.asarray(M, dtype=np.float64)
+            rows = M.shape[1] if M.ndim == 3 else -1
+            put(self, mat, _as_array(mat, M, (shape[0], rows, shape[1])))
+            put(self, vec, _as_array(vec, c, (shape[0], rows)))
+        if (self.ball_center is None) != (self.ball_radius is None):
+            raise ProblemError(
+                "LQProblem.ball_center and LQProblem.ball_radius come together "
+                "(|v_t - c_t| <= rho_t); pass both or neither"
+            )
+        if self.ball_center is not None:
+            put(self, "ball_center", _as_array("ball_center", self.ball_center, (T, m)))
+            put(self, "ball_radius", _as_array("ball_radius", self.ball_radius, (T,)))
+            if (self.ball_radius < 0).any():
+                t = int(np.argmax(self.ball_radius < 0))
+                raise ProblemError(
+                    f"LQProblem.ball_radius[{t}] = {self.ball_radius[t]} is negative: no control "
+                    "lies in the ball; radii must be >= 0"
+                )
 
     # --- sizes -------------------------------------------------------------------------------
     @property
@@ -191,6 +244,67 @@ class LQProblem:
             (self.v_min is not None and np.isfinite(self.v_min).any())
             or (self.v_max is not None and np.isfinite(self.v_max).any())
         )
+
+    @property
+    def p_rows(self) -> int:
+        """Linear rows on the controls per stage (0 without ``E``)."""
+        return 0 if self.E is None else self.E.shape[1]
+
+    @property
+    def r_rows(self) -> int:
+        """Linear rows on the states per stage (0 without ``F``)."""
+        return 0 if self.F is None else self.F.shape[1]
+
+    @property
+    def has_ball(self) -> bool:
+        """Whether a norm ball on the controls is present."""
+        return self.ball_center is not None
+
+    @property
+    def constraint_kinds(self) -> frozenset[str]:
+        """The kinds present, a subset of :data:`CONSTRAINT_KINDS` ("box", "linear", "soc")."""
+        kinds = set()
+        if self.has_bounds:
+            kinds.add("box")
+        if self.p_rows or self.r_rows:
+            kinds.add("linear")
+        if self.has_ball:
+            kinds.add("soc")
+        return frozenset(kinds)
+
+    @property
+    def has_constraints(self) -> bool:
+        """Whether any inequality constraint is present."""
+        return bool(self.constraint_kinds)
+
+    def residuals(self, z: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+        """Every constraint as ``g <= 0`` at ``(z, v)``: one array per kind present.
+
+        Keys: ``"box"`` ``[T, m, 2]`` (``v - v_max``, ``v_min - v``), ``"control_rows"``
+        ``[T, p]``, ``"state_rows"`` ``[T+1, r]``, ``"ball"`` ``[T]`` (``|v_t - c_t| - rho_t``).
+        """
+        z = np.asarray(z, dtype=np.float64)
+        v = np.asarray(v, dtype=np.float64)
+        out: dict[str, np.ndarray] = {}
+        if self.has_bounds:
+            lo, hi = self.bounds()
+            with np.errstate(invalid="ignore"):
+                out["box"] = np.stack((v - hi, lo - v), axis=-1)
+        if self.p_rows:
+            out["control_rows"] = np.einsum("tij,tj->ti", self.E, v) - self.e
+        if self.r_rows:
+            out["state_rows"] = np.einsum("tij,tj->ti", self.F, z) - self.f
+        if self.has_ball:
+            out["ball"] = np.linalg.norm(v - self.ball_center, axis=1) - self.ball_radius
+        return out
+
+    def max_violation(self, z: np.ndarray, v: np.ndarray) -> float:
+        """The largest constraint violation at ``(z, v)`` (0 when feasible or unconstrained)."""
+        worst = 0.0
+        for g in self.residuals(z, v).values():
+            if g.size:
+                worst = max(worst, float(np.nanmax(g)))
+        return worst
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """The bounds as two ``[T, m]`` arrays, with ``-inf`` / ``+inf`` where absent."""
@@ -217,6 +331,7 @@ def descent_problem(
     R_n: float = 1.0,
     v_min: np.ndarray | None = None,
     v_max: np.ndarray | None = None,
+    **constraints: np.ndarray | None,
 ) -> LQProblem:
     """The GP-PTO descent-direction problem (docs/method.md §3).
 
@@ -235,6 +350,8 @@ def descent_problem(
         Scalar weights of the identity Hessians (paper: ``Q_n = R_n = I``); must be > 0.
     v_min, v_max : arrays ``[T, m]``, optional
         Box bounds on the control direction.
+    **constraints
+        ``E, e, F, f, ball_center, ball_radius`` of :class:`LQProblem`.
     """
     B = np.asarray(B, dtype=np.float64)
     if B.ndim != 3:
@@ -258,4 +375,53 @@ def descent_problem(
         z0=np.zeros(n),
         v_min=v_min,
         v_max=v_max,
+        **constraints,
     )
+
+
+def polygon_rows(sides: int) -> tuple[np.ndarray, float]:
+    """Outward unit normals ``[sides, 2]`` of the regular ``sides``-gon inscribed in the unit
+    circle, and its inradius ``cos(pi / sides)``.
+
+    The polygon (vertices at angles ``2 pi k / sides``) is ``{w : a_k' w <= cos(pi / sides)}``;
+    it lies inside the disc and contains the disc of radius ``cos(pi / sides)``, so as a stand-in
+    for the disc it is conservative by at most ``1 - cos(pi / sides)`` of the radius (0.019 for
+    16 sides, 0.0048 for 32).
+    """
+    if isinstance(sides, bool) or not isinstance(sides, (int, np.integer)) or sides < 3:
+        raise ProblemError(f"ball_sides must be an integer >= 3, got {sides!r}")
+    angles = (2 * np.arange(sides) + 1) * np.pi / sides
+    return np.stack((np.cos(angles), np.sin(angles)), axis=1), float(np.cos(np.pi / sides))
+
+
+def ball_as_polygon(problem: LQProblem, sides: int = DEFAULT_BALL_SIDES) -> LQProblem:
+    """``problem`` with its norm ball replaced by linear control rows (for polyhedral backends).
+
+    For ``m = 2`` the ball ``|v_t - c_t| <= rho_t`` becomes the inscribed regular polygon
+    ``a_k' v_t <= a_k' c_t + rho_t cos(pi / sides)`` (:func:`polygon_rows`): feasible for the
+    ball, conservative by ``1 - cos(pi / sides)`` of the radius. For ``m = 1`` the ball is the
+    interval ``c_t - rho_t <= v_t <= c_t + rho_t`` (exact). The rows are appended after ``E``.
+
+    Raises
+    ------
+    CapabilityError
+        For ``m > 2`` (no polygon is built; use a backend that takes the cone natively).
+    """
+    if not problem.has_ball:
+        return problem
+    T, m = problem.T, problem.m
+    c, rho = problem.ball_center, problem.ball_radius
+    if m == 1:
+        normals, inradius = np.array([[1.0], [-1.0]]), 1.0
+    elif m == 2:
+        normals, inradius = polygon_rows(sides)
+    else:
+        raise CapabilityError(
+            f"a norm ball on {m} controls has no polygon stand-in here (m <= 2 only); use a "
+            "backend that takes second-order cones natively (clarabel, cvxpy)"
+        )
+    E_ball = np.broadcast_to(normals, (T, *normals.shape))
+    e_ball = c @ normals.T + inradius * rho[:, None]
+    E = E_ball if problem.E is None else np.concatenate((problem.E, E_ball), axis=1)
+    e = e_ball if problem.e is None else np.concatenate((problem.e, e_ball), axis=1)
+    return dataclasses.replace(problem, E=E, e=e, ball_center=None, ball_radius=None)

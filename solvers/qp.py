@@ -5,7 +5,10 @@ The decision vector stacks the states and then the controls,
 
     minimise 1/2 x' H x + c' x,   H = blockdiag(Q_0 .. Q_T, R_0 .. R_{T-1}),  c = [q; r]
     subject to  z_0 = z0,   z_{t+1} - A_t z_t - B_t v_t = 0           ((T+1) n equality rows)
-                optional rows  +v_i  (upper or two-sided bounds),  -v_i  (lower bounds).
+                optional rows  +v_i  (upper or two-sided bounds),  -v_i  (lower bounds),
+                then the control rows E_t v_t (T p), the state rows F_t z_t ((T+1) r), and per
+                stage the m + 1 rows (0; -v_t) of a second-order cone (the ball, in Clarabel's
+                ``b - A x`` in the cone form: (rho_t; v_t - c_t)).
 
 Sparsity patterns are built once per shape and bound mask (explicit zeros kept, so the pattern is
 fixed however the data change); each stored entry remembers which problem value it holds (``src``),
@@ -53,6 +56,21 @@ class Pattern:
         """The stored entries, in CSC order, for the value vector ``values``."""
         return values[self.src]
 
+    def entries(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``rows, cols, src`` of the stored entries (CSC order)."""
+        cols = np.repeat(np.arange(self.shape[1]), np.diff(self.indptr))
+        return self.indices, cols, self.src
+
+    def remapped(
+        self, row_map: np.ndarray, col_map: np.ndarray, shape: tuple[int, int]
+    ) -> Pattern:
+        """The pattern with row ``i`` moved to ``row_map[i]`` and column ``j`` to ``col_map[j]``;
+        entries whose row maps to -1 are dropped (a row slice, a reordering of variables)."""
+        rows, cols, src = self.entries()
+        new_rows = row_map[rows]
+        keep = new_rows >= 0
+        return Pattern.from_entries(new_rows[keep], col_map[cols[keep]], src[keep], shape)
+
     def csc(self, data: np.ndarray) -> sp.csc_matrix:
         """The matrix whose stored entries (CSC order) are ``data``; explicit zeros kept."""
         return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
@@ -79,6 +97,19 @@ def cost_pattern(T: int, n: int, m: int, upper: bool) -> Pattern:
     return Pattern.from_entries(rows, cols, src, (N, N))
 
 
+@functools.lru_cache(maxsize=64)
+def stage_order(T: int, n: int, m: int) -> np.ndarray:
+    """``pos[j]``: the position of variable ``j`` of ``[z_0..z_T, v_0..v_{T-1}]`` in the stage-wise
+    order ``[z_0, v_0, z_1, v_1, ..., z_T]`` that multistage (structure-exploiting) solvers need."""
+    nz, N = sizes(T, n, m)
+    pos = np.empty(N, dtype=np.int64)
+    t, i = np.divmod(np.arange(nz), n)
+    pos[:nz] = t * (n + m) + i
+    t, k = np.divmod(np.arange(N - nz), m)
+    pos[nz:] = t * (n + m) + n + k
+    return pos
+
+
 def cost_values(problem: LQProblem) -> np.ndarray:
     return np.concatenate((problem.Q.ravel(), problem.R.ravel()))
 
@@ -88,11 +119,14 @@ def linear_cost(problem: LQProblem) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def constraint_pattern(T: int, n: int, m: int, plus: bytes, minus: bytes) -> Pattern:
-    """Pattern of the dynamics rows, then ``+v_i`` rows for ``plus``, then ``-v_i`` for ``minus``.
+def constraint_pattern(
+    T: int, n: int, m: int, plus: bytes, minus: bytes, p: int = 0, r: int = 0, ball: bool = False
+) -> Pattern:
+    """Pattern of the dynamics rows, then ``+v_i`` rows for ``plus``, ``-v_i`` for ``minus``,
+    ``p`` control rows and ``r`` state rows per stage, and the cone rows of a ball.
 
     ``plus`` and ``minus`` are the ``int64`` bytes of flat indices into ``v [T, m]``. The value
-    vector is ``constraint_values`` = ``[1, -1, -A.ravel(), -B.ravel()]``.
+    vector is ``constraint_values`` = ``[1, -1, -A.ravel(), -B.ravel(), E.ravel(), F.ravel()]``.
     """
     nz, N = sizes(T, n, m)
     plus_idx = np.frombuffer(plus, dtype=np.int64)
@@ -113,12 +147,58 @@ def constraint_pattern(T: int, n: int, m: int, plus: bytes, minus: bytes) -> Pat
     rows += [nz + np.arange(n_plus), nz + n_plus + np.arange(n_minus)]
     cols += [nz + plus_idx, nz + minus_idx]
     src += [np.zeros(n_plus, dtype=np.int64), np.ones(n_minus, dtype=np.int64)]
+    base = nz + n_plus + n_minus
+    e_off = b_off + T * n * m
+    f_off = e_off + T * p * m
+    t, i, k = np.meshgrid(np.arange(T), np.arange(p), np.arange(m), indexing="ij")
+    rows.append(base + t * p + i)
+    cols.append(nz + t * m + k)
+    src.append(e_off + t * p * m + i * m + k)
+    base += T * p
+    t, i, j = np.meshgrid(np.arange(T + 1), np.arange(r), np.arange(n), indexing="ij")
+    rows.append(base + t * r + i)
+    cols.append(t * n + j)
+    src.append(f_off + t * r * n + i * n + j)
+    base += (T + 1) * r
+    if ball:  # row t (m + 1) holds nothing (the radius); then -v_t
+        t, k = np.meshgrid(np.arange(T), np.arange(m), indexing="ij")
+        rows.append(base + t * (m + 1) + 1 + k)
+        cols.append(nz + t * m + k)
+        src.append(np.ones_like(t))
+        base += T * (m + 1)
     rows, cols, src = (np.concatenate([x.ravel() for x in part]) for part in (rows, cols, src))
-    return Pattern.from_entries(rows, cols, src, (nz + n_plus + n_minus, N))
+    return Pattern.from_entries(rows, cols, src, (base, N))
 
 
 def constraint_values(problem: LQProblem) -> np.ndarray:
-    return np.concatenate(([1.0, -1.0], -problem.A.ravel(), -problem.B.ravel()))
+    parts = [np.array([1.0, -1.0]), -problem.A.ravel(), -problem.B.ravel()]
+    if problem.E is not None:
+        parts.append(problem.E.ravel())
+    if problem.F is not None:
+        parts.append(problem.F.ravel())
+    return np.concatenate(parts)
+
+
+def row_shape(problem: LQProblem) -> tuple[int, int, bool]:
+    """``(p, r, ball)``: the rows per stage of the pattern beyond the dynamics and bounds."""
+    return problem.p_rows, problem.r_rows, problem.has_ball
+
+
+def linear_rhs(problem: LQProblem) -> np.ndarray:
+    """Upper limits of the control rows then the state rows: ``[e.ravel(), f.ravel()]``."""
+    parts = [np.zeros(0)]
+    if problem.e is not None:
+        parts.append(problem.e.ravel())
+    if problem.f is not None:
+        parts.append(problem.f.ravel())
+    return np.concatenate(parts)
+
+
+def ball_rhs(problem: LQProblem) -> np.ndarray:
+    """``b`` of the cone rows: per stage ``(rho_t, -c_t)`` (so ``b - A x = (rho_t, v_t - c_t)``)."""
+    if not problem.has_ball:
+        return np.zeros(0)
+    return np.concatenate((problem.ball_radius[:, None], -problem.ball_center), axis=1).ravel()
 
 
 def dynamics_rhs(problem: LQProblem) -> np.ndarray:

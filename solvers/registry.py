@@ -17,10 +17,24 @@ import numpy as np
 
 from aippms_opt.errors import CapabilityError, ProblemError, SolverNotAvailableError
 
-from .problem import LQProblem
+from .problem import (
+    CONSTRAINT_KINDS,
+    DEFAULT_BALL_SIDES,
+    LQProblem,
+    ball_as_polygon,
+    polygon_rows,
+)
 from .solution import LQSolution, LQSolveError
 
-__all__ = ["BackendInfo", "available_solvers", "register_solver", "solver_info", "solve_lq"]
+__all__ = [
+    "BackendInfo",
+    "available_solvers",
+    "capable_solvers",
+    "check_capabilities",
+    "register_solver",
+    "solver_info",
+    "solve_lq",
+]
 
 
 @dataclass(frozen=True)
@@ -44,6 +58,12 @@ class BackendInfo:
         ``A, B, Q, R``.
     description : str
         One line for listings.
+    linear : bool
+        Handles the linear rows ``E_t v_t <= e_t`` and ``F_t z_t <= f_t``.
+    soc : str
+        How it takes the norm ball ``|v_t - c_t| <= rho_t``: ``"native"`` (a second-order cone),
+        ``"polygon"`` (the inscribed regular polygon of ``ball_sides`` sides, conservative by
+        ``1 - cos(pi / ball_sides)`` of the radius; needs ``linear``) or ``"none"``.
     """
 
     name: str
@@ -53,6 +73,23 @@ class BackendInfo:
     warm_start: bool
     native_gains: bool
     description: str
+    linear: bool = False
+    soc: str = "none"
+
+    @property
+    def box(self) -> bool:
+        """Handles box bounds on the controls (the same as ``bounds``)."""
+        return self.bounds
+
+    def handles(self, kind: str) -> bool:
+        """Whether the backend takes constraint ``kind`` ("box", "linear" or "soc")."""
+        if kind == "box":
+            return self.bounds
+        if kind == "linear":
+            return self.linear
+        if kind == "soc":
+            return self.soc in ("native", "polygon")
+        raise ProblemError(f"unknown constraint kind {kind!r}; kinds are {CONSTRAINT_KINDS}")
 
 
 _REGISTRY: dict[str, BackendInfo] = {
@@ -60,23 +97,32 @@ _REGISTRY: dict[str, BackendInfo] = {
     for info in (
         BackendInfo(
             "riccati", ".riccati", ("scipy",), False, False, True,
-            "backward Riccati sweep and banded forward rollout (numpy/LAPACK); no bounds",
+            "backward Riccati sweep and banded forward rollout (numpy/LAPACK); no constraints",
         ),
         BackendInfo(
             "osqp", ".osqp_backend", ("osqp",), True, True, False,
             "sparse QP through OSQP's own API, set up once per pattern, updated, warm-started",
+            linear=True, soc="polygon",
         ),
         BackendInfo(
             "clarabel", ".clarabel_backend", ("clarabel",), True, False, False,
-            "sparse QP through Clarabel (interior point), set up once per pattern, updated",
+            "sparse conic program through Clarabel (interior point), set up once, updated",
+            linear=True, soc="native",
         ),
         BackendInfo(
             "cvxpy", ".cvxpy_backend", ("cvxpy",), True, True, False,
             "DPP-parametrised cvxpy problem built once per shape; inner solver selectable",
+            linear=True, soc="native",
         ),
         BackendInfo(
             "casadi", ".casadi_backend", ("casadi",), True, True, False,
             "CasADi conic (qpsol) Function built once per pattern; plugin selectable",
+            linear=True, soc="polygon",
+        ),
+        BackendInfo(
+            "piqp", ".piqp_backend", ("piqp",), True, False, False,
+            "PIQP proximal interior point, stage-wise variables, multistage KKT solver",
+            linear=True, soc="polygon",
         ),
     )
 }  # fmt: skip
@@ -112,6 +158,8 @@ def register_solver(
     native_gains: bool = False,
     description: str = "user backend",
     replace: bool = False,
+    linear: bool = False,
+    soc: str = "none",
 ) -> BackendInfo:
     """Add a backend of your own under ``name``; :func:`solve_lq` and ``optimize`` then take it.
 
@@ -124,9 +172,12 @@ def register_solver(
         unknown names) and ``solve(problem, warm_start, settings) -> LQSolution``, where
         ``warm_start`` is ``None`` or a pair ``(z, v)``. Gains for the projection step can come from
         :func:`aippms_opt.solvers.riccati_gains` on the same ``A, B, Q, R``.
-    bounds, warm_start, native_gains : bool
+    bounds, warm_start, native_gains, linear : bool
         Declared capabilities (see :class:`BackendInfo`); a problem with bounds is refused unless
-        ``bounds`` is True.
+        ``bounds`` is True, one with linear rows unless ``linear`` is True.
+    soc : {"none", "native", "polygon"}
+        How the backend takes a norm ball: with ``"polygon"`` :func:`solve_lq` hands it the
+        problem with the ball replaced by polygon rows (so it needs ``linear``).
     description : str
         One line for listings.
     replace : bool
@@ -144,6 +195,10 @@ def register_solver(
             f"backend for {name!r} lacks {', '.join(missing)}; a backend provides "
             "check_options(options) -> dict and solve(problem, warm_start, settings) -> LQSolution"
         )
+    if soc not in ("none", "native", "polygon") or (soc == "polygon" and not linear):
+        raise ProblemError(
+            f"soc must be 'none', 'native' or 'polygon' (the last needs linear=True); got {soc!r}"
+        )
     info = BackendInfo(
         name,
         getattr(backend, "__name__", type(backend).__name__),
@@ -152,6 +207,8 @@ def register_solver(
         bool(warm_start),
         bool(native_gains),
         description,
+        bool(linear),
+        soc,
     )
     _REGISTRY[name] = info
     _loaded[name] = backend
@@ -209,6 +266,33 @@ def _warm_start_arrays(problem: LQProblem, warm_start: Any) -> tuple[np.ndarray,
     return z, v
 
 
+_WHAT = {
+    "box": "finite bounds v_min/v_max on v",
+    "linear": "linear rows E v <= e or F z <= f",
+    "soc": "a norm ball |v_t - c_t| <= rho_t (a second-order cone)",
+}
+
+
+def capable_solvers(kinds: Any) -> tuple[str, ...]:
+    """The available backends that take every constraint kind in ``kinds``."""
+    kinds = tuple(kinds)
+    return tuple(n for n in available_solvers() if all(_REGISTRY[n].handles(k) for k in kinds))
+
+
+def check_capabilities(solver: str, kinds: Any) -> None:
+    """Raise :class:`CapabilityError`, naming the backends that can, if ``solver`` cannot take
+    every constraint kind in ``kinds`` (a subset of "box", "linear", "soc")."""
+    info = solver_info(solver)
+    missing = [k for k in CONSTRAINT_KINDS if k in set(kinds) and not info.handles(k)]
+    if missing:
+        capable = capable_solvers(kinds)
+        raise CapabilityError(
+            f"solver {info.name!r} cannot take {'; '.join(_WHAT[k] for k in missing)}, which "
+            f"this problem has; use one of {', '.join(capable) or 'none installed'} (they take "
+            f"every constraint kind present: {', '.join(sorted(kinds))})"
+        )
+
+
 def solve_lq(
     problem: LQProblem,
     *,
@@ -234,7 +318,10 @@ def solve_lq(
         An ``INACCURATE`` solution is always returned, flagged as such.
     **options
         Backend settings (e.g. ``eps_abs`` for OSQP, ``inner`` for cvxpy, ``plugin`` for CasADi);
-        unknown names raise :class:`CapabilityError` listing the accepted ones.
+        unknown names raise :class:`CapabilityError` listing the accepted ones. Every backend also
+        takes ``ball_sides`` (default 16): the sides of the inscribed polygon that a backend with
+        ``soc="polygon"`` solves in place of a norm ball, conservative by
+        ``1 - cos(pi / ball_sides)`` of the radius (1.9 % at 16 sides); native backends ignore it.
 
     Returns
     -------
@@ -247,19 +334,19 @@ def solve_lq(
     SolverNotAvailableError
         For an unknown name or a backend whose package is missing.
     CapabilityError
-        For bounds on a backend without inequality support, or unknown options.
+        Before solving, for a constraint kind the backend cannot take (the message names the
+        backends that can), or for unknown options.
     LQSolveError
         If the backend returned no usable solution (and ``raise_on_failure``).
     """
     if not isinstance(problem, LQProblem):
         raise ProblemError(f"solve_lq needs an LQProblem; got {type(problem).__name__}")
     info = solver_info(solver)
-    if problem.has_bounds and not info.bounds:
-        capable = [n for n in available_solvers() if _REGISTRY[n].bounds]
-        raise CapabilityError(
-            f"solver {info.name!r} handles no inequality constraints, and this problem has "
-            f"finite bounds on v; use one of {', '.join(capable)}, or drop v_min/v_max"
-        )
+    check_capabilities(info.name, problem.constraint_kinds)
+    sides = options.pop("ball_sides", DEFAULT_BALL_SIDES)
+    polygon_rows(sides)  # checks it (an integer >= 3) whether or not a ball is present
+    if problem.has_ball and info.soc == "polygon":
+        problem = ball_as_polygon(problem, sides)
     backend = _load(info.name)
     settings = backend.check_options(options)
     ws = None if warm_start is None else _warm_start_arrays(problem, warm_start)

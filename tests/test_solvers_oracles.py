@@ -32,6 +32,7 @@ TOL = {
     "clarabel": {"x": 1e-6, "f": 1e-8},
     "cvxpy": {"x": 1e-6, "f": 1e-8},
     "casadi": {"x": 1e-6, "f": 1e-8},
+    "piqp": {"x": 1e-6, "f": 1e-8},
 }
 ALL = list(_REGISTRY)
 QP = [name for name in ALL if _REGISTRY[name].bounds]

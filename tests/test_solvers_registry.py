@@ -79,7 +79,7 @@ def test_missing_package_raises_with_install_hint(monkeypatch):
 
 def test_riccati_refuses_bounds_and_names_capable_backends():
     with pytest.raises(
-        CapabilityError, match="no inequality constraints.*use one of osqp, clarabel"
+        CapabilityError, match="cannot take finite bounds.*use one of osqp, clarabel"
     ):
         solve_lq(_problem(bounded=True), solver="riccati")
 

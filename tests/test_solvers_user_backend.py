@@ -114,7 +114,7 @@ def test_user_backend_capabilities_and_errors(registered):
     assert solver_info(registered).bounds is False
     p = _problem()
     bounded = LQProblem(p.A, p.B, p.Q, p.q, p.R, p.r, p.z0, v_min=-np.ones((12, 2)))
-    with pytest.raises(CapabilityError, match="no inequality"):
+    with pytest.raises(CapabilityError, match="cannot take finite bounds"):
         solve_lq(bounded, solver=registered)
     with pytest.raises(CapabilityError, match="no options"):
         solve_lq(p, solver=registered, tol=1)
