@@ -69,9 +69,7 @@ def check_options(options: dict[str, Any]) -> dict[str, Any]:
 
 
 @functools.lru_cache(maxsize=64)
-def _patterns(
-    T: int, n: int, m: int, p: int, r: int
-) -> tuple[qp.Pattern, qp.Pattern, qp.Pattern]:
+def _patterns(T: int, n: int, m: int, p: int, r: int) -> tuple[qp.Pattern, qp.Pattern, qp.Pattern]:
     """``P`` (upper), ``A`` (dynamics rows), ``G`` (linear rows), in stage-wise variable order."""
     nz, N = qp.sizes(T, n, m)
     pos = qp.stage_order(T, n, m)

@@ -61,9 +61,7 @@ class Pattern:
         cols = np.repeat(np.arange(self.shape[1]), np.diff(self.indptr))
         return self.indices, cols, self.src
 
-    def remapped(
-        self, row_map: np.ndarray, col_map: np.ndarray, shape: tuple[int, int]
-    ) -> Pattern:
+    def remapped(self, row_map: np.ndarray, col_map: np.ndarray, shape: tuple[int, int]) -> Pattern:
         """The pattern with row ``i`` moved to ``row_map[i]`` and column ``j`` to ``col_map[j]``;
         entries whose row maps to -1 are dropped (a row slice, a reordering of variables)."""
         rows, cols, src = self.entries()

@@ -10,6 +10,7 @@ True
 
 from __future__ import annotations
 
+from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.dynamics import (
     CasadiDynamics,
     DoubleIntegrator,
@@ -57,6 +58,7 @@ __all__ = [
     "BoundaryTerm",
     "CallableTerm",
     "CasadiTerm",
+    "ConstraintTerm",
     "central_difference",
     "GPVarianceTerm",
     "ErgodicTerm",

@@ -349,12 +349,25 @@ class DoubleIntegrator(Dynamics):
     ``p+ = p + h v + h^2/2 a``, ``v+ = v + h a`` (exact zero-order-hold discretisation), with
     ``|a| <= max_accel`` (norm clamp) when ``max_accel`` is given. Positions are state dims
     ``0..dim-1``, so position-based objective terms use ``dims=(0, 1)`` unchanged.
+
+    ``max_speed`` (optional) limits the velocity ``|v_t|``, a state: no clamp can enforce it, so
+    only the constrained descent (``PTOSettings(descent="constrained")``) takes it, as linear rows
+    on the velocity states (the inscribed polygon of the speed ball) and in its merit function.
     """
 
-    def __init__(self, h: float = 1.0, max_accel: float | None = None, dim: int = 2) -> None:
+    def __init__(
+        self,
+        h: float = 1.0,
+        max_accel: float | None = None,
+        dim: int = 2,
+        max_speed: float | None = None,
+    ) -> None:
         self.h = _positive("h", h, "DoubleIntegrator")
         self.max_accel = (
             None if max_accel is None else _positive("max_accel", max_accel, "DoubleIntegrator")
+        )
+        self.max_speed = (
+            None if max_speed is None else _positive("max_speed", max_speed, "DoubleIntegrator")
         )
         d = _dimension("dim", dim, "DoubleIntegrator")
         self.dim, self.n, self.m = d, 2 * d, d
@@ -363,7 +376,8 @@ class DoubleIntegrator(Dynamics):
         self._B = np.vstack([0.5 * self.h**2 * eye, self.h * eye])
 
     def __repr__(self) -> str:
-        return f"DoubleIntegrator(h={self.h}, max_accel={self.max_accel}, dim={self.dim})"
+        speed = "" if self.max_speed is None else f", max_speed={self.max_speed}"
+        return f"DoubleIntegrator(h={self.h}, max_accel={self.max_accel}, dim={self.dim}{speed})"
 
     def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return np.asarray(x, dtype=float) @ self._A.T + np.asarray(u, dtype=float) @ self._B.T

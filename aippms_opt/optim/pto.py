@@ -32,7 +32,7 @@ import dataclasses
 import enum
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -40,11 +40,21 @@ from typing import Any
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from aippms_opt.errors import PlannerError, ProblemError
+from aippms_opt.errors import CapabilityError, PlannerError, ProblemError
+from aippms_opt.optim import constraints as cons_mod
+from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.dynamics import Dynamics
 from aippms_opt.optim.linesearch import armijo_search, make_trial
 from aippms_opt.optim.objectives import Objective, ObjectiveTerm
-from aippms_opt.solvers import LQProblem, LQSolution, riccati_gains, solve_lq
+from aippms_opt.solvers import (
+    LQProblem,
+    LQSolution,
+    capable_solvers,
+    check_capabilities,
+    riccati_gains,
+    solve_lq,
+)
+from aippms_opt.solvers.problem import DEFAULT_BALL_SIDES
 
 __all__ = [
     "PTOStatus",
@@ -58,6 +68,12 @@ __all__ = [
 ]
 
 LINE_SEARCHES = ("halving", "warm", "expand")
+DESCENTS = ("unconstrained", "constrained")
+#: Constrained descent from an iterate that violates a constraint: the fractions of the violation
+#: the direction is asked to remove, tried in turn until the QP is feasible (0 always is when the
+#: limits are).
+RELAXATIONS = (1.0, 0.5, 0.1, 0.0)
+DOMAINS = ("penalty", "constraint")
 
 
 class PTOStatus(str, enum.Enum):
@@ -74,6 +90,11 @@ class PTOStatus(str, enum.Enum):
     TIME_LIMIT = "time_limit"
     LINE_SEARCH_FAILED = "line_search_failed"
     CALLBACK = "callback"
+    #: constrained descent: the linearised constraints admit no direction, or the iterate is
+    #: stationary while it still violates a constraint (LQStatus's word)
+    INFEASIBLE = "infeasible"
+    #: constrained descent: the QP backend returned no usable direction (LQStatus's word)
+    SOLVER_ERROR = "solver_error"
 
     def __str__(self) -> str:
         return self.value
@@ -157,6 +178,22 @@ class PTOSettings:
         rollout leaves the boundary box); False always uses the reference evaluator
         (``Dynamics.project`` and ``Objective.term_values_below``). Both accept the same steps
         and give the same iterates; only the work differs.
+    descent : {"unconstrained", "constrained"}
+        ``"unconstrained"`` (docs/method.md §3, the default): the descent QP has no constraints
+        and the projection's clamp enforces the limits. ``"constrained"``: each iteration
+        linearises the dynamics' limits, the domain box (with ``domain="constraint"``) and the
+        ``constraints=`` of :func:`optimize` into the descent QP
+        (:mod:`aippms_opt.optim.constraints`), solved by ``solver``, which must take those
+        constraint kinds (not "riccati"; "osqp", "clarabel", "piqp", "cvxpy" and "casadi" do).
+        ``solver_options`` may hold ``ball_sides``.
+    domain : {"penalty", "constraint"}
+        ``"penalty"``: the objective's :class:`BoundaryTerm` stays a penalty. ``"constraint"``
+        (constrained descent only): it is dropped from the objective and its box becomes a
+        linear constraint on the positions of the descent QP (and part of the merit function).
+    constraint_penalty : float
+        Initial weight ``rho`` (> 0) of the line search's merit ``J + rho sum max(g, 0)`` over the
+        constraints an iterate may violate (domain, state speed, ``ConstraintTerm``); it grows as
+        needed (:func:`aippms_opt.optim.constraints.merit_rho`).
 
     ``stall_iters = 0`` disables the stall rule.
     """
@@ -176,6 +213,9 @@ class PTOSettings:
     time_limit: float | None = None
     line_search: str = "halving"
     fast_line_search: bool = True
+    descent: str = "unconstrained"
+    domain: str = "penalty"
+    constraint_penalty: float = 1.0
 
     def __post_init__(self) -> None:
         def bad(name: str, rule: str) -> ProblemError:
@@ -201,6 +241,14 @@ class PTOSettings:
             raise bad("line_search", f"one of {LINE_SEARCHES}")
         if not isinstance(self.fast_line_search, bool):
             raise bad("fast_line_search", "True or False")
+        if self.descent not in DESCENTS:
+            raise bad("descent", f"one of {DESCENTS}")
+        if self.domain not in DOMAINS:
+            raise bad("domain", f"one of {DOMAINS}")
+        if self.domain == "constraint" and self.descent != "constrained":
+            raise bad("domain", '"penalty" unless descent="constrained" (a constraint needs it)')
+        if not (math.isfinite(self.constraint_penalty) and self.constraint_penalty > 0):
+            raise bad("constraint_penalty", "a finite number > 0")
         if not isinstance(self.solver_options, Mapping):
             raise bad("solver_options", "a mapping of solve_lq keyword options")
         object.__setattr__(self, "solver_options", _freeze(self.solver_options))
@@ -215,6 +263,11 @@ class IterationRecord:
     descent direction, ``n_evals`` the objective evaluations of the line search, and the ``t_*``
     fields wall-clock seconds: gradient (value and gradient at the linearisation point), descent
     (Jacobians and LQ solve), line search (value evaluations), projection (rollouts).
+    ``stationarity`` is the size ``sqrt(Qn |z|^2 + Rn |v|^2)`` of the descent direction: at a
+    feasible iterate it is zero exactly when the iterate is a KKT point of the (linearised)
+    constrained problem, so it is the stationarity measure of the constrained descent as well
+    (for the unconstrained descent it equals ``sqrt(-D)``). ``violation`` is ``sum max(g, 0)``
+    over the constraints an iterate may violate (constrained descent; 0 otherwise).
     """
 
     iteration: int
@@ -229,6 +282,8 @@ class IterationRecord:
     t_linesearch: float
     t_projection: float
     perturbed: bool = False
+    stationarity: float = math.nan
+    violation: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -237,6 +292,10 @@ class PTOResult:
 
     ``x [T+1, n]``, ``u [T, m]`` satisfy the dynamics (clamp included) exactly; ``objective`` is
     the objective of the best iterate (a perturbation may have changed it, e.g. its drills).
+    ``stationarity`` is the last iteration's (see :class:`IterationRecord`). With the constrained
+    descent, ``active_constraints`` counts, per constraint name ("speed", "accel", "turn_rate",
+    "domain", a ``ConstraintTerm``'s name), the time steps where it is active at the returned
+    trajectory, and ``violation`` is the largest ``g`` there (<= 0 when every constraint holds).
     """
 
     x: np.ndarray
@@ -248,6 +307,9 @@ class PTOResult:
     iterations: int
     best_iteration: int
     objective: Objective
+    stationarity: float = math.nan
+    active_constraints: Mapping[str, int] = field(default_factory=dict)
+    violation: float = 0.0
 
     def history_array(self, key: str) -> np.ndarray:
         """One history field (or a term name) as an array over iterations, for plots."""
@@ -263,11 +325,16 @@ def descent_direction(
     gx: np.ndarray,
     gu: np.ndarray,
     settings: PTOSettings = PTOSettings(),  # noqa: B008 - frozen
+    *,
+    constraints: Mapping[str, np.ndarray] | None = None,
+    raise_on_failure: bool = True,
 ) -> LQSolution:
     """The descent direction ``(z, v)`` and Riccati gains ``K`` at ``(x, u)`` (paper eq. descent).
 
-    Returns the backend's :class:`~aippms_opt.solvers.LQSolution`; if the backend gives no gains,
-    ``K`` is filled from :func:`~aippms_opt.solvers.riccati_gains` on the same problem.
+    ``constraints`` are ``LQProblem`` keyword arguments (``v_min``, ``E``, ``F``, ``ball_center``,
+    ...; see :func:`aippms_opt.optim.constraints.linearise`). Returns the backend's
+    :class:`~aippms_opt.solvers.LQSolution`; if the backend gives no gains, ``K`` is filled from
+    :func:`~aippms_opt.solvers.riccati_gains` on the same problem.
     """
     A, B = dynamics.jacobians(x[:-1], u)
     T, n, m = B.shape
@@ -279,8 +346,14 @@ def descent_direction(
         R=np.broadcast_to(settings.Rn * np.eye(m), (T, m, m)),
         r=gu,
         z0=np.zeros(n),
+        **(constraints or {}),
     )
-    sol = solve_lq(problem, solver=settings.solver, **settings.solver_options)
+    sol = solve_lq(
+        problem,
+        solver=settings.solver,
+        raise_on_failure=raise_on_failure,
+        **settings.solver_options,
+    )
     if sol.K is None:
         K, _ = riccati_gains(problem.A, problem.B, problem.Q, problem.R)
         sol = dataclasses.replace(sol, K=K)
@@ -344,6 +417,7 @@ def optimize(
     *,
     perturb: Perturb | None = None,
     callback: Callable[[IterationRecord], bool | None] | None = None,
+    constraints: Sequence[ConstraintTerm] = (),
 ) -> PTOResult:
     """Minimise ``objective`` over trajectories of ``dynamics`` from ``x0`` (projection-based).
 
@@ -365,6 +439,8 @@ def optimize(
         its states must equal ``dynamics.rollout(x0, u)``.
     callback : callable, optional
         ``callback(record)`` after every iteration; returning True stops (status "callback").
+    constraints : sequence of ConstraintTerm
+        Hard constraints ``g <= 0`` (needs ``settings.descent == "constrained"``).
 
     Returns
     -------
@@ -381,8 +457,98 @@ def optimize(
     u = dynamics.clamp_control(dynamics._check_controls(u_init))
     if u.shape[0] < 1:
         raise ProblemError("optimize: u_init must have at least one control (T >= 1).")
+    cons = _Constraints.build(dynamics, objective, settings, constraints)
+    if cons is not None:
+        objective = cons.strip(objective)
     with single_threaded_blas():
-        return _optimize(dynamics, objective, x0, u, settings, perturb, callback)
+        return _optimize(dynamics, objective, x0, u, settings, perturb, callback, cons)
+
+
+@dataclass
+class _Constraints:
+    """What the constrained descent linearises, and the merit weight of the run."""
+
+    limits: tuple
+    domain: tuple | None
+    terms: tuple[ConstraintTerm, ...]
+    sides: int
+    rho: float
+
+    @classmethod
+    def build(
+        cls, dynamics: Dynamics, objective: Objective, s: PTOSettings, terms: Any
+    ) -> _Constraints | None:
+        terms = tuple(terms or ())
+        bad = [t for t in terms if not isinstance(t, ConstraintTerm)]
+        if bad:
+            raise ProblemError(
+                f"optimize: constraints must be ConstraintTerm objects, got {type(bad[0])!r}."
+            )
+        if s.descent != "constrained":
+            if terms:
+                raise ProblemError(
+                    'optimize: constraints= needs PTOSettings(descent="constrained") and a QP '
+                    f"solver that takes them (e.g. {', '.join(capable_solvers({'linear'}))})."
+                )
+            return None
+        limits = cons_mod.dynamics_limits(dynamics)
+        domain = cons_mod.domain_box(objective)[0] if s.domain == "constraint" else None
+        kinds = set()
+        for lim in limits:
+            kinds.add({"ball": "soc", "box": "box", "state_ball": "linear"}[lim.kind])
+        if domain is not None or terms:
+            kinds.add("linear")
+        if kinds:
+            try:
+                check_capabilities(s.solver, kinds)
+            except CapabilityError as exc:
+                raise CapabilityError(
+                    f'optimize with descent="constrained": {exc}. Set PTOSettings(solver=...).'
+                ) from exc
+        sides = s.solver_options.get("ball_sides", DEFAULT_BALL_SIDES)
+        return cls(limits, domain, terms, sides, s.constraint_penalty)
+
+    def strip(self, objective: Objective) -> Objective:
+        """The objective without its boundary penalty when the domain is a constraint."""
+        return objective if self.domain is None else cons_mod.domain_box(objective)[1]
+
+    def linearise(self, dynamics: Dynamics, x: np.ndarray, u: np.ndarray):
+        return cons_mod.linearise(
+            dynamics, x, u, limits=self.limits, domain=self.domain, terms=self.terms,
+            sides=self.sides,
+        )  # fmt: skip
+
+    def violation(self, x: np.ndarray, u: np.ndarray) -> float:
+        return cons_mod.violation(x, u, limits=self.limits, domain=self.domain, terms=self.terms)
+
+    def report(self, x: np.ndarray, u: np.ndarray) -> tuple[dict[str, int], float]:
+        return cons_mod.report(x, u, limits=self.limits, domain=self.domain, terms=self.terms)
+
+    @property
+    def merit(self) -> bool:
+        """Whether an iterate may violate a constraint (so the line search uses the merit)."""
+        return bool(
+            self.domain is not None
+            or self.terms
+            or any(lim.kind == "state_ball" for lim in self.limits)
+        )
+
+
+class _ViolationPenalty(ObjectiveTerm):
+    """``rho sum max(g, 0)``: the merit's penalty, valued in the line search only."""
+
+    name = "constraint_violation"
+    lower_bound = 0.0
+    cost = 0.5
+
+    def __init__(self, cons: _Constraints) -> None:
+        self.cons = cons
+
+    def value(self, x: np.ndarray, u: np.ndarray) -> float:
+        return self.cons.rho * self.cons.violation(x, u)
+
+    def gradient(self, x, u):  # pragma: no cover - never linearised
+        raise NotImplementedError("the merit penalty is valued, never differentiated")
 
 
 def _optimize(
@@ -393,6 +559,7 @@ def _optimize(
     s: PTOSettings,
     perturb: Perturb | None,
     callback: Callable[[IterationRecord], bool | None] | None,
+    cons: _Constraints | None = None,
 ) -> PTOResult:
     clock = time.perf_counter
     t_start = clock()
@@ -403,13 +570,20 @@ def _optimize(
     J = float(sum(terms.values()))
     if not math.isfinite(J):
         raise ProblemError(f"optimize: the initial plan has a non-finite objective {terms}.")
-    history = [IterationRecord(0, J, terms, 0.0, math.nan, False, 1, clock() - t0, 0.0, 0.0, 0.0)]
-    best = (J, x, u, terms, objective, 0)
+    merit = cons is not None and cons.merit
+    viol = cons.violation(x, u) if merit else 0.0  # type: ignore[union-attr]
+    history = [
+        IterationRecord(
+            0, J, terms, 0.0, math.nan, False, 1, clock() - t0, 0.0, 0.0, 0.0, violation=viol
+        )
+    ]
+    best = (J + (cons.rho * viol if merit else 0.0), x, u, terms, objective, 0)  # type: ignore
     have_grad = True
     watch, same = _watched(terms, s.stall_term), 0
     status = PTOStatus.MAX_ITERATIONS
     steps = (s.step0 * np.float64(0.5) ** np.arange(s.max_halvings + 1)).tolist()
     last_k: int | None = None  # grid index of the last accepted step (warm_step)
+    stat = math.nan
     for it in range(1, s.max_iters + 1):
         if clock() >= deadline:
             status = PTOStatus.TIME_LIMIT
@@ -421,44 +595,104 @@ def _optimize(
             J = float(sum(terms.values()))
             t_grad = clock() - t0
         t0 = clock()
-        sol = descent_direction(dynamics, x, u, gx, gu, s)
+        theta = 1.0
+        if cons is None:
+            sol = descent_direction(dynamics, x, u, gx, gu, s)
+        else:
+            # The linearised constraints are imposed on ref (z, v): the search starts at the
+            # step ref (twice the last accepted one, step0 at first), so every trial of it stays
+            # where they hold (the segment from (x, u) is convex and starts feasible).
+            k_ref = 0 if last_k is None else max(0, last_k - 1)
+            ref = steps[k_ref]
+            # The QP is posed in the step's units, d~ = ref d (gradient ref g, the constraints in
+            # physical units): the same direction, better scaled for the QP backends.
+            lin = cons.linearise(dynamics, x, u)
+            viol = lin.violation if merit else 0.0
+            ga, gb = ref * gx, ref * gu
+            for theta in RELAXATIONS if viol > 0.0 else (1.0,):
+                sol = descent_direction(
+                    dynamics, x, u, ga, gb, s, constraints=lin.relax(theta), raise_on_failure=False
+                )
+                if sol.ok:
+                    break
+            if sol.ok:
+                sol = dataclasses.replace(sol, z=sol.z / ref, v=sol.v / ref, k=None)
         z, v, K = sol.z, sol.v, sol.K
         dd = float(np.vdot(gx, z) + np.vdot(gu, v))
+        stat = math.sqrt(s.Qn * float(np.vdot(z, z)) + s.Rn * float(np.vdot(v, v)))
         t_desc = clock() - t0
-        if not math.isfinite(dd) or -dd < s.dd_tol:
+        if not sol.ok:  # constrained descent only: Riccati always returns a direction
             history.append(
-                IterationRecord(it, J, terms, 0.0, dd, False, 0, t_grad, t_desc, 0.0, 0.0)
-            )
+                IterationRecord(
+                    it, J, terms, 0.0, math.nan, False, 0, t_grad, t_desc, 0.0, 0.0,
+                    violation=viol,
+                )
+            )  # fmt: skip
+            infeasible = sol.status == "infeasible"
+            status = PTOStatus.INFEASIBLE if infeasible else PTOStatus.SOLVER_ERROR
+            stat = math.nan
+            break
+        ls_objective, J_ls, dd_ls = objective, J, dd
+        if merit:  # l1 merit J + rho sum max(g, 0) over the constraints an iterate may violate
+            # the step ref removes the fraction theta of the violation (to first order)
+            gain = theta * viol / ref
+            cons.rho = cons_mod.merit_rho(cons.rho, dd, stat * stat, gain)  # type: ignore
+            penalty = _ViolationPenalty(cons)  # type: ignore[arg-type]
+            ls_objective = Objective((*objective.terms, penalty))
+            J_ls, dd_ls = J + cons.rho * viol, dd - cons.rho * gain  # type: ignore[union-attr]
+        if not math.isfinite(dd_ls) or -dd_ls < s.dd_tol:
+            history.append(
+                IterationRecord(
+                    it, J, terms, 0.0, dd, False, 0, t_grad, t_desc, 0.0, 0.0,
+                    stationarity=stat, violation=viol,
+                )
+            )  # fmt: skip
             status = PTOStatus.CONVERGED if math.isfinite(dd) else PTOStatus.LINE_SEARCH_FAILED
+            if viol > 0.0 and math.isfinite(dd):  # stationary for the merit, yet infeasible
+                status = PTOStatus.INFEASIBLE
             break
         # Armijo search on the projected candidate (docs/method.md §3).
         k0 = 0 if s.line_search == "halving" or last_k is None else max(0, last_k - 1)
-        trial = make_trial(dynamics, objective, x0, x, u, z, v, K, fast=s.fast_line_search)
+        if cons is not None:
+            k0 = max(k0, k_ref)
+        trial = make_trial(dynamics, ls_objective, x0, x, u, z, v, K, fast=s.fast_line_search)
         expand = s.line_search == "expand"
-        ls = armijo_search(trial, objective, J, dd, s.armijo_c, steps, k0, expand, deadline)
+        ls = armijo_search(
+            trial, ls_objective, J_ls, dd_ls, s.armijo_c, steps, k0, expand, deadline
+        )
         accepted = ls.k is not None
         step = steps[ls.k] if accepted else 0.0
         n_evals, t_ls, t_proj, timed_out = ls.n_evals, ls.t_value, ls.t_projection, ls.timed_out
         perturbed = False
         if accepted:
             last_k, x, u, terms = ls.k, ls.x, ls.u, ls.terms
+            if merit:
+                pen = terms.pop(_ViolationPenalty.name)  # type: ignore[union-attr]
+                viol = pen / cons.rho  # type: ignore[union-attr]
             J = float(sum(terms.values()))
             have_grad = False
-            if J < best[0]:
-                best = (J, x, u, terms, objective, it)
+            rank = J + cons.rho * viol if merit else J  # type: ignore[union-attr]
+            if rank < best[0]:
+                best = (rank, x, u, terms, objective, it)
             if perturb is not None:
                 out = perturb(it, x, u, objective)
                 if out is not None:
                     x, u, objective = _adopt(dynamics, x0, out)
+                    if cons is not None:
+                        objective = cons.strip(objective)
                     terms = objective.term_values(x, u)
                     J = float(sum(terms.values()))
+                    if merit:
+                        viol = cons.violation(x, u)  # type: ignore[union-attr]
                     perturbed = True
         rec = IterationRecord(
-            it, J, terms, step, dd, accepted, n_evals, t_grad, t_desc, t_ls, t_proj, perturbed
-        )
+            it, J, terms, step, dd, accepted, n_evals, t_grad, t_desc, t_ls, t_proj, perturbed,
+            stat, viol,
+        )  # fmt: skip
         history.append(rec)
-        if perturbed and J < best[0]:
-            best = (J, x, u, terms, objective, it)
+        rank = J + cons.rho * viol if merit else J  # type: ignore[union-attr]
+        if perturbed and rank < best[0]:
+            best = (rank, x, u, terms, objective, it)
         if not accepted:
             status = PTOStatus.TIME_LIMIT if timed_out else PTOStatus.LINE_SEARCH_FAILED
             break
@@ -471,15 +705,22 @@ def _optimize(
         if s.stall_iters and same >= s.stall_iters:
             status = PTOStatus.STALLED
             break
-    bJ, bx, bu, bterms, bobj, bit = best
+    _, bx, bu, bterms, bobj, bit = best
+    active: dict[str, int] = {}
+    worst = 0.0
+    if cons is not None:
+        active, worst = cons.report(bx, bu)
     return PTOResult(
         x=bx,
         u=bu,
-        value=bJ,
+        value=float(sum(bterms.values())),
         terms=dict(bterms),
         history=tuple(history),
         status=status,
         iterations=len(history) - 1,
         best_iteration=bit,
         objective=bobj,
+        stationarity=stat,
+        active_constraints=active,
+        violation=worst,
     )

@@ -51,7 +51,12 @@ from aippms_opt.optim import (
 from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficients
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.gp_pto import gp_pto_horizon, straight_controls
-from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
+from aippms_opt.planners.grid_common import (
+    build_settings,
+    check_descent,
+    check_int_range,
+    check_positive,
+)
 from aippms_opt.problems import nearest_cells
 from aippms_opt.sensing import propose_drill, snap_drills
 
@@ -141,6 +146,9 @@ class ErgodicGPSettings:
         Chance of a drill proposal per accepted iteration, in [0, 1] (0.1).
     pin_goal_cell : bool
         Set the target at the goal cell to the prior variance, as the original does (True).
+    descent : str
+        ``"unconstrained"`` (the default) or ``"constrained"``: the speed limit inside the descent
+        QP (``PTOSettings.descent``); needs a ``solver`` that takes a norm ball, e.g. "osqp".
     """
 
     K: int = DEFAULT_K
@@ -153,9 +161,11 @@ class ErgodicGPSettings:
     pin_goal_cell: bool = True
     goal_tolerance: float = 0.05
     solver: str = "riccati"
+    descent: str = "unconstrained"
 
     def __post_init__(self) -> None:
         _check_common(self)
+        check_descent(self.descent, self.solver)
         p = check_positive("drill_probability", self.drill_probability, allow_zero=True)
         if p > 1:
             raise PlannerError(f"drill_probability must lie in [0, 1], got {p!r}.")
@@ -402,7 +412,9 @@ class ErgodicGPPlanner(_ErgodicBase):
                         return x_new, u_new, objective
             return None
 
-        pto = PTOSettings(max_iters=s.max_iters, solver=s.solver, stall_term=term.name)
+        pto = PTOSettings(
+            max_iters=s.max_iters, solver=s.solver, stall_term=term.name, descent=s.descent
+        )
         res = optimize(dyn, self._objective(term, s.Q_f, s.R), x0, u_init, pto, perturb=perturb)
         drills = drills_by_T[len(res.u)]
         info = {"status": res.status, "iterations": res.iterations}

@@ -58,7 +58,12 @@ from aippms_opt.optim import (
 )
 from aippms_opt.optim.pto import LINE_SEARCHES, single_threaded_blas
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
-from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
+from aippms_opt.planners.grid_common import (
+    build_settings,
+    check_descent,
+    check_int_range,
+    check_positive,
+)
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -102,6 +107,12 @@ class GPPTOSettings:
         Online: start each plan from the rest of the last one (True) or from a fresh straight line.
     solver : str
         ``solve_lq`` backend of the descent directions ("riccati").
+    descent : str
+        ``"unconstrained"`` (docs/method.md §3, the default) or ``"constrained"``: the speed limit
+        (and, with ``domain="constraint"``, the unit box) inside the descent QP
+        (``PTOSettings.descent``); needs a ``solver`` that takes them, e.g. "osqp", "piqp".
+    domain : str
+        ``"penalty"`` (the boundary term, the default) or ``"constraint"`` (constrained descent).
     line_search : str
         Step-size search of the optimiser: "halving" (paper: from 100, halving), "warm" or "expand"
         (start near the last accepted step; fewer evaluations, see ``PTOSettings``).
@@ -132,6 +143,8 @@ class GPPTOSettings:
     refine_evals: int = 20
     warm_start: bool = True
     solver: str = "riccati"
+    descent: str = "unconstrained"
+    domain: str = "penalty"
     line_search: str = "halving"
     step0: float = 100.0
     armijo_c: float = 1e-6
@@ -179,6 +192,7 @@ class GPPTOSettings:
             )
         if self.time_limit is not None:
             put(self, "time_limit", check_positive("time_limit", self.time_limit))
+        check_descent(self.descent, self.solver, self.domain)
 
     def pto(self) -> PTOSettings:
         """The optimiser settings these imply."""
@@ -194,6 +208,8 @@ class GPPTOSettings:
             stall_term="variance",
             time_limit=self.time_limit,
             line_search=self.line_search,
+            descent=self.descent,
+            domain=self.domain,
         )
 
 

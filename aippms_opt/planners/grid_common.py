@@ -195,3 +195,23 @@ class GridWorld:
         if fallback is None:
             return Plan((), info={"goal_reachable": False})
         return Plan((fallback.step,), info={"action": fallback.action, "goal_reachable": False})
+
+
+def check_descent(descent: object, solver: str, domain: object = "penalty") -> None:
+    """Check a planner's ``descent`` / ``domain`` pair against its ``solver`` (the rover's speed
+    limit is a norm ball, so the constrained descent needs a backend that takes one)."""
+    from aippms_opt.optim.pto import DESCENTS, DOMAINS
+    from aippms_opt.solvers import check_capabilities
+
+    if descent not in DESCENTS:
+        raise PlannerError(f"descent must be one of {DESCENTS}, got {descent!r}.")
+    if domain not in DOMAINS:
+        raise PlannerError(f"domain must be one of {DOMAINS}, got {domain!r}.")
+    if domain == "constraint" and descent != "constrained":
+        raise PlannerError('domain="constraint" needs descent="constrained".')
+    if descent == "constrained":
+        kinds = {"soc", "linear"} if domain == "constraint" else {"soc"}
+        try:
+            check_capabilities(solver, kinds)
+        except (ValueError, ImportError) as exc:
+            raise PlannerError(f'descent="constrained": {exc}; pass -O solver=...') from exc
