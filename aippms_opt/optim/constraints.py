@@ -36,6 +36,13 @@ __all__ = ["ConstraintTerm", "Linearisation", "dynamics_limits", "linearise", "r
 
 #: A constraint counts as active where ``g > -ACTIVE_TOL * (1 + scale)``.
 ACTIVE_TOL = 1e-6
+#: Violations up to this (absolute) are round-off: they neither enter the merit nor are repaired.
+FEAS_TOL = 1e-9
+
+
+def _excess(g: np.ndarray) -> float:
+    """``sum max(g - FEAS_TOL, 0)``: the violation beyond round-off."""
+    return float(np.maximum(np.asarray(g) - FEAS_TOL, 0.0).sum())
 
 
 class ConstraintTerm:
@@ -185,7 +192,7 @@ class Linearisation:
 def _relaxed(rhs: np.ndarray, theta: float) -> np.ndarray:
     """``rhs = -g`` of rows ``G d <= -g``, with each violated row (``g > 0``) asked to remove
     only the fraction ``theta`` of its violation (``theta = 0``: not to grow)."""
-    return np.where(rhs < 0.0, theta * rhs, rhs)
+    return np.where(rhs < -FEAS_TOL, theta * rhs, rhs)
 
 
 def _state_rows(
@@ -208,7 +215,7 @@ def _state_rows(
         f = np.concatenate((hi - X[:, dims], X[:, dims] - lo), axis=1)
         F_blocks.append(F)
         f_blocks.append(f)
-        viol += float(np.maximum(-f, 0.0).sum())
+        viol += _excess(-f)
     for lim in limits:
         if lim.kind != "state_ball":
             continue
@@ -228,14 +235,14 @@ def _state_rows(
         F_blocks.append(F)
         f_blocks.append(f)
         speed = np.linalg.norm(X[:, dims], axis=1)
-        viol += float(np.maximum(speed - float(lim.cap), 0.0).sum())
+        viol += _excess(speed - float(lim.cap))
     for term in terms:
         if term.on != "state":
             continue
         g, G = term.evaluate(x, None)  # type: ignore[arg-type]
         F_blocks.append(G)
         f_blocks.append(-g)
-        viol += float(np.maximum(g, 0.0).sum())
+        viol += _excess(g)
     return F_blocks, f_blocks, viol
 
 
@@ -249,6 +256,7 @@ def linearise(
     terms: Sequence[ConstraintTerm],
     sides: int,
     step: float = 1.0,
+    polygon: bool = False,
 ) -> Linearisation:
     """The constraints of the descent QP at ``(x, u)`` as ``LQProblem`` keyword arguments.
 
@@ -257,6 +265,12 @@ def linearise(
     constraints then hold (the segment is convex and its first end satisfies them).
     :meth:`Linearisation.relax` asks the rows that ``(x, u)`` violates to remove only a fraction
     of their violation.
+
+    With ``polygon`` (a backend that takes balls as polygons) a control ball becomes linear rows
+    here: the regular ``sides``-gon inscribed in the ball, turned so that ``u_t`` (on the circle
+    when the limit is active) is one of its vertices. Then ``v = 0`` stays feasible, which the
+    fixed polygon of :func:`~aippms_opt.solvers.ball_as_polygon` would not allow for a ``u_t`` on
+    the circle between two vertices (the direction would first have to slow the rover down).
     """
     T, m = u.shape
     n = x.shape[1]
@@ -265,8 +279,22 @@ def linearise(
     viol = 0.0
     lo = np.full((T, m), -np.inf)
     hi = np.full((T, m), np.inf)
+    ball_E: list[np.ndarray] = []
+    ball_e: list[np.ndarray] = []
     for lim in limits:
-        if lim.kind == "ball":
+        if lim.kind == "ball" and polygon and m == 2:
+            normals, inradius = polygon_rows(sides)
+            phi = np.arctan2(u[:, 1], u[:, 0])  # vertex k = 0 of the polygon sits at angle 0
+            c, s_ = np.cos(phi)[:, None], np.sin(phi)[:, None]
+            rot = np.stack((c * normals[:, 0] - s_ * normals[:, 1],
+                            s_ * normals[:, 0] + c * normals[:, 1]), axis=2)  # fmt: skip
+            ball_E.append(rot)
+            # u_t is a vertex: the rows through it are tight up to round-off, which must not
+            # exclude v = 0
+            ball_e.append(
+                np.maximum(inradius * float(lim.cap) - np.einsum("tki,ti->tk", rot, u), 0)
+            )
+        elif lim.kind == "ball":
             lq["ball_center"] = -scale * u
             lq["ball_radius"] = np.full(T, scale * float(lim.cap))
         elif lim.kind == "box":
@@ -276,13 +304,13 @@ def linearise(
     if np.isfinite(lo).any() or np.isfinite(hi).any():
         # the clamp keeps |u| <= cap; round-off must not make the box empty at v = 0
         lq["v_min"], lq["v_max"] = scale * np.minimum(lo, 0.0), scale * np.maximum(hi, 0.0)
-    E_blocks, e_blocks = [], []
+    E_blocks, e_blocks = ball_E, ball_e
     for term in terms:
         if term.on == "control":
             g, G = term.evaluate(x, u)
             E_blocks.append(G)
             e_blocks.append(-g)
-            viol += float(np.maximum(g, 0.0).sum())
+            viol += _excess(g)
     if E_blocks:
         lq["E"] = np.concatenate(E_blocks, axis=1)
         lq["e"] = scale * np.concatenate(e_blocks, axis=1)
@@ -311,13 +339,13 @@ def violation(
     if domain is not None:
         lo, hi, dims = domain
         P = X[:, list(dims)]
-        viol += float(np.maximum(P - hi, 0.0).sum() + np.maximum(lo - P, 0.0).sum())
+        viol += _excess(P - hi) + _excess(lo - P)
     for lim in limits:
         if lim.kind == "state_ball":
             speed = np.linalg.norm(X[:, list(lim.dims)], axis=1)
-            viol += float(np.maximum(speed - float(lim.cap), 0.0).sum())
+            viol += _excess(speed - float(lim.cap))
     for term in terms:
-        viol += float(np.maximum(term.residual(x, u), 0.0).sum())
+        viol += _excess(term.residual(x, u))
     return viol
 
 

@@ -53,6 +53,7 @@ from aippms_opt.solvers import (
     check_capabilities,
     riccati_gains,
     solve_lq,
+    solver_info,
 )
 from aippms_opt.solvers.problem import DEFAULT_BALL_SIDES
 
@@ -473,6 +474,7 @@ class _Constraints:
     terms: tuple[ConstraintTerm, ...]
     sides: int
     rho: float
+    polygon: bool = False
 
     @classmethod
     def build(
@@ -506,7 +508,8 @@ class _Constraints:
                     f'optimize with descent="constrained": {exc}. Set PTOSettings(solver=...).'
                 ) from exc
         sides = s.solver_options.get("ball_sides", DEFAULT_BALL_SIDES)
-        return cls(limits, domain, terms, sides, s.constraint_penalty)
+        polygon = solver_info(s.solver).soc == "polygon"
+        return cls(limits, domain, terms, sides, s.constraint_penalty, polygon)
 
     def strip(self, objective: Objective) -> Objective:
         """The objective without its boundary penalty when the domain is a constraint."""
@@ -515,7 +518,7 @@ class _Constraints:
     def linearise(self, dynamics: Dynamics, x: np.ndarray, u: np.ndarray):
         return cons_mod.linearise(
             dynamics, x, u, limits=self.limits, domain=self.domain, terms=self.terms,
-            sides=self.sides,
+            sides=self.sides, polygon=self.polygon,
         )  # fmt: skip
 
     def violation(self, x: np.ndarray, u: np.ndarray) -> float:
@@ -609,12 +612,14 @@ def _optimize(
             lin = cons.linearise(dynamics, x, u)
             viol = lin.violation if merit else 0.0
             ga, gb = ref * gx, ref * gu
+            infeasible = False
             for theta in RELAXATIONS if viol > 0.0 else (1.0,):
                 sol = descent_direction(
                     dynamics, x, u, ga, gb, s, constraints=lin.relax(theta), raise_on_failure=False
                 )
                 if sol.ok:
                     break
+                infeasible |= sol.status == "infeasible"
             if sol.ok:
                 sol = dataclasses.replace(sol, z=sol.z / ref, v=sol.v / ref, k=None)
         z, v, K = sol.z, sol.v, sol.K
@@ -628,7 +633,6 @@ def _optimize(
                     violation=viol,
                 )
             )  # fmt: skip
-            infeasible = sol.status == "infeasible"
             status = PTOStatus.INFEASIBLE if infeasible else PTOStatus.SOLVER_ERROR
             stat = math.nan
             break
