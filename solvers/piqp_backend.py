@@ -4,8 +4,10 @@ PIQP's form is ``min 1/2 x'Px + c'x`` s.t. ``Ax = b``, ``h_l <= Gx <= h_u``, ``x
 the dynamics rows are ``A``, the linear rows of ``E`` and ``F`` are ``G`` (one-sided), the box
 bounds are ``x_l, x_u``, and a norm ball arrives as its inscribed polygon (``ball_sides``). The
 variables are put in the stage-wise order ``[z_0, v_0, z_1, v_1, ..., z_T]``, so the KKT matrix is
-block-banded and PIQP's ``sparse_multistage`` KKT solver (the default here) exploits the
-horizon structure; ``kkt_solver="sparse_ldlt"`` is the general sparse factorisation. One solver is
+block-banded: PIQP's ``sparse_multistage`` KKT solver (``kkt_solver="sparse_multistage"``)
+exploits the horizon structure, and the default general sparse factorisation (``"sparse_ldlt"``)
+profits from the narrow band too; on the rover's small stages (n = m = 2) the latter measured
+faster. One solver is
 set up per (thread, shape, bound mask, rows, settings) and later calls ``update`` its data. An
 interior-point method gains nothing from a warm start, so none is taken.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -29,13 +32,14 @@ from .solution import LQSolution, LQStatus
 
 __all__ = ["DEFAULTS", "check_options", "solve", "status_from_piqp"]
 
-#: Our defaults: tight tolerances and the multistage KKT solver.
+#: Our defaults: tight tolerances; the general sparse LDL' KKT solver, which measured faster than
+#: ``sparse_multistage`` on the rover's descent QPs (n = m = 2, T <= 91; BENCHMARKS.md).
 DEFAULTS: dict[str, Any] = {
     "eps_abs": 1e-9,
     "eps_rel": 1e-10,
     "max_iter": 250,
     "verbose": False,
-    "kkt_solver": "sparse_multistage",
+    "kkt_solver": "sparse_ldlt",
 }
 PIQP_SETTINGS = tuple(k for k in dir(piqp.SparseSolver().settings) if not k.startswith("_"))
 CACHE_SIZE = 16
@@ -115,8 +119,8 @@ def solve(
     x_l[pos[nz:]], x_u[pos[nz:]] = lo, hi
     has_g = h_u.size > 0
     key = SetupCache.key(T, n, m, p, r, settings_key(settings))
-    solver = _cache.get(key)
-    if solver is None:
+    entry = _cache.get(key)
+    if entry is None:
         solver = piqp.SparseSolver()
         try:
             _settings(solver, settings)
@@ -135,14 +139,19 @@ def solve(
             raise CapabilityError(
                 f"PIQP rejected the problem or settings {settings}: {type(exc).__name__} {exc}"
             ) from exc
-        _cache.put(key, solver)
+        entry = _cache.put(key, _Entry(solver, P_data, A_data, G_data))
     else:
-        update: dict[str, Any] = {
-            "P": P_pat.csc(P_data), "c": c, "A": A_pat.csc(A_data), "b": b,
-            "x_l": x_l, "x_u": x_u,
-        }  # fmt: skip
+        solver = entry.solver
+        update: dict[str, Any] = {"c": c, "b": b, "x_l": x_l, "x_u": x_u}
         if has_g:
-            update.update(G=G_pat.csc(G_data), h_l=h_l, h_u=h_u)
+            update.update(h_l=h_l, h_u=h_u)
+        # matrices only when their values changed (each costs a refactorisation's setup)
+        if not np.array_equal(P_data, entry.P_data):
+            update["P"], entry.P_data = P_pat.csc(P_data), P_data
+        if not np.array_equal(A_data, entry.A_data):
+            update["A"], entry.A_data = A_pat.csc(A_data), A_data
+        if has_g and not np.array_equal(G_data, entry.G_data):
+            update["G"], entry.G_data = G_pat.csc(G_data), G_data
         solver.update(**update)
     try:
         status = status_from_piqp(solver.solve())
@@ -160,4 +169,12 @@ def solve(
     )
 
 
-_cache: SetupCache[Any] = SetupCache(CACHE_SIZE)
+@dataclass
+class _Entry:
+    solver: Any
+    P_data: np.ndarray
+    A_data: np.ndarray
+    G_data: np.ndarray
+
+
+_cache: SetupCache[_Entry] = SetupCache(CACHE_SIZE)
