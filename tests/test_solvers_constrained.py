@@ -363,3 +363,16 @@ def test_constraint_fields_are_checked_when_built():
     full = _random(rng, T=4)
     assert full.constraint_kinds == {"box", "linear", "soc"} and full.has_constraints
     assert not p.has_constraints and p.constraint_kinds == frozenset()
+
+
+@pytest.mark.parametrize("kinds", KINDS, ids=["+".join(k) for k in KINDS])
+def test_casadi_hpipm_plugin_in_the_stage_wise_layout_matches_the_reference(kinds):
+    import casadi as ca
+
+    if not ca.has_conic("hpipm"):
+        pytest.skip("this CasADi has no HPIPM plugin")
+    prob = _random(np.random.default_rng(11 + len(kinds)), kinds=kinds)
+    z_ref, v_ref = _reference(prob, 16 if prob.has_ball else None)
+    sol = solve_lq(prob, solver="casadi", plugin="hpipm")
+    assert sol.ok and _err(sol, z_ref, v_ref) < 1e-5  # HPIPM's residual tolerance is 1e-6
+    assert prob.max_violation(sol.z, sol.v) < 1e-6
