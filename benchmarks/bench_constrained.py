@@ -42,7 +42,8 @@ BACKENDS = [
     ("osqp", {}),
     ("clarabel", {}),
     ("piqp", {}),
-    ("piqp", {"kkt_solver": "sparse_ldlt"}),
+    ("piqp", {"kkt_solver": "sparse_multistage"}),
+    ("casadi", {"plugin": "hpipm"}),
     ("cvxpy", {}),
     ("casadi", {}),
 ]

@@ -37,6 +37,9 @@ __all__ = ["DEFAULTS", "check_options", "solve", "status_from_piqp"]
 DEFAULTS: dict[str, Any] = {
     "eps_abs": 1e-9,
     "eps_rel": 1e-10,
+    # the duality gap is what stops PIQP first at its defaults (1e-8): about 1e-5 off
+    "eps_duality_gap_abs": 1e-10,
+    "eps_duality_gap_rel": 1e-10,
     "max_iter": 250,
     "verbose": False,
     "kkt_solver": "sparse_ldlt",
