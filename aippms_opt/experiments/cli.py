@@ -16,6 +16,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from aippms_opt.cli_options import parse_formats, parse_options, register_planners
 from aippms_opt.errors import AippmsError, PlannerError, ProblemError
 
 __all__ = ["add_parsers", "parse_method_options", "parse_list", "parse_example"]
@@ -36,8 +37,6 @@ def parse_list(text: str, label: str, kind: type = float) -> tuple:
 
 def parse_method_options(items: list[str] | None, methods: tuple[str, ...]) -> dict[str, dict]:
     """``["mcts-dpw:n_iterations=20", ...]`` -> ``{"mcts-dpw": {"n_iterations": 20}}``."""
-    from aippms_opt.cli import parse_options
-
     out: dict[str, dict[str, Any]] = {}
     for item in items or ():
         method, sep, rest = item.partition(":")
@@ -68,6 +67,12 @@ def parse_example(text: str | None) -> tuple[float, float, int] | None:
         return float(m[1]), float(m[2]), int(m[3] or 0)
     except ValueError as exc:
         raise ProblemError(f"--example {text!r}: {exc}.") from exc
+
+
+_PARTIAL_HELP = (
+    "report on the valid runs of a folder with missing, corrupt, duplicated or foreign runs (or a "
+    "sweep still running); every table then states its n (default: refuse, listing them)"
+)
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -121,13 +126,15 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--register",
         action="append",
         metavar="NAME=MODULE:CLASS",
-        help="register your own planner class for this sweep, repeatable",
+        help="register your own planner class for this sweep (a module, not a file; "
+        "PYTHONPATH=. for one in the current folder), repeatable",
     )
     bench.add_argument("--no-progress", action="store_true", help="no progress bar")
     bench.add_argument(
         "--dry-run",
         action="store_true",
-        help="print what would run and what is already done, then stop",
+        help="print what would run and what is already done, and every option conflict the "
+        "real run would refuse, then stop",
     )
     bench.set_defaults(func=cmd_bench)
 
@@ -145,6 +152,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--reference", default=None, help="method the paired comparison is against (default gp-pto)"
     )
     plot.add_argument("--dpi", type=int, default=110, help="PNG resolution (110)")
+    plot.add_argument("--allow-partial", action="store_true", help=_PARTIAL_HELP)
+    plot.add_argument(
+        "--format",
+        default=None,
+        metavar="FMT[,FMT]",
+        help="figure formats, comma-separated: png, svg, pdf (default png)",
+    )
     plot.set_defaults(func=cmd_plot)
 
     report = sub.add_parser("report", help="only the Markdown report (links existing figures)")
@@ -152,12 +166,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     report.add_argument("--out", default=None, help="report path (default DIR/report.md)")
     report.add_argument("--reference", default=None, help="paired-comparison reference method")
     report.add_argument("--title", default="Benchmark sweep", help="report title")
+    report.add_argument("--allow-partial", action="store_true", help=_PARTIAL_HELP)
     report.set_defaults(func=cmd_report)
 
 
 def _world(args: argparse.Namespace) -> dict[str, Any]:
-    from aippms_opt.cli import parse_options
-
     world = parse_options(args.world)
     if args.n is not None:
         world["n"] = args.n
@@ -166,14 +179,28 @@ def _world(args: argparse.Namespace) -> dict[str, Any]:
     return world
 
 
-def _register(items: list[str] | None) -> None:
-    from aippms_opt.planners import register_planner
+def bench_conflicts(args: argparse.Namespace, spec: Any, targets: dict[str, str]) -> list[str]:
+    """What ``aippms bench`` would refuse for these options, checked without running or writing
+    anything: the worker count, dask installed for --scheduler, and a sweep folder
+    made with other world settings, options or planner classes."""
+    from aippms_opt.experiments.store import check_folder
 
-    for item in items or ():
-        name, sep, target = item.partition("=")
-        if not sep or ":" not in target:
-            raise PlannerError(f"--register takes NAME=MODULE:CLASS, got {item!r}.")
-        register_planner(name.strip(), target.strip())
+    found = []
+    if args.workers < 1:
+        found.append(f"--workers must be an integer >= 1, got {args.workers}.")
+    if args.scheduler is not None:
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError as exc:
+            found.append(
+                f"--scheduler needs dask.distributed, which is not installed ({exc}); install it "
+                'with pip install "aippms_opt[dask]".'
+            )
+    try:
+        check_folder(Path(args.out), spec, targets)
+    except AippmsError as exc:
+        found.append(str(exc))
+    return found
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -182,7 +209,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from aippms_opt.experiments.store import record_state
     from aippms_opt.experiments.sweep import run_sweep
 
-    _register(args.register)
+    register_planners(args.register)
     methods = parse_list(args.methods, "methods", str)
     spec = SweepSpec(
         methods=methods,
@@ -195,12 +222,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.dry_run:
         targets = spec.check_planners()
+        conflicts = bench_conflicts(args, spec, targets)
+        if conflicts:
+            raise AippmsError(
+                f"the sweep would refuse to run ({len(conflicts)} problem"
+                f"{'s' if len(conflicts) > 1 else ''}):\n  " + "\n  ".join(conflicts)
+            )
         states = [record_state(out, t) for t in spec.tasks(targets)]
         done, failed = states.count("done"), states.count("failed")
-        todo = states.count("missing") + (failed if args.retry_failed else 0)
+        corrupt = states.count("corrupt")
+        todo = states.count("missing") + corrupt + (failed if args.retry_failed else 0)
         print(
-            f"{spec.n_tasks} runs: {done} done, {failed} failed, {todo} to run "
-            f"({len(methods)} methods x {len(spec.budgets)} budgets x {len(spec.sigmas)} sigmas "
+            f"{spec.n_tasks} runs: {done} done, {failed} failed, {todo} to run"
+            + (f" ({corrupt} of them corrupt records, to be redone)" if corrupt else "")
+            + f" ({len(methods)} methods x {len(spec.budgets)} budgets x {len(spec.sigmas)} sigmas "
             f"x {spec.trials} seeds)."
         )
         return 0
@@ -215,43 +250,117 @@ def cmd_bench(args: argparse.Namespace) -> int:
         )
     except KeyboardInterrupt:
         states = [record_state(out, t) for t in spec.tasks()]
-        saved = len(states) - states.count("missing")
+        saved = states.count("done") + states.count("failed")
         print(
             f"\naippms: interrupted; {saved} of {spec.n_tasks} runs are saved in {out}. Rerun the "
             "same command to finish the rest."
         )
         return 130
-    print(
+    print(bench_summary(summary))
+    return 0 if summary.succeeded > 0 or summary.total == 0 else 1
+
+
+def bench_summary(summary: Any) -> str:
+    """What ``aippms bench`` prints at the end of a sweep (a :class:`SweepSummary`)."""
+    out = summary.out
+    kept = ""
+    if summary.skipped_failed:
+        kept = (
+            f" ({summary.skipped_failed} of them recorded as failed; rerun with --retry-failed "
+            "to run them again)"
+        )
+    lines = [
         f"{summary.ran} runs done in {summary.elapsed:.1f} s ({len(summary.failed)} failed), "
-        f"{summary.skipped} already there; {summary.total} in the sweep."
-    )
+        f"{summary.skipped} already there{kept}; {summary.total} in the sweep."
+    ]
+    if summary.corrupt:
+        lines.append(
+            f"{len(summary.corrupt)} corrupt record(s) found and run again: "
+            + ", ".join(k for k, _ in summary.corrupt[:5])
+            + (" ..." if len(summary.corrupt) > 5 else "")
+        )
+    if summary.worker_deaths:
+        lines.append(
+            f"{len(summary.worker_deaths)} run(s) were in flight when a worker process died and "
+            "were run again one at a time."
+        )
     if summary.failed:
         shown = ", ".join(summary.failed[:5]) + (" ..." if len(summary.failed) > 5 else "")
-        print(
+        lines.append(
             f"failed: {shown}\n  (errors in table.csv and each record; after a fix, rerun with "
             "--retry-failed)"
         )
-    print(f"table: {out / 'table.csv'}  (and table.parquet); figures: aippms plot {out}")
-    return 0
+    if summary.total and summary.succeeded == 0:
+        counts: dict[str, int] = {}
+        for message in summary.errors.values():
+            counts[message] = counts.get(message, 0) + 1
+        top = sorted(counts.items(), key=lambda kv: -kv[1])[:3]
+        lines.append(
+            f"aippms: error: every run of the sweep failed ({len(summary.errors)} error records):"
+        )
+        lines += [f"  {n} x {message}" for message, n in top]
+        lines.append(
+            "  fix the cause (see the tracebacks in the records), then rerun with --retry-failed."
+        )
+        return "\n".join(lines)
+    lines.append(f"table: {out / 'table.csv'}  (and table.parquet); figures: aippms plot {out}")
+    return "\n".join(lines)
+
+
+def _sweep_dir(text: str) -> Path:
+    path = Path(text)
+    if not path.is_dir():
+        raise AippmsError(f"no sweep folder at {text}; run 'aippms bench --out {text}'.")
+    return path
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    try:
+        path.resolve().relative_to(folder.resolve())
+    except ValueError:
+        return False
+    return True
+
+
+def _audited_tables(folder: Path, allow_partial: bool, outputs: list[Path]):
+    """The checked tables of ``folder`` (refusing a partial folder unless ``allow_partial``);
+    ``table.csv`` and the Parquet tables are rewritten only when every output goes into the
+    folder anyway (so a read-only folder works with outputs elsewhere)."""
+    import sys
+
+    from aippms_opt.experiments.table import checked_tables, write_tables
+
+    tables, audit = checked_tables(folder, allow_partial=allow_partial)
+    for line in audit.problems():
+        print(f"aippms: warning: {line}", file=sys.stderr)
+    if audit.complete and all(_inside(p, folder) for p in outputs):
+        write_tables(folder, tables)
+    return tables, audit
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """``aippms plot``: every figure as PNG and the Markdown report that embeds them."""
     from aippms_opt.experiments.figures import plot_sweep
     from aippms_opt.experiments.report import write_report
-    from aippms_opt.experiments.table import load_tables
 
-    if not Path(args.dir).is_dir():
-        raise AippmsError(f"no sweep folder at {args.dir}; run 'aippms bench --out {args.dir}'.")
-    tables = load_tables(args.dir)
+    folder = _sweep_dir(args.dir)
+    fig_dir = Path(args.figures) if args.figures else folder / "figures"
+    report_path = Path(args.report) if args.report else folder / "report.md"
+    formats = parse_formats(args.format)
+    tables, audit = _audited_tables(folder, args.allow_partial, [fig_dir, report_path])
     paths = plot_sweep(
-        args.dir, args.figures, tables=tables, example=parse_example(args.example), dpi=args.dpi
+        folder,
+        fig_dir,
+        tables=tables,
+        example=parse_example(args.example),
+        dpi=args.dpi,
+        formats=formats,
     )
     report = write_report(
-        args.dir, args.report, tables=tables, figures=paths, reference=args.reference
+        folder, report_path, tables=tables, figures=paths, reference=args.reference, audit=audit
     )
     for p in paths.values():
-        print(f"wrote {p}")
+        print("wrote " + ", ".join(str(p.with_suffix("." + f)) for f in formats))
     print(f"wrote {report}")
     return 0
 
@@ -260,8 +369,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     """``aippms report``: the Markdown report alone (tables, and links to existing figures)."""
     from aippms_opt.experiments.report import write_report
 
-    if not Path(args.dir).is_dir():
-        raise AippmsError(f"no sweep folder at {args.dir}; run 'aippms bench --out {args.dir}'.")
-    path = write_report(args.dir, args.out, reference=args.reference, title=args.title)
+    folder = _sweep_dir(args.dir)
+    report_path = Path(args.out) if args.out else folder / "report.md"
+    tables, audit = _audited_tables(folder, args.allow_partial, [report_path])
+    path = write_report(
+        folder,
+        report_path,
+        tables=tables,
+        reference=args.reference,
+        title=args.title,
+        audit=audit,
+    )
     print(f"wrote {path}")
     return 0
