@@ -14,7 +14,7 @@
 # ---
 
 # %% [markdown]
-# # Solver comparison: one descent-direction problem, five backends
+# # Solver comparison: one descent-direction problem, six backends
 #
 # Every iteration of GP-PTO's trajectory optimiser (`aippms_opt.optim.optimize`) finds a
 # descent direction $(z, v)$ by solving a time-varying linear-quadratic (LQ) problem
@@ -26,7 +26,7 @@
 # where $a_t = \partial J/\partial x_t$ and $b_t = \partial J/\partial u_t$ are the
 # objective's gradients and $A_t, B_t$ the linearised dynamics.
 # `aippms_opt.solvers.solve_lq(problem, solver=...)` solves it with any of five backends
-# behind one signature: a Riccati recursion, OSQP, Clarabel, cvxpy and CasADi.
+# behind one signature: a Riccati recursion, OSQP, Clarabel, cvxpy, CasADi and PIQP.
 #
 # This notebook
 #
@@ -35,7 +35,12 @@
 # 2. times one solve against the horizon $T$ (a plot);
 # 3. runs a whole optimisation, and a whole GP-PTO episode, with each backend;
 # 4. shows what the QP backends add: box bounds on the direction, which the Riccati
-#    recursion cannot take.
+#    recursion cannot take;
+# 5. solves the same *constrained* descent QP (box, linear rows, the speed ball) with every
+#    backend that takes it;
+# 6. runs the constrained descent (`PTOSettings(descent="constrained")`): a unicycle with
+#    speed and turn-rate limits that goes round a keep-out disc given as a hard
+#    `ConstraintTerm`.
 #
 # Timings come from whatever machine runs the notebook; compare the backends with each
 # other (same run), not with numbers from elsewhere.
@@ -53,11 +58,13 @@ from threadpoolctl import threadpool_limits
 from aippms_opt.errors import CapabilityError
 from aippms_opt.optim import (
     BoundaryTerm,
+    ConstraintTerm,
     ControlTerm,
     GoalTerm,
     GPVarianceTerm,
     PTOSettings,
     SingleIntegrator,
+    Unicycle,
     optimize,
 )
 from aippms_opt.planners.gp_pto import initial_plan
@@ -397,14 +404,151 @@ fig.suptitle("bounded and unbounded directions (the unbounded one's first entrie
 plt.show()
 
 # %% [markdown]
-# `optimize` itself asks for the unbounded direction (its `PTOSettings` take a backend name
-# and options, not bounds); the rover's speed limit enters through the projection's clamp.
-# Bounded directions are there for your own iteration through `solve_lq`, with whichever QP
+# By default `optimize` asks for the unbounded direction; the rover's speed limit enters
+# through the projection's clamp (section 6 puts the limits inside the QP instead). Bounded
+# directions are also there for your own iteration through `solve_lq`, with whichever QP
 # backend suits: Clarabel for accuracy, OSQP for warm-started repeated solves, CasADi and
 # cvxpy to reach their other inner solvers (`solve_lq(..., solver="cvxpy", inner="OSQP")`,
 # `solve_lq(..., solver="casadi", plugin="qrqp")`; unknown options are rejected with the list
 # of accepted ones).
 #
-# **Summary.** All five backends return the same direction and the same optimisation run;
-# Riccati is the fastest at every horizon here and stays the default; the QP backends are the
-# way to add inequality constraints to the descent problem.
+# ## 5. Constrained descent QPs: every backend on the same problem
+#
+# With `PTOSettings(descent="constrained")` the optimiser linearises the dynamics' limits at
+# the current plan and puts them in the descent QP. For the rover at controls $u_t$ the speed
+# limit $\lVert u_t + v_t\rVert \le 0.1$ is a norm ball around $-u_t$ (a second-order cone);
+# a unicycle's speed and turn-rate limits are a box; the domain, as a constraint, is linear
+# rows $F_t z_t \le f_t$ on the states. `LQProblem` carries all three (`v_min`/`v_max`,
+# `E`/`e` and `F`/`f`, `ball_center`/`ball_radius`), and `solver_info` says which backend
+# takes what: Clarabel and cvxpy take the ball natively, OSQP, CasADi and PIQP as its
+# inscribed 16-gon (`ball_sides`), conservative by $1 - \cos(\pi/16) = 1.9\,\%$ of the
+# radius. Riccati takes no constraint and says which backends do.
+#
+# The problem below is the descent QP of the $b = 60$ plan above with the speed ball at its
+# controls, the unit box on the positions as state rows, and a trust box on the direction.
+# The reference is cvxpy + Clarabel (native cone); the polygon backends are compared with it
+# too, so their error includes the polygon's conservatism.
+
+# %%
+u_plan, _ = first_plan(problem.T + 3 * facts.drill_cost)
+x_plan = dynamics.rollout(facts.start, u_plan)
+F = np.zeros((problem.T + 1, 4, 2))
+F[:, 0, 0], F[:, 1, 1], F[:, 2, 0], F[:, 3, 1] = 1, 1, -1, -1
+step = 2e-3  # the step at which the limits must hold (optimize uses its line-search step)
+constrained = descent_problem(
+    step * problem.q, step * problem.r, problem.A, problem.B,
+    v_min=np.full((problem.T, 2), -0.05), v_max=np.full((problem.T, 2), 0.05),
+    F=F, f=np.maximum(np.concatenate((1 - x_plan, x_plan), axis=1), 0),
+    ball_center=-u_plan, ball_radius=np.full(problem.T, facts.max_speed),
+)  # fmt: skip
+print("constraint kinds:", sorted(constrained.constraint_kinds))
+try:
+    solve_lq(constrained, solver="riccati")
+except CapabilityError as exc:
+    print("riccati:", exc)
+
+ref_c = solve_lq(constrained, solver="cvxpy")
+rows, constrained_solutions = [], {}
+candidates = [(s, {}) for s in SOLVERS if s != "riccati"] + [("casadi", {"plugin": "hpipm"})]
+for name, opts in candidates:
+    solve_lq(constrained, solver=name, **opts)  # set-up
+    t0 = time.perf_counter()
+    sol = solve_lq(constrained, solver=name, **opts)
+    elapsed = time.perf_counter() - t0
+    label = name + (f" ({opts['plugin']})" if opts else "")
+    constrained_solutions[label] = sol
+    speeds = np.linalg.norm(u_plan + sol.v, axis=1)
+    rows.append(
+        {
+            "solver": label,
+            "ball": solver_info(name).soc,
+            "status": sol.status.value,
+            "time [ms]": 1e3 * elapsed,
+            "max |v - v_cvxpy|": np.abs(sol.v - ref_c.v).max(),
+            "max violation": constrained.max_violation(sol.z, sol.v),
+            "speeds at the limit": int(np.sum(speeds > facts.max_speed * (1 - 1e-6))),
+            "max speed / limit": speeds.max() / facts.max_speed,
+        }
+    )
+pd.DataFrame(rows).set_index("solver")
+
+# %% [markdown]
+# Every backend keeps every constraint; the native-cone backends reach the speed limit, the
+# polygon backends stop at most $1 - \cos(\pi/16)$ short of it. BENCHMARKS.md times every
+# backend on such QPs at $T = 30, 60, 91$ (cached and cold, ratios in one run).
+#
+# ## 6. The constrained descent: a unicycle round a keep-out disc
+#
+# A unicycle (state $[p_x, p_y, \theta]$, controls speed $\le 0.08$ and turn rate
+# $\le 0.3$) starts heading almost straight at the goal through a disc of radius 0.15. The
+# disc is a hard constraint, `ConstraintTerm(g)` with $g(x) = 0.15^2 - \lVert p -
+# c\rVert^2 \le 0$, linearised at every iteration into rows of the descent QP; the speed
+# and turn-rate limits enter as a box on the direction. The unconstrained descent (the
+# default) has no way to take the disc; it is shown for comparison.
+
+# %%
+center, radius = np.array([0.5, 0.5]), 0.15
+keep_out = ConstraintTerm(
+    lambda x: radius**2 - (x[0] - center[0]) ** 2 - (x[1] - center[1]) ** 2, name="keep_out"
+)
+car = Unicycle(max_speed=0.08, max_turn_rate=0.3)
+x0_car = np.array([0.1, 0.1, np.pi / 4 + 0.05])
+u0_car = np.tile([0.04, 0.0], (30, 1))
+J_car = GoalTerm((0.9, 0.9), Q_f=100.0) + ControlTerm(0.1)
+runs, rows = {}, []
+for label, settings, cons in [
+    ("unconstrained (riccati)", PTOSettings(max_iters=60, stall_term=None), ()),
+    *[
+        (f"constrained ({name})",
+         PTOSettings(max_iters=60, solver=name, descent="constrained", stall_term=None),
+         [keep_out])
+        for name in ("clarabel", "piqp", "osqp")
+    ],
+]:  # fmt: skip
+    t0 = time.perf_counter()
+    res = optimize(car, J_car, x0_car, u0_car, settings, constraints=cons)
+    runs[label] = res
+    rows.append(
+        {
+            "run": label,
+            "status": str(res.status),
+            "iterations": res.iterations,
+            "closest to the disc centre": np.linalg.norm(res.x[:, :2] - center, axis=1).min(),
+            "max |speed|": np.abs(res.u[:, 0]).max(),
+            "max |turn rate|": np.abs(res.u[:, 1]).max(),
+            "active": dict(res.active_constraints),
+            "stationarity": res.stationarity,
+            "wall [s]": time.perf_counter() - t0,
+        }
+    )
+pd.DataFrame(rows).set_index("run")
+
+# %%
+fig, ax = plt.subplots(figsize=(5.5, 5.5), constrained_layout=True)
+ax.add_patch(plt.Circle(center, radius, color="C3", alpha=0.25, label="keep-out disc"))
+start_path = car.rollout(x0_car, u0_car)
+ax.plot(start_path[:, 0], start_path[:, 1], ":", color="0.5", label="initial plan")
+for (label, res), style in zip(runs.items(), ["--", "-", "-.", ":"], strict=False):
+    ax.plot(res.x[:, 0], res.x[:, 1], style, lw=2, label=label)
+ax.plot(*x0_car[:2], "ko")
+ax.plot(0.9, 0.9, "k*", ms=12)
+ax.set_aspect("equal")
+ax.set_xlim(0, 1)
+ax.set_ylim(0, 1)
+ax.set_title("unicycle, speed <= 0.08, turn rate <= 0.3")
+ax.legend(fontsize=8, loc="upper left")
+plt.show()
+
+# %% [markdown]
+# The constrained runs end outside the disc with every speed and turn rate within its limit,
+# and the result names the constraints that are active at the plan. The same setting drives
+# GP-PTO and Ergodic-GP: `aippms run gp-pto -O descent=constrained -O solver=piqp` (or
+# `GPPTOPlanner(descent="constrained", solver="piqp")`): there it removes the line-search
+# failures that end most replans of the paper's method, at the price of a QP per iteration
+# (BENCHMARKS.md has the measured share of failures, variance reduction and plan times).
+#
+# **Summary.** All backends return the same unconstrained direction and the same optimisation
+# run; Riccati is the fastest at every horizon here and stays the default. The QP backends are
+# the way to put inequality constraints in the descent problem: box, linear rows and the speed
+# ball (native in Clarabel and cvxpy, a polygon in OSQP, CasADi and PIQP), and with them the
+# constrained descent of section 6.
