@@ -434,10 +434,10 @@ u_plan, _ = first_plan(problem.T + 3 * facts.drill_cost)
 x_plan = dynamics.rollout(facts.start, u_plan)
 F = np.zeros((problem.T + 1, 4, 2))
 F[:, 0, 0], F[:, 1, 1], F[:, 2, 0], F[:, 3, 1] = 1, 1, -1, -1
-step = 2e-3  # the step at which the limits must hold (optimize uses its line-search step)
+step = 1.0  # the step at which the limits must hold (optimize uses its line-search step)
 constrained = descent_problem(
     step * problem.q, step * problem.r, problem.A, problem.B,
-    v_min=np.full((problem.T, 2), -0.05), v_max=np.full((problem.T, 2), 0.05),
+    v_min=np.full((problem.T, 2), -0.08), v_max=np.full((problem.T, 2), 0.08),
     F=F, f=np.maximum(np.concatenate((1 - x_plan, x_plan), axis=1), 0),
     ball_center=-u_plan, ball_radius=np.full(problem.T, facts.max_speed),
 )  # fmt: skip
@@ -474,8 +474,11 @@ pd.DataFrame(rows).set_index("solver")
 
 # %% [markdown]
 # Every backend keeps every constraint; the native-cone backends reach the speed limit, the
-# polygon backends stop at most $1 - \cos(\pi/16)$ short of it. BENCHMARKS.md times every
-# backend on such QPs at $T = 30, 60, 91$ (cached and cold, ratios in one run).
+# polygon backends stop at most $1 - \cos(\pi/16)$ short of it (where the speed ball is
+# active their direction differs from the reference by up to that much). HPIPM through
+# CasADi runs at its residual tolerance of 1e-6, so it agrees less closely. One call each
+# here; BENCHMARKS.md times every backend on such QPs at $T = 30, 60, 91$ (cached and cold,
+# ratios in one run).
 #
 # ## 6. The constrained descent: a unicycle round a keep-out disc
 #

@@ -118,8 +118,11 @@ def test_double_integrator_speed_and_accel_limits_hold():
     assert np.linalg.norm(res.u, axis=1).max() <= 0.01 + 1e-12
     assert np.linalg.norm(res.x[:, 2:], axis=1).max() <= 0.05 + 1e-6
     assert np.linalg.norm(res.x[-1, :2] - [0.9, 0.9]) < 0.05
-    free = optimize(dyn, obj, x0, np.zeros((40, 2)), PTOSettings(max_iters=80, stall_term=None))
+    loose = DoubleIntegrator(h=1.0, max_accel=0.01)
+    free = optimize(loose, obj, x0, np.zeros((40, 2)), PTOSettings(max_iters=80, stall_term=None))
     assert np.linalg.norm(free.x[:, 2:], axis=1).max() > 0.05  # the limit matters here
+    with pytest.raises(ProblemError, match="limit on a state \\(speed\\)"):
+        optimize(dyn, obj, x0, np.zeros((40, 2)), PTOSettings(max_iters=2))
 
 
 def test_infeasible_constraints_stop_with_status_infeasible():

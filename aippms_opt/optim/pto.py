@@ -487,6 +487,14 @@ class _Constraints:
                 f"optimize: constraints must be ConstraintTerm objects, got {type(bad[0])!r}."
             )
         if s.descent != "constrained":
+            state_limits = [lim for lim in cons_mod.dynamics_limits(dynamics)
+                            if lim.kind == "state_ball"]  # fmt: skip
+            if state_limits:
+                raise ProblemError(
+                    f"optimize: {dynamics!r} has a limit on a state ({state_limits[0].name}), "
+                    'which no clamp can enforce; only PTOSettings(descent="constrained") '
+                    "takes it (or drop max_speed)."
+                )
             if terms:
                 raise ProblemError(
                     'optimize: constraints= needs PTOSettings(descent="constrained") and a QP '
