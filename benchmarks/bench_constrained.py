@@ -18,6 +18,10 @@ Usage (2 shared cores: run niced, single process)::
 
     nice -n 10 .venv/bin/python benchmarks/bench_constrained.py qp [--reps 15]
     nice -n 10 .venv/bin/python benchmarks/bench_constrained.py planner [--seeds 10]
+    nice -n 10 .venv/bin/python benchmarks/bench_constrained.py profile --budgets 60 --seed 1
+
+Part ``profile``: one episode per GP-PTO variant, the optimiser's per-iteration work (value
+evaluations of the line search, and the seconds of gradient, descent QP, line search, projection).
 """
 
 from __future__ import annotations
@@ -219,9 +223,46 @@ def run_planner(budgets: list[int], seeds: int, sigma: float) -> str:
     return "\n".join(lines)
 
 
+def run_profile(budget: int, seed: int, sigma: float) -> str:
+    """Per-iteration work of one episode's optimisations (from the optimiser's history)."""
+    from aippms_opt.planners import gp_pto
+    from aippms_opt.problems import RoverProblem
+    from aippms_opt.simulate import run_episode
+
+    lines = [
+        "| method | replans | iterations / replan | value evaluations / iteration "
+        "| gradient ms | descent ms | line search ms | projection ms |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    original = gp_pto.optimize
+    for name, kw in PLANNERS[:-1]:
+        results = []
+
+        def spy(*args, _results=results, **kwargs):
+            res = original(*args, **kwargs)
+            _results.append(res)
+            return res
+
+        gp_pto.optimize = spy
+        try:
+            run_episode(RoverProblem(budget=budget, sigma_s=sigma, seed=seed),
+                        gp_pto.GPPTOPlanner(**kw), evaluate=False)  # fmt: skip
+        finally:
+            gp_pto.optimize = original
+        its = [r for res in results for r in res.history[1:]]
+        ms = {k: 1e3 * np.mean([getattr(r, k) for r in its]) for k in
+              ("t_gradient", "t_descent", "t_linesearch", "t_projection")}  # fmt: skip
+        lines.append(
+            f"| {name} | {len(results)} | {len(its) / len(results):.1f} "
+            f"| {np.mean([r.n_evals for r in its]):.1f} | {ms['t_gradient']:.2f} "
+            f"| {ms['t_descent']:.2f} | {ms['t_linesearch']:.2f} | {ms['t_projection']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("part", choices=("qp", "planner"))
+    ap.add_argument("part", choices=("qp", "planner", "profile"))
     ap.add_argument("--reps", type=int, default=15)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--budgets", type=int, nargs="+", default=[60, 100])
@@ -231,6 +272,8 @@ def main() -> None:
     with threadpool_limits(1):
         if args.part == "qp":
             print(run_qp(args.reps, args.seed))
+        elif args.part == "profile":
+            print(run_profile(args.budgets[0], max(args.seed, 1), args.sigma))
         else:
             print(run_planner(args.budgets, args.seeds, args.sigma))
 
