@@ -158,7 +158,7 @@ def test_attribute_docs_reads_numpy_attributes_and_borrows_as_in():
             Two weights (1 and 2). More text.
         c
             A flag
-            on two lines.
+            on two lines, e.g. True. Not this.
 
         Notes
         -----
@@ -175,7 +175,7 @@ def test_attribute_docs_reads_numpy_attributes_and_borrows_as_in():
 
     docs = attribute_docs(Base)
     assert docs == {"a": "Two weights (1 and 2).", "b": "Two weights (1 and 2).", "c": docs["c"]}
-    assert docs["c"] == "A flag on two lines."
+    assert docs["c"] == "A flag on two lines, e.g. True."
     import types
 
     module = types.ModuleType("fake_settings")

@@ -25,10 +25,16 @@ class SettingInfo:
     doc: str
 
 
+_ABBREVIATIONS = ("e.g.", "i.e.", "cf.", "vs.", "etc.")
+
+
 def _first_sentence(text: str) -> str:
     text = " ".join(text.split())
-    match = re.search(r"(?<=[a-z0-9)\]'\"`])\.\s", text)
-    return text[: match.start() + 1] if match else text
+    for match in re.finditer(r"(?<=[a-z0-9)\]'\"`])\.\s", text):
+        head = text[: match.start() + 1]
+        if not head.endswith(_ABBREVIATIONS):
+            return head
+    return text
 
 
 def attribute_docs(cls: type) -> dict[str, str]:
