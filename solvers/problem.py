@@ -202,7 +202,13 @@ class LQProblem:
                 )
             if M is None:
                 continue
-            M = np.asarray(M, dtype=np.float64)
+            try:
+                M = np.array(M, dtype=np.float64)
+            except (TypeError, ValueError) as exc:  # a string or a ragged nested list
+                raise ProblemError(
+                    f"LQProblem.{mat} must be a real array of shape {(shape[0], 'rows', shape[1])}"
+                    f", got {type(M).__name__}: {exc}"
+                ) from exc
             rows = M.shape[1] if M.ndim == 3 else -1
             put(self, mat, _as_array(mat, M, (shape[0], rows, shape[1])))
             put(self, vec, _as_array(vec, c, (shape[0], rows)))

@@ -360,6 +360,11 @@ def test_constraint_fields_are_checked_when_built():
         LQProblem(**base, ball_radius=np.ones(4))
     with pytest.raises(ProblemError, match="non-finite entry"):
         LQProblem(**base, E=np.zeros((4, 1, 2)), e=np.full((4, 1), np.inf))
+    # a string or a ragged list is named as a ProblemError, not numpy's bare ValueError
+    with pytest.raises(ProblemError, match="LQProblem.E must be a real array"):
+        LQProblem(**base, E="abc", e=np.zeros((4, 1)))
+    with pytest.raises(ProblemError, match="LQProblem.F must be a real array"):
+        LQProblem(**base, F=[[[1.0, 0.0]], [[1.0]]], f=np.zeros((5, 1)))
     full = _random(rng, T=4)
     assert full.constraint_kinds == {"box", "linear", "soc"} and full.has_constraints
     assert not p.has_constraints and p.constraint_kinds == frozenset()
