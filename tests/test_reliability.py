@@ -242,6 +242,20 @@ def test_binary_bytes_in_sweep_json_are_a_clear_error(sweep, capsys, where):
     assert "sweep.json is not text (binary bytes at offset 0)" in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("where", ["bench", "plot", "report"])
+@pytest.mark.parametrize(
+    "field, value", [("trials", "x"), ("budgets", None), ("methods", "test-line"), ("world", [])]
+)
+def test_damaged_fields_of_sweep_json_are_a_clear_error(sweep, capsys, where, field, value):
+    data = json.loads((sweep / "sweep.json").read_text())
+    data["spec"][field] = value
+    (sweep / "sweep.json").write_text(json.dumps(data))
+    argv = bench_args(sweep, "test-line,test-fail") if where == "bench" else [where, str(sweep)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"sweep.json is damaged: spec.{field} should be" in err and "Traceback" not in err
+
+
 # ------------------------------------------------------------------------------------ bench
 def test_bench_says_what_it_found_corrupt_and_redid(sweep, capsys):
     DAMAGE["stub"](rec(sweep, seed=1))

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import platform
 from collections.abc import Iterator
@@ -110,7 +111,39 @@ def load_manifest(out: str | Path) -> dict[str, Any] | None:
         ) from None
     if not isinstance(data, dict) or "spec" not in data:
         raise SweepFolderError(f"{path} is not an aippms sweep description.")
+    _check_spec(path, data["spec"])
     return data
+
+
+def _check_spec(path: Path, spec: Any) -> None:
+    """Refuse a ``sweep.json`` whose ``spec`` fields are damaged (the readers index them)."""
+
+    def damaged(field: str, want: str) -> SweepFolderError:
+        got = spec.get(field) if isinstance(spec, dict) else spec
+        return SweepFolderError(
+            f"{path} is damaged: spec.{field} should be {want}, got {got!r}; restore the file "
+            "from a copy or start a new --out folder."
+        )
+
+    if not isinstance(spec, dict):
+        raise damaged("", "an object")
+
+    def number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    methods = spec.get("methods")
+    if not isinstance(methods, list) or not all(isinstance(m, str) for m in methods):
+        raise damaged("methods", "a list of method names")
+    for field in ("budgets", "sigmas"):
+        values = spec.get(field)
+        if not isinstance(values, list) or not all(number(x) for x in values):
+            raise damaged(field, "a list of finite numbers")
+    trials = spec.get("trials")
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 0:
+        raise damaged("trials", "an integer >= 0")
+    for field in ("options", "world"):
+        if not isinstance(spec.get(field, {}), dict):
+            raise damaged(field, "an object")
 
 
 def _write_manifest(out: Path, data: dict[str, Any]) -> None:
