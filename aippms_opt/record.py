@@ -379,6 +379,13 @@ def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
         rec = EpisodeRecord.from_dict(data)
     except (RecordError, TypeError, ValueError) as exc:
         raise RecordError(f"malformed record: {exc}") from None
+    reached = (("goal_reached", data.get("goal_reached")),
+               ("metrics.goal_reached", rec.metrics.get("goal_reached")))  # fmt: skip
+    for where, value in reached:
+        if value is not None and not isinstance(value, bool):
+            raise RecordError(f"{where} must be true, false or null, got {value!r}.")
+    if not np.isfinite(np.asarray(rec.trajectory, dtype=float)).all():
+        raise RecordError("the trajectory has a non-finite coordinate (NaN or inf).")
     n_obs, n_rows = len(rec.observations), len(rec.trajectory)
     if n_rows != n_obs + 1:
         raise RecordError(

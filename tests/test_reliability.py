@@ -119,6 +119,11 @@ def test_a_real_record_passes_the_checks_and_each_damage_is_named(clean_sweep):
     assert "its path says seed = 1" in broken(lambda d: d["case"].update(seed=2))
     assert "status must be one of" in broken(lambda d: d.update(status="done"))
     assert "trajectory has" in broken(lambda d: d.update(trajectory=d["trajectory"][:-1]))
+    assert "goal_reached must be true, false or null, got 'no'" in broken(
+        lambda d: d.update(goal_reached="no")
+    )
+    assert "metrics.goal_reached must be" in broken(lambda d: d["metrics"].update(goal_reached=1))
+    assert "non-finite coordinate" in broken(lambda d: d["trajectory"][1].__setitem__(1, math.inf))
     assert "more than its budget" in broken(
         lambda d: d["observations"][-1].update(budget_spent=31.0)
     )
@@ -140,6 +145,9 @@ DAMAGE = {
     ),
     "string metric": lambda p: edit(p, lambda d: d["metrics"].update(final_rmse="0.1")),
     "impossible": lambda p: edit(p, lambda d: d["metrics"].update(variance_reduction=7.5)),
+    # a string goal flag ("no" is truthy) and a NaN position
+    "string goal": lambda p: edit(p, lambda d: d.update(goal_reached="no")),
+    "nan position": lambda p: edit(p, lambda d: d["trajectory"][2].__setitem__(0, math.nan)),
 }
 
 
