@@ -24,7 +24,7 @@ from .problem import (
     ball_as_polygon,
     polygon_rows,
 )
-from .solution import LQSolution, LQSolveError
+from .solution import LQSolution, LQSolveError, LQStatus
 
 __all__ = [
     "BackendInfo",
@@ -353,10 +353,17 @@ def solve_lq(
     solution = backend.solve(problem, ws, settings)
     if raise_on_failure and not solution.ok:
         others = ", ".join(n for n in available_solvers() if n != info.name)
+        if solution.status is LQStatus.INFEASIBLE:
+            advice = (
+                "the constraints admit no solution: check that the bounds, the rows E v <= e and "
+                "F z <= f (a row at t = 0 must hold at z0) and the ball can hold together"
+            )
+        else:
+            advice = f"loosen or raise its limits (e.g. max_iter), or try another solver ({others})"
         raise LQSolveError(
             f"solver {info.name!r} returned status {solution.status.value!r} after "
-            f"{solution.iterations} iterations; loosen or raise its limits (e.g. max_iter), or "
-            f"try another solver ({others}). Pass raise_on_failure=False to inspect the result.",
+            f"{solution.iterations} iterations; {advice}. Pass raise_on_failure=False to inspect "
+            "the result.",
             solution=solution,
         )
     return solution

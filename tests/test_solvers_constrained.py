@@ -340,8 +340,11 @@ def test_infeasible_rows_give_an_infeasible_status_never_a_direction(name):
     sol = solve_lq(prob, solver=name, raise_on_failure=False)
     assert not sol.ok and sol.status in (LQStatus.INFEASIBLE, LQStatus.SOLVER_ERROR)
     assert np.isnan(sol.v).all() and np.isnan(sol.objective)
-    with pytest.raises(LQSolveError):
+    with pytest.raises(LQSolveError) as info:
         solve_lq(prob, solver=name)
+    if sol.status is LQStatus.INFEASIBLE:  # no advice to raise max_iter for a certificate
+        assert "the constraints admit no solution" in str(info.value)
+        assert "max_iter" not in str(info.value)
 
 
 def test_constraint_fields_are_checked_when_built():
