@@ -171,6 +171,15 @@ def test_report_and_plot_refuse_a_corrupt_record_and_name_it(sweep, tmp_path, ca
     assert "| b = 30, σ_s = 0.5 | 2-3 |" in text and "(n = 2)" in text
 
 
+def test_allow_partial_with_no_valid_run_writes_no_report(sweep, tmp_path, capsys):
+    for path in (sweep / "records").glob("*/*/*.json"):
+        path.unlink()
+    report = tmp_path / "empty.md"
+    assert main(["report", str(sweep), "--out", str(report), "--allow-partial"]) == 2
+    assert "has no valid runs to report on" in capsys.readouterr().err
+    assert not report.exists()  # not a report of empty, broken tables
+
+
 def test_a_record_copied_over_another_seed_is_listed_as_duplicated(sweep, capsys):
     shutil.copy(rec(sweep, seed=0), rec(sweep, seed=1))
     assert main(["report", str(sweep)]) == 2

@@ -368,10 +368,16 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     """``aippms report``: the Markdown report alone (tables, and links to existing figures)."""
     from aippms_opt.experiments.report import write_report
+    from aippms_opt.experiments.store import SweepFolderError
 
     folder = _sweep_dir(args.dir)
     report_path = Path(args.out) if args.out else folder / "report.md"
     tables, audit = _audited_tables(folder, args.allow_partial, [report_path])
+    if not len(tables.runs):
+        raise SweepFolderError(
+            f"{folder} has no valid runs to report on (even with --allow-partial); run "
+            f"'aippms bench --out {folder}' first."
+        )
     path = write_report(
         folder,
         report_path,
