@@ -180,6 +180,18 @@ def test_allow_partial_with_no_valid_run_writes_no_report(sweep, tmp_path, capsy
     assert not report.exists()  # not a report of empty, broken tables
 
 
+def test_a_folder_without_sweep_json_is_not_reported_as_complete(sweep, tmp_path, capsys):
+    (sweep / "sweep.json").unlink()
+    rec(sweep, seed=1).unlink()  # a missing run nobody could list without sweep.json
+    assert main(["report", str(sweep), "--out", str(tmp_path / "r.md")]) == 2
+    err = capsys.readouterr().err
+    assert "not a complete sweep (5 valid runs)" in err and "no sweep.json" in err
+    assert main(["plot", str(sweep), "--figures", str(tmp_path / "f"), "--dpi", "30"]) == 2
+    report = tmp_path / "partial.md"
+    assert main(["report", str(sweep), "--out", str(report), "--allow-partial"]) == 0
+    assert "no sweep.json" in report.read_text()
+
+
 def test_a_record_copied_over_another_seed_is_listed_as_duplicated(sweep, capsys):
     shutil.copy(rec(sweep, seed=0), rec(sweep, seed=1))
     assert main(["report", str(sweep)]) == 2

@@ -145,7 +145,7 @@ class FolderAudit:
     def complete(self) -> bool:
         """True when every asked-for run has a valid record and nothing else is there."""
         bad = self.missing or self.corrupt or self.duplicated or self.foreign
-        return not bad and self.running is None
+        return not bad and self.running is None and self.expected is not None
 
     def problems(self, limit: int = 10) -> list[str]:
         """One line per kind of problem, naming up to ``limit`` files or runs."""
@@ -155,6 +155,11 @@ class FolderAudit:
             return "; ".join(items[:limit]) + more
 
         lines = []
+        if self.expected is None:
+            lines.append(
+                "no sweep.json: which runs the sweep asked for is unknown, so a missing run "
+                "cannot be detected (restore sweep.json from a copy)"
+            )
         if self.running is not None:
             lines.append(
                 f"the sweep is still running (aippms bench, process {self.running}): the folder "
@@ -177,9 +182,9 @@ class FolderAudit:
         """Raise :class:`IncompleteSweepError` unless complete (or ``allow_partial``)."""
         if self.complete or allow_partial:
             return
-        have = f"{len(self.records)} valid of {self.expected}" if self.expected else ""
+        have = f" of {self.expected}" if self.expected is not None else ""
         raise IncompleteSweepError(
-            f"{self.out} is not a complete sweep ({have} runs):\n  - "
+            f"{self.out} is not a complete sweep ({len(self.records)} valid{have} runs):\n  - "
             + "\n  - ".join(self.problems())
             + "\nRerun 'aippms bench' with the same settings to redo what is missing or corrupt "
             "(move duplicated and foreign files away first), or pass --allow-partial to report on "
