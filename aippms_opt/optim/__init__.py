@@ -19,7 +19,11 @@ from aippms_opt.optim.dynamics import (
     norm_clamp,
 )
 from aippms_opt.optim.ergodic import ErgodicTerm, ergodic_metric
-from aippms_opt.optim.gp_terms import ExpectedImprovementTerm, GPVarianceTerm
+from aippms_opt.optim.gp_terms import (
+    ExpectedImprovementTerm,
+    GPIntegratedVarianceTerm,
+    GPVarianceTerm,
+)
 from aippms_opt.optim.objectives import (
     BoundaryTerm,
     CallableTerm,
@@ -61,6 +65,7 @@ __all__ = [
     "ErgodicTerm",
     "ergodic_metric",
     "ExpectedImprovementTerm",
+    "GPIntegratedVarianceTerm",
     "PTOSettings",
     "single_threaded_blas",
     "IterationRecord",

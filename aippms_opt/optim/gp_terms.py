@@ -22,6 +22,7 @@ from scipy.special import ndtr
 
 from aippms_opt.errors import BeliefError, ProblemError
 from aippms_opt.gp import GPBelief, check_points
+from aippms_opt.gp_integrated import IntegratedVarianceObjective
 from aippms_opt.gp_objective import TraceObjective
 from aippms_opt.optim.objectives import (
     ObjectiveTerm,
@@ -30,7 +31,7 @@ from aippms_opt.optim.objectives import (
     _finite_float,
 )
 
-__all__ = ["GPVarianceTerm", "ExpectedImprovementTerm"]
+__all__ = ["GPVarianceTerm", "GPIntegratedVarianceTerm", "ExpectedImprovementTerm"]
 
 
 class _CandidateTerm(ObjectiveTerm):
@@ -212,6 +213,72 @@ class GPVarianceTerm(_CandidateTerm):
         self, x: np.ndarray, u: np.ndarray
     ) -> tuple[float, np.ndarray, np.ndarray]:
         res = self.trace.value_and_grad(*self._candidates(x))
+        return self.q * res.value, self._scatter(x, res.d_x, self.q), np.zeros_like(u)
+
+
+class GPIntegratedVarianceTerm(_CandidateTerm):
+    """``q * integral over the box of the posterior variance`` after observing the trajectory.
+
+    The closed form of :mod:`aippms_opt.gp_integrated` (squared-exponential kernel) with exact
+    gradients; it matches an evaluation on a dense grid, where the lattice trace of
+    :class:`GPVarianceTerm` over-counts an exact reading on a lattice point. Parameters are those
+    of :class:`GPVarianceTerm` without ``query``, plus ``bounds``: the box ``(lo, hi)`` (numbers
+    or one per axis; the rover's domain is ``(0, 1)``). The value is the integral itself (not its
+    reduction); ``q`` scales it (a planner on the 121-point lattice uses ``q = 121 / |box|`` for
+    the same weight as the trace).
+    """
+
+    name = "variance"
+    lower_bound = 0.0  # an integral of variances
+    cost = 100.0
+
+    def __init__(
+        self,
+        belief: GPBelief,
+        bounds: object = (0.0, 1.0),
+        *,
+        q: float = 1.0,
+        noise_var: float | np.ndarray,
+        drills: Iterable[int] = (),
+        drill_var: float = 1e-9,
+        include_x0: bool = False,
+        position_dims: Sequence[int] = (0, 1),
+        _objective: IntegratedVarianceObjective | None = None,
+    ) -> None:
+        what = "GPIntegratedVarianceTerm"
+        if not isinstance(belief, GPBelief):
+            raise ProblemError(f"{what}: belief must be a GPBelief, got {type(belief)!r}.")
+        self.q = _finite_float("q", q, what)
+        if self.q <= 0:
+            raise ProblemError(f"{what}: q must be a finite positive weight, got {q!r}.")
+        self.belief = belief
+        self.integral = (
+            IntegratedVarianceObjective(belief, bounds) if _objective is None else _objective
+        )
+        self.bounds = self.integral.bounds
+        self._setup_candidates(noise_var, drills, drill_var, include_x0, position_dims, belief.dim)
+
+    def with_drills(self, drills: Iterable[int]) -> GPIntegratedVarianceTerm:
+        """The same term with another drill set (shares the precomputed objective)."""
+        return GPIntegratedVarianceTerm(
+            self.belief,
+            self.bounds,
+            q=self.q,
+            noise_var=self.noise_var,
+            drills=drills,
+            drill_var=self.drill_var,
+            include_x0=self.include_x0,
+            position_dims=self.position_dims,
+            _objective=self.integral,
+        )
+
+    def value(self, x: np.ndarray, u: np.ndarray) -> float:
+        return self.q * self.integral.value(*self._candidates(x))
+
+    def value_and_gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        res = self.integral.value_and_grad(*self._candidates(x))
         return self.q * res.value, self._scatter(x, res.d_x, self.q), np.zeros_like(u)
 
 

@@ -1,0 +1,280 @@
+r"""The integrated posterior variance over a box, in closed form, with exact gradients.
+
+For the squared-exponential kernel ``k(x, x') = s^2 exp(-|x - x'|^2 / (2 l^2))`` on the box
+``[lo_1, hi_1] x ... x [lo_d, hi_d]``, the integral of a product of two kernel columns is a product
+over axes (the IMSE/IMSPE criterion of Binois et al. 2019, hetGP):
+
+.. math::
+
+    W(a, b) = \int_{box} k(x, a) k(x, b)\,dx = s^4 \prod_{t=1}^d w_t(a_t, b_t),\\
+    w(a, b) = \frac{\sqrt{\pi} l}{2} e^{-(a - b)^2 / (4 l^2)}
+      \Big[\operatorname{erf}\frac{a + b - 2 lo}{2 l}
+      + \operatorname{erf}\frac{2 hi - a - b}{2 l}\Big],
+
+and with the observations' ``A = K + diag(noise) = L L^T`` the integrated posterior variance is
+``IV = s^2 |box| - tr(A^{-1} W)``.
+
+Candidates. With the belief's data ``X`` fixed and candidates ``Xc`` (``[m, d]``, noise ``s``),
+``M_c = A^{-1} K_Xc``, the candidates' posterior covariance ``C = K_cc - K_cX M_c + diag(s)`` and
+the integrated outer product of their posterior covariance with the field,
+
+.. math::
+
+    \Omega = \int \Sigma_c(x) \Sigma_c(x)^T dx
+           = W_{cc} - W_{cX} M_c - M_c^T W_{Xc} + M_c^T W_{XX} M_c ,
+
+the objective is ``J = IV_0 - tr(C^{-1} Omega)`` (a Schur complement, as for the trace objective of
+:mod:`aippms_opt.gp_objective`). With ``P = C^{-1} Omega C^{-1}``,
+
+.. math::
+
+    dJ = -\langle C^{-1}, dW_{cc}\rangle + 2\langle C^{-1} M_c^T, dW_{cX}\rangle
+         + \langle P, dK_{cc}\rangle
+         + 2\langle C^{-1}(W_{cX} - M_c^T W_{XX}) A^{-1} - P M_c^T, dK_{cX}\rangle
+         + \textstyle\sum_i P_{ii}\, ds_i ,
+
+so ``dJ/ds_i = P_ii >= 0`` and the location gradient needs the kernel's ``grad_first`` and the
+derivative of ``w`` in its first argument,
+``dw/da = -(a - b) w / (2 l^2) + e^{-(a - b)^2/(4 l^2)} (e^{-u^2} - e^{-v^2}) / 2`` with
+``u, v`` the two erf arguments. Cost per evaluation ``O(m (m + k) d)`` erf/exp and ``O(m^2 k + m k^2 + m^3)``
+products: no query points at all.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.linalg import lapack
+from scipy.special import erf
+
+from aippms_opt.errors import BeliefError
+from aippms_opt.gp_objective import TraceGradient, _check_belief
+from aippms_opt.kernels import SquaredExponential
+from aippms_opt.linalg import check_points, check_vector, cholesky_escalating, tri_inverse
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.gp import GPBelief
+
+__all__ = [
+    "IntegratedVarianceObjective",
+    "box_product_integral",
+    "check_bounds",
+    "integrated_variance",
+]
+
+_SQRT_PI = math.sqrt(math.pi)
+
+
+def check_bounds(bounds: object, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo [d], hi [d])`` of a box given as ``(lo, hi)`` (scalars or one value per axis)."""
+    try:
+        lo_in, hi_in = bounds  # type: ignore[misc]
+        lo = np.broadcast_to(np.asarray(lo_in, dtype=float), (dim,)).copy()
+        hi = np.broadcast_to(np.asarray(hi_in, dtype=float), (dim,)).copy()
+    except (TypeError, ValueError) as exc:
+        raise BeliefError(
+            f"bounds must be (lo, hi) with a number or {dim} numbers each, e.g. (0.0, 1.0) for "
+            f"the unit square; got {bounds!r}."
+        ) from exc
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        raise BeliefError(f"bounds need finite lo < hi on every axis, got lo={lo}, hi={hi}.")
+    lo.flags.writeable = hi.flags.writeable = False
+    return lo, hi
+
+
+def _axis_factors(
+    A: np.ndarray, B: np.ndarray, lo: np.ndarray, hi: np.ndarray, ls: float, grad: bool
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per axis ``w_t(a_t, b_t)`` ``[a, b]`` and (with ``grad``) ``dw_t/da_t``."""
+    ws, dws = [], []
+    c = 0.5 / ls
+    for t in range(A.shape[1]):
+        a, b = A[:, t, None], B[None, :, t]
+        diff = a - b
+        e = np.exp(-(diff * diff) * (c * c))
+        u = (a + b - 2.0 * lo[t]) * c
+        v = (2.0 * hi[t] - a - b) * c
+        w = (0.5 * _SQRT_PI * ls) * e * (erf(u) + erf(v))
+        ws.append(w)
+        if grad:
+            dws.append(-diff * (2.0 * c * c) * w + 0.5 * e * (np.exp(-u * u) - np.exp(-v * v)))
+    return ws, dws
+
+
+def box_product_integral(
+    kernel: SquaredExponential,
+    A: np.ndarray,
+    B: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray],
+) -> np.ndarray:
+    """``W_ij = integral over the box of k(x, a_i) k(x, b_j) dx``, ``[a, b]`` (no validation)."""
+    lo, hi = bounds
+    ws, _ = _axis_factors(A, B, lo, hi, kernel.length_scale, grad=False)
+    W = ws[0] * (kernel.variance * kernel.variance)
+    for w in ws[1:]:
+        W *= w
+    return W
+
+
+def _box_grad_first(
+    kernel: SquaredExponential,
+    G: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray],
+) -> np.ndarray:
+    """``d/dA sum_ij G_ij W(a_i, b_j)`` (``B`` held fixed), ``[a, d]``."""
+    lo, hi = bounds
+    ws, dws = _axis_factors(A, B, lo, hi, kernel.length_scale, grad=True)
+    s4 = kernel.variance * kernel.variance
+    out = np.empty(A.shape)
+    for t in range(A.shape[1]):
+        E = G * dws[t]
+        for r, w in enumerate(ws):
+            if r != t:
+                E *= w
+        out[:, t] = E.sum(axis=1) * s4
+    return out
+
+
+def _check_se(belief: object) -> SquaredExponential:
+    _check_belief(belief)
+    kernel = belief.kernel  # type: ignore[attr-defined]
+    if not isinstance(kernel, SquaredExponential):
+        raise BeliefError(
+            "the integrated variance has a closed form for the squared-exponential kernel only; "
+            f"got {type(kernel).__name__} (use the lattice trace objective for other kernels)."
+        )
+    return kernel
+
+
+class IntegratedVarianceObjective:
+    """``J(Xc, s)``: the posterior variance integrated over ``bounds`` after conditioning the
+    belief additionally on candidates ``Xc`` with noise ``s`` (module docstring), with exact
+    gradients. The belief is snapshotted; candidates get its ``jitter`` on top of ``s``.
+
+    Same calling convention as :class:`~aippms_opt.gp_objective.TraceObjective`
+    (``value``, ``value_and_grad`` returning a :class:`~aippms_opt.gp_objective.TraceGradient`);
+    the forward pass of the inputs valued last is reused by the next gradient call. Not
+    thread-safe (one objective per thread).
+
+    Parameters
+    ----------
+    belief
+        The current GP belief (squared-exponential kernel).
+    bounds
+        The box ``(lo, hi)``, each a number or one value per axis (the rover: ``(0, 1)``).
+    """
+
+    def __init__(self, belief: GPBelief, bounds: object) -> None:
+        self.kernel = _check_se(belief)
+        self.dim = belief.dim
+        self.bounds = check_bounds(bounds, self.dim)
+        self.jitter = belief.jitter
+        self.n_obs = k = belief.n_obs
+        lo, hi = self.bounds
+        self.volume = float(np.prod(hi - lo))
+        s2 = self.kernel.variance
+        self._X = np.array(belief.X)
+        self.prior_value = s2 * self.volume  # no data, no candidates
+        iv0 = self.prior_value
+        if k:
+            L = np.array(belief.cholesky)
+            self._Linv = tri_inverse(L)
+            self._Ainv = self._Linv.T @ self._Linv
+            self._Wxx = box_product_integral(self.kernel, self._X, self._X, self.bounds)
+            # Y = L^{-1} W_XX L^{-T}: tr(A^{-1} W_XX) = tr(Y), and M_c^T W_XX M_c = V_c^T Y V_c
+            self._Y = self._Linv @ self._Wxx @ self._Linv.T
+            iv0 -= float(np.trace(self._Y))
+        self.base_value = max(iv0, 0.0)  # J with no candidates
+        self._key: tuple[np.ndarray, np.ndarray] | None = None
+        self._state: dict[str, np.ndarray] = {}
+        self._value = 0.0
+
+    def _check(self, Xc: object, noise_c: object) -> tuple[np.ndarray, np.ndarray]:
+        X = check_points("Xc", Xc, self.dim)
+        return X, check_vector("noise_c", noise_c, X.shape[0], nonnegative=True)
+
+    def value(self, Xc: np.ndarray, noise_c: np.ndarray | float) -> float:
+        """``J``: the integrated posterior variance after conditioning on ``Xc``."""
+        X, nc = self._check(Xc, noise_c)
+        if X.shape[0] == 0:
+            return self.base_value
+        return self._ensure_forward(X, nc)
+
+    def value_and_grad(self, Xc: np.ndarray, noise_c: np.ndarray | float) -> TraceGradient:
+        """``J`` with ``dJ/dXc`` (``[m, d]``) and ``dJ/dnoise_c`` (``[m]``), exact."""
+        X, nc = self._check(Xc, noise_c)
+        if X.shape[0] == 0:
+            return TraceGradient(self.base_value, np.zeros((0, self.dim)), np.zeros(0))
+        value = self._ensure_forward(X, nc)
+        return self._gradient(X, value)
+
+    def _ensure_forward(self, Xc: np.ndarray, nc: np.ndarray) -> float:
+        key = self._key
+        if key is not None and np.array_equal(key[0], Xc) and np.array_equal(key[1], nc):
+            return self._value
+        self._key = None
+        kern, st = self.kernel, {}
+        m = Xc.shape[0]
+        Kcc = kern.matrix(Xc, Xc)
+        Wcc = box_product_integral(kern, Xc, Xc, self.bounds)
+        C = Kcc.copy()
+        Omega = Wcc.copy()
+        if self.n_obs:
+            Kcx = kern.matrix(Xc, self._X)  # [m, k]
+            Vc_T = Kcx @ self._Linv.T  # (L^{-1} K_Xc)^T
+            Mc_T = Vc_T @ self._Linv  # (A^{-1} K_Xc)^T, [m, k]
+            Wcx = box_product_integral(kern, Xc, self._X, self.bounds)
+            C -= Vc_T @ Vc_T.T
+            T1 = Wcx @ Mc_T.T
+            Omega -= T1 + T1.T
+            Omega += Vc_T @ self._Y @ Vc_T.T
+            st.update(Kcx=Kcx, Mc_T=Mc_T, Wcx=Wcx)
+        C.flat[:: m + 1] += nc + self.jitter
+        Lc, _ = cholesky_escalating(
+            C, self.jitter, kern.variance, what="the candidates' posterior covariance"
+        )
+        Lci, info = lapack.dtrtri(Lc.T, lower=0)  # upper factor of C^{-1} = Lc^{-T} Lc^{-1}
+        if info != 0:  # pragma: no cover - potrf never returns a singular factor
+            raise BeliefError(f"triangular inverse failed (LAPACK info {info}).")
+        Ci = Lci @ Lci.T  # Lci is (Lc^{-1})^T
+        value = self.base_value - float(np.einsum("ij,ij->", Ci, Omega))
+        st.update(Kcc=Kcc, Ci=Ci, Omega=Omega)
+        self._state, self._value = st, value
+        self._key = (Xc.copy(), nc.copy())
+        return value
+
+    def _gradient(self, Xc: np.ndarray, value: float) -> TraceGradient:
+        st, kern = self._state, self.kernel
+        Ci, Omega = st["Ci"], st["Omega"]
+        P = Ci @ Omega @ Ci
+        P = 0.5 * (P + P.T)
+        # K_cc enters as a row and a column (P symmetric): twice the row gradient
+        blocks = [(2.0 * P, st["Kcc"], Xc)]
+        # W_cc likewise, with dW(a, a)/da counted through both arguments
+        d_x = _box_grad_first(kern, -2.0 * Ci, Xc, Xc, self.bounds)
+        if self.n_obs:
+            Mc_T = st["Mc_T"]
+            Gx = 2.0 * ((Ci @ (st["Wcx"] - Mc_T @ self._Wxx)) @ self._Ainv - P @ Mc_T)
+            blocks.append((Gx, st["Kcx"], self._X))
+            d_x += _box_grad_first(kern, 2.0 * (Ci @ Mc_T), Xc, self._X, self.bounds)
+        d_x += kern.grad_first(Xc, blocks)
+        return TraceGradient(value, d_x, P.diagonal().copy())
+
+
+def integrated_variance(
+    belief: GPBelief,
+    bounds: object,
+    Xc: np.ndarray | None = None,
+    noise_c: np.ndarray | float | None = None,
+) -> float:
+    """The posterior variance integrated over ``bounds`` (after candidates ``Xc`` if given)."""
+    if (Xc is None) != (noise_c is None):
+        raise BeliefError("pass Xc and noise_c together (one noise variance per candidate).")
+    obj = IntegratedVarianceObjective(belief, bounds)
+    if Xc is None:
+        return obj.base_value
+    return obj.value(Xc, noise_c)
