@@ -36,8 +36,8 @@ the objective is ``J = IV_0 - tr(C^{-1} Omega)`` (a Schur complement, as for the
 so ``dJ/ds_i = P_ii >= 0`` and the location gradient needs the kernel's ``grad_first`` and the
 derivative of ``w`` in its first argument,
 ``dw/da = -(a - b) w / (2 l^2) + e^{-(a - b)^2/(4 l^2)} (e^{-u^2} - e^{-v^2}) / 2`` with
-``u, v`` the two erf arguments. Cost per evaluation ``O(m (m + k) d)`` erf/exp and ``O(m^2 k + m k^2 + m^3)``
-products: no query points at all.
+``u, v`` the two erf arguments. Cost per evaluation: ``O(m (m + k) d)`` erf/exp and
+``O(m^2 k + m k^2 + m^3)`` products, with no query points at all.
 """
 
 from __future__ import annotations
@@ -116,27 +116,6 @@ def box_product_integral(
     for w in ws[1:]:
         W *= w
     return W
-
-
-def _box_grad_first(
-    kernel: SquaredExponential,
-    G: np.ndarray,
-    A: np.ndarray,
-    B: np.ndarray,
-    bounds: tuple[np.ndarray, np.ndarray],
-) -> np.ndarray:
-    """``d/dA sum_ij G_ij W(a_i, b_j)`` (``B`` held fixed), ``[a, d]``."""
-    lo, hi = bounds
-    ws, dws = _axis_factors(A, B, lo, hi, kernel.length_scale, grad=True)
-    s4 = kernel.variance * kernel.variance
-    out = np.empty(A.shape)
-    for t in range(A.shape[1]):
-        E = G * dws[t]
-        for r, w in enumerate(ws):
-            if r != t:
-                E *= w
-        out[:, t] = E.sum(axis=1) * s4
-    return out
 
 
 def _check_se(belief: object) -> SquaredExponential:
@@ -218,49 +197,88 @@ class IntegratedVarianceObjective:
             return self._value
         self._key = None
         kern, st = self.kernel, {}
-        m = Xc.shape[0]
+        m, k = Xc.shape[0], self.n_obs
+        ls, s2 = kern.length_scale, kern.variance
+        lo, hi = self.bounds
+        Z = np.vstack([Xc, self._X]) if k else Xc
+        # per axis the brackets erf(u) + erf(v) over the pairs (candidate, [candidates;
+        # observations]): two erf per pair and axis, the bulk of the cost
+        c = 0.5 / ls
+        d2 = np.zeros((m, m + k))
+        brs, axes = [], []
+        for t in range(self.dim):
+            a, z = Xc[:, t, None], Z[None, :, t]
+            diff = a - z
+            d2 += diff * diff
+            pair_sum = a + z
+            u = (pair_sum - 2.0 * lo[t]) * c
+            v = (2.0 * hi[t] - pair_sum) * c
+            brs.append(erf(u) + erf(v))
+            axes.append((u, v))
+        W = np.exp(-d2 * (c * c))  # prod over axes of exp(-(a_t - b_t)^2 / (4 l^2))
+        e = W.copy()
+        scale = s2 * s2 * (0.5 * _SQRT_PI * ls) ** self.dim
+        W *= scale
+        for br in brs:
+            W *= br
         Kcc = kern.matrix(Xc, Xc)
-        Wcc = box_product_integral(kern, Xc, Xc, self.bounds)
         C = Kcc.copy()
-        Omega = Wcc.copy()
-        if self.n_obs:
+        Omega = W[:, :m].copy()
+        if k:
             Kcx = kern.matrix(Xc, self._X)  # [m, k]
             Vc_T = Kcx @ self._Linv.T  # (L^{-1} K_Xc)^T
             Mc_T = Vc_T @ self._Linv  # (A^{-1} K_Xc)^T, [m, k]
-            Wcx = box_product_integral(kern, Xc, self._X, self.bounds)
             C -= Vc_T @ Vc_T.T
-            T1 = Wcx @ Mc_T.T
+            T1 = W[:, m:] @ Mc_T.T
             Omega -= T1 + T1.T
             Omega += Vc_T @ self._Y @ Vc_T.T
-            st.update(Kcx=Kcx, Mc_T=Mc_T, Wcx=Wcx)
+            st.update(Kcx=Kcx, Mc_T=Mc_T)
         C.flat[:: m + 1] += nc + self.jitter
-        Lc, _ = cholesky_escalating(
-            C, self.jitter, kern.variance, what="the candidates' posterior covariance"
-        )
+        Lc, _ = cholesky_escalating(C, self.jitter, s2, what="the candidates' posterior covariance")
         Lci, info = lapack.dtrtri(Lc.T, lower=0)  # upper factor of C^{-1} = Lc^{-T} Lc^{-1}
         if info != 0:  # pragma: no cover - potrf never returns a singular factor
             raise BeliefError(f"triangular inverse failed (LAPACK info {info}).")
         Ci = Lci @ Lci.T  # Lci is (Lc^{-1})^T
         value = self.base_value - float(np.einsum("ij,ij->", Ci, Omega))
-        st.update(Kcc=Kcc, Ci=Ci, Omega=Omega)
+        st.update(Kcc=Kcc, Ci=Ci, Omega=Omega, W=W, Z=Z, e=e, brs=brs, axes=axes, scale=scale)
         self._state, self._value = st, value
         self._key = (Xc.copy(), nc.copy())
         return value
 
     def _gradient(self, Xc: np.ndarray, value: float) -> TraceGradient:
         st, kern = self._state, self.kernel
+        m, k = Xc.shape[0], self.n_obs
+        ls = kern.length_scale
         Ci, Omega = st["Ci"], st["Omega"]
         P = Ci @ Omega @ Ci
         P = 0.5 * (P + P.T)
-        # K_cc enters as a row and a column (P symmetric): twice the row gradient
-        blocks = [(2.0 * P, st["Kcc"], Xc)]
-        # W_cc likewise, with dW(a, a)/da counted through both arguments
-        d_x = _box_grad_first(kern, -2.0 * Ci, Xc, Xc, self.bounds)
-        if self.n_obs:
+        # G = [-2 C^{-1} | 2 C^{-1} M_c^T]: weights of dW(c_i, z_j)/dc_i (the candidates' block
+        # counts twice, as a row and as a column, dW(a, a)/da through both arguments)
+        G = np.empty((m, m + k))
+        np.multiply(Ci, -2.0, out=G[:, :m])
+        blocks = [(2.0 * P, st["Kcc"], Xc)]  # K_cc likewise enters as a row and a column
+        if k:
             Mc_T = st["Mc_T"]
-            Gx = 2.0 * ((Ci @ (st["Wcx"] - Mc_T @ self._Wxx)) @ self._Ainv - P @ Mc_T)
+            np.matmul(Ci, Mc_T, out=G[:, m:])
+            G[:, m:] *= 2.0
+            Gx = 2.0 * ((Ci @ (st["W"][:, m:] - Mc_T @ self._Wxx)) @ self._Ainv - P @ Mc_T)
             blocks.append((Gx, st["Kcx"], self._X))
-            d_x += _box_grad_first(kern, 2.0 * (Ci @ Mc_T), Xc, self._X, self.bounds)
+        # dW/da_t = -(a_t - b_t) W / (2 l^2) + scale e prod_{r != t} br_r dbr_t/da_t, with
+        # dbr_t/da_t = (exp(-u_t^2) - exp(-v_t^2)) / (l sqrt(pi))
+        W, Z, e, brs = st["W"], st["Z"], st["e"], st["brs"]
+        GW = G * W
+        d_x = np.empty((m, self.dim))
+        for t, (u, v) in enumerate(st["axes"]):
+            # dbr_t/da_t = (exp(-u^2) - exp(-v^2)) / (l sqrt(pi))
+            dbr = np.exp(-u * u)
+            dbr -= np.exp(-v * v)
+            dbr *= e
+            for r, br in enumerate(brs):
+                if r != t:
+                    dbr *= br
+            diff = Xc[:, t, None] - Z[None, :, t]
+            d_x[:, t] = np.einsum("ij,ij->i", G, dbr) * (st["scale"] / (ls * _SQRT_PI))
+            d_x[:, t] -= np.einsum("ij,ij->i", GW, diff) / (2.0 * ls * ls)
         d_x += kern.grad_first(Xc, blocks)
         return TraceGradient(value, d_x, P.diagonal().copy())
 

@@ -19,6 +19,9 @@ EI).
 * ``rmse``: root-mean-square error of the posterior mean against the true map on the grid;
 * ``ei``: mean over the grid of the expected improvement (minimisation form) with ``y_min`` the
   smallest value observed so far (the prior mean before any reading);
+* ``integrated_variance``: the posterior variance integrated over the unit square in closed form
+  (:mod:`aippms_opt.gp_integrated`; the limit of ``trace / 101^2`` as the grid is refined), with
+  ``integrated_variance_reduction`` its (max - min) / max;
 * ``variance_reduction``: (max - min) / max of the trace history;
 * ``n_drills``, ``drill_positions``, plan-time statistics and ``goal_reached``.
 """
@@ -33,6 +36,7 @@ from scipy.linalg import solve_triangular
 
 from aippms_opt.errors import BeliefError, RecordError
 from aippms_opt.gp import SquaredExponential, cholesky_escalating, expected_improvement
+from aippms_opt.gp_integrated import box_product_integral, check_bounds
 from aippms_opt.problems import nearest_cells
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -44,6 +48,7 @@ __all__ = [
     "evaluation_grid",
     "lattice_value",
     "prefix_posteriors",
+    "prefix_integrated_variance",
     "metric_histories",
     "variance_reduction",
     "episode_metrics",
@@ -92,6 +97,48 @@ def lattice_value(true_map: np.ndarray, X: np.ndarray) -> np.ndarray:
     return true_map[idx[:, 0], idx[:, 1]]
 
 
+def _factor(
+    kernel: SquaredExponential, X: np.ndarray, noise_var: np.ndarray, settings: EvaluationSettings
+) -> np.ndarray:
+    """Lower Cholesky factor of the observations' covariance, in the order they were taken."""
+    K = kernel(X, X) + np.diag(noise_var + settings.jitter)
+    try:  # the belief's own factorisation: the same jitter ladder as GPBelief
+        L, _ = cholesky_escalating(
+            K, settings.jitter, settings.signal_variance, what="the observation covariance"
+        )
+    except BeliefError as exc:
+        raise RecordError(
+            f"{exc} The record's observations are degenerate (check the noise variances)."
+        ) from exc
+    return L
+
+
+def prefix_integrated_variance(
+    X: np.ndarray,
+    noise_var: np.ndarray,
+    settings: EvaluationSettings = DEFAULT_EVALUATION,
+    bounds: tuple[float, float] = (0.0, 1.0),
+) -> np.ndarray:
+    """The posterior variance integrated over the square ``bounds^2`` after each prefix, ``[k+1]``.
+
+    ``IV_j = s^2 |box| - tr(A_j^{-1} W_j)``; with ``Y = L^{-1} W L^{-T}`` the leading ``j x j``
+    block of ``Y`` is ``L_j^{-1} W_j L_j^{-T}`` (``L^{-1}`` is lower triangular), so every prefix
+    is a cumulative sum of ``diag(Y)``.
+    """
+    kernel = SquaredExponential(settings.length_scale, settings.signal_variance)
+    box = check_bounds(bounds, 2)
+    full = settings.signal_variance * float(np.prod(box[1] - box[0]))
+    out = np.full(len(X) + 1, full)
+    if len(X) == 0:
+        return out
+    L = _factor(kernel, np.asarray(X, dtype=float), noise_var, settings)
+    W = box_product_integral(kernel, np.asarray(X, dtype=float), np.asarray(X, dtype=float), box)
+    Z = solve_triangular(L, W, lower=True, check_finite=False)
+    Y = solve_triangular(L, Z.T, lower=True, check_finite=False)
+    out[1:] = np.maximum(full - np.cumsum(np.diag(Y)), 0.0)
+    return out
+
+
 def prefix_posteriors(
     X: np.ndarray,
     y: np.ndarray,
@@ -115,15 +162,7 @@ def prefix_posteriors(
     var[0] = prior_var
     if k == 0:
         return mean, var
-    K = kernel(X, X) + np.diag(noise_var + settings.jitter)
-    try:  # the belief's own factorisation: the same jitter ladder as GPBelief
-        L, _ = cholesky_escalating(
-            K, settings.jitter, settings.signal_variance, what="the observation covariance"
-        )
-    except BeliefError as exc:
-        raise RecordError(
-            f"{exc} The record's observations are degenerate (check the noise variances)."
-        ) from exc
+    L = _factor(kernel, X, noise_var, settings)
     V = solve_triangular(L, kernel(X, grid), lower=True, check_finite=False)
     w = solve_triangular(L, y - settings.prior_mean, lower=True, check_finite=False)
     mean[1:] = settings.prior_mean + np.cumsum(w[:, None] * V, axis=0)
@@ -161,6 +200,7 @@ def metric_histories(
     ei_p = np.array(
         [expected_improvement(mean[j], var[j], y_min[j]).mean() for j in range(len(y_min))]
     )
+    iv_p = prefix_integrated_variance(X, s, settings)
     units = np.arange(int(np.floor(budget + 1e-9)) + 1, dtype=float)
     # number of observations taken with budget_spent <= u (tolerate float round-off)
     counts = np.searchsorted(spent, units + 1e-9, side="right")
@@ -169,6 +209,7 @@ def metric_histories(
         "trace": trace_p[counts],
         "rmse": rmse_p[counts],
         "ei": ei_p[counts],
+        "integrated_variance": iv_p[counts],
     }
 
 
@@ -185,7 +226,9 @@ def episode_metrics(
         "trace": h["trace"].tolist(),
         "rmse": h["rmse"].tolist(),
         "ei": h["ei"].tolist(),
+        "integrated_variance": h["integrated_variance"].tolist(),
         "variance_reduction": variance_reduction(h["trace"]),
+        "integrated_variance_reduction": variance_reduction(h["integrated_variance"]),
         "final_trace": float(h["trace"][-1]),
         "final_rmse": float(h["rmse"][-1]),
         "final_ei": float(h["ei"][-1]),

@@ -28,6 +28,7 @@ __all__ = [
 PLANNERS: dict[str, str] = {
     "gp-pto": "aippms_opt.planners.gp_pto:GPPTOPlanner",
     "gp-pto-offline": "aippms_opt.planners.gp_pto:GPPTOOfflinePlanner",
+    "gp-pto-joint": "aippms_opt.planners.gp_pto:GPPTOJointPlanner",
     "mcts-dpw": "aippms_opt.planners.mcts:MCTSDPWPlanner",
     "ergodic": "aippms_opt.planners.ergodic:ErgodicPlanner",
     "ergodic-gp": "aippms_opt.planners.ergodic:ErgodicGPPlanner",

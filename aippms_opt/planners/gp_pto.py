@@ -49,6 +49,7 @@ from aippms_opt.optim import (
     BoundaryTerm,
     ControlTerm,
     GoalTerm,
+    GPIntegratedVarianceTerm,
     GPVarianceTerm,
     Objective,
     ObjectiveTerm,
@@ -58,6 +59,11 @@ from aippms_opt.optim import (
 )
 from aippms_opt.optim.pto import LINE_SEARCHES, single_threaded_blas
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
+from aippms_opt.planners.gp_pto_selection import (
+    SENSOR_SELECTIONS,
+    SelectionContext,
+    select_in_loop,
+)
 from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
@@ -69,15 +75,22 @@ __all__ = [
     "GPPTOSettings",
     "GPPTOPlanner",
     "GPPTOOfflinePlanner",
+    "GPPTOJointPlanner",
     "gp_pto_horizon",
     "initial_plan",
     "pay_steps",
     "straight_controls",
     "DRILL_PAYMENTS",
+    "SENSOR_SELECTIONS",
+    "VARIANCE_OBJECTIVES",
 ]
 
 _TOL = 1e-9
 DRILL_PAYMENTS = ("end", "slack")
+VARIANCE_OBJECTIVES = ("lattice", "integrated")
+#: Weight factor of the integrated variance: the paper's 11 x 11 lattice has 121 points on the
+#: unit square, so ``q * 121 * integral`` weighs the variance as ``q * trace`` does there.
+INTEGRATED_WEIGHT = 121.0
 
 
 @dataclass(frozen=True)
@@ -119,7 +132,25 @@ class GPPTOSettings:
         proposal is almost never kept. ``"slack"``: steps are paid where the path has slack: two
         consecutive steps whose sum still respects the speed limit merge into one (every other
         state stays where it was), the slowest pairs first; whatever cannot be paid so comes off
-        the end. See :func:`pay_steps`.
+        the end. See :func:`pay_steps`. (Used by ``sensor_selection="perturbation"``; the other
+        selections pay by resampling the route, see :mod:`aippms_opt.planners.gp_pto_selection`.)
+    sensor_selection : str
+        How the drills are chosen: ``"perturbation"`` (the paper's rule above, the default),
+        ``"greedy"``, ``"relaxed"`` or ``"exact"`` (selection rounds inside the loop, from zero
+        drills upward under the budget coupling, each change judged after ``selection_iters``
+        re-optimisation iterations; the initial plan's drills are chosen the same way, and
+        ``drill_fractions``, ``drill_probability`` and ``refine_evals`` are not used).
+    variance_objective : str
+        ``"lattice"`` (the paper: the trace at the lattice points) or ``"integrated"`` (the
+        posterior variance integrated over the domain in closed form, weighted
+        ``q * 121 / |domain|``: the lattice trace's weight at the paper's n = 11).
+    selection_every : int
+        Optimiser iterations between selection rounds, at most (25; a round also follows
+        convergence).
+    selection_iters : int
+        Re-optimisation iterations of a proposed drill set before it is judged (5).
+    max_subsets : int
+        ``"exact"``: enumerate when a round has at most this many drill sets (2000), else greedy.
     """
 
     max_iters: int = 50
@@ -141,9 +172,27 @@ class GPPTOSettings:
     stall_iters: int = 50
     time_limit: float | None = None
     drill_payment: str = "end"
+    sensor_selection: str = "perturbation"
+    variance_objective: str = "lattice"
+    selection_every: int = 25
+    selection_iters: int = 5
+    max_subsets: int = 2000
 
     def __post_init__(self) -> None:
         put = object.__setattr__
+        if self.sensor_selection not in SENSOR_SELECTIONS:
+            raise PlannerError(
+                f"sensor_selection must be one of {SENSOR_SELECTIONS}, got "
+                f"{self.sensor_selection!r}."
+            )
+        if self.variance_objective not in VARIANCE_OBJECTIVES:
+            raise PlannerError(
+                f"variance_objective must be one of {VARIANCE_OBJECTIVES}, got "
+                f"{self.variance_objective!r}."
+            )
+        put(self, "selection_every", check_int_range("selection_every", self.selection_every, 1))
+        put(self, "selection_iters", check_int_range("selection_iters", self.selection_iters, 0))
+        put(self, "max_subsets", check_int_range("max_subsets", self.max_subsets, 1))
         if self.drill_payment not in DRILL_PAYMENTS:
             raise PlannerError(
                 f"drill_payment must be one of {DRILL_PAYMENTS}, got {self.drill_payment!r}."
@@ -180,10 +229,10 @@ class GPPTOSettings:
         if self.time_limit is not None:
             put(self, "time_limit", check_positive("time_limit", self.time_limit))
 
-    def pto(self) -> PTOSettings:
-        """The optimiser settings these imply."""
+    def pto(self, max_iters: int | None = None) -> PTOSettings:
+        """The optimiser settings these imply (``max_iters`` overrides the plan's)."""
         return PTOSettings(
-            max_iters=self.max_iters,
+            max_iters=self.max_iters if max_iters is None else max_iters,
             solver=self.solver,
             step0=self.step0,
             armijo_c=self.armijo_c,
@@ -398,14 +447,26 @@ class GPPTOPlanner(Planner):
         """
         s = self.settings
         lo, hi = facts.bounds
-        variance = GPVarianceTerm(
-            belief,
-            facts.lattice,
-            q=s.q,
-            noise_var=facts.spectrometer.noise_var,
-            drills=drills,
-            drill_var=facts.drill.noise_var,
-        )
+        variance: ObjectiveTerm
+        if s.variance_objective == "integrated":
+            area = float(hi - lo) ** 2
+            variance = GPIntegratedVarianceTerm(
+                belief,
+                (lo, hi),
+                q=s.q * INTEGRATED_WEIGHT / area,
+                noise_var=facts.spectrometer.noise_var,
+                drills=drills,
+                drill_var=facts.drill.noise_var,
+            )
+        else:
+            variance = GPVarianceTerm(
+                belief,
+                facts.lattice,
+                q=s.q,
+                noise_var=facts.spectrometer.noise_var,
+                drills=drills,
+                drill_var=facts.drill.noise_var,
+            )
         objective = (
             variance
             + GoalTerm(self._goal, Q_f=s.Q_f)
@@ -430,6 +491,8 @@ class GPPTOPlanner(Planner):
         left = state.budget_left
         if self._done or left < f.step_cost - _TOL:
             return Plan((), open_loop=self.open_loop, info={"reason": "budget spent"})
+        if s.sensor_selection != "perturbation":
+            return self._plan_selection(state, belief, x0, left)
         u_init, drills, start = self._start(state, x0)
         if len(u_init) == 0:
             self._u = None
@@ -478,15 +541,7 @@ class GPPTOPlanner(Planner):
                 lambda d: term.with_drills(d).value(x, u),
                 max_evals=s.refine_evals,
             )
-        cost = len(u) * f.step_cost + len(drills) * f.drill_cost
-        if cost > left + _TOL:  # pragma: no cover - guaranteed by the horizon rule
-            raise PlannerError(f"internal error: plan costs {cost} > energy left {left}.")
-        self._u, self._drills, self._last_step = u, drills, state.step
-        if self.open_loop:
-            self._done = True
         info = {
-            "trajectory": x.tolist(),
-            "drills": list(drills),
             "history": [r.value for r in res.history],
             "variance": [r.terms.get("variance", math.nan) for r in res.history],
             "status": res.status,
@@ -497,6 +552,31 @@ class GPPTOPlanner(Planner):
             "drill_proposals": proposals["proposed"],
             "drills_accepted": proposals["accepted"],
             "refine_evaluations": refined,
+        }
+        return self._finish(state, x, u, drills, left, info)
+
+    def _finish(
+        self,
+        state: RoverState,
+        x: np.ndarray,
+        u: np.ndarray,
+        drills: tuple[int, ...],
+        left: float,
+        info: dict[str, Any],
+    ) -> Plan:
+        """Check the plan's cost, remember it for the warm start and build the :class:`Plan`."""
+        f = self._facts
+        assert f is not None
+        cost = len(u) * f.step_cost + len(drills) * f.drill_cost
+        if cost > left + _TOL:  # pragma: no cover - guaranteed by the horizon rule
+            raise PlannerError(f"internal error: plan costs {cost} > energy left {left}.")
+        self._u, self._drills, self._last_step = u, drills, state.step
+        if self.open_loop:
+            self._done = True
+        info = {
+            "trajectory": x.tolist(),
+            "drills": list(drills),
+            **info,
             "planned_cost": cost,
             "planned_goal_distance": float(np.linalg.norm(x[-1] - self._goal)),
         }
@@ -509,6 +589,118 @@ class GPPTOPlanner(Planner):
             info=info,
         )
 
+    # -- sensor selection inside the loop ------------------------------------------------------
+
+    def _plan_selection(
+        self, state: RoverState, belief: GPBelief, x0: np.ndarray, left: float
+    ) -> Plan:
+        """Alternate trajectory optimisation and selection rounds (``sensor_selection`` other
+        than ``"perturbation"``; :mod:`aippms_opt.planners.gp_pto_selection`)."""
+        f, s, dyn = self._facts, self.settings, self._dyn
+        assert f is not None
+        method = s.sensor_selection
+
+        def horizon(k: int) -> int:
+            return gp_pto_horizon(left, k, f.step_cost, f.drill_cost)
+
+        warm = (
+            s.warm_start
+            and self._u is not None
+            and state.step == self._last_step + 1
+            and len(self._u) >= 2
+        )
+        if warm:
+            u, drills, start = self._start(state, x0)
+        else:
+            T0 = horizon(0)
+            u = straight_controls(x0, self._goal, T0, f.max_speed) if T0 >= 1 else np.zeros((0, 2))
+            drills, start = (), "initial"
+        if len(u) == 0:
+            self._u = None
+            return Plan((), open_loop=self.open_loop, info={"reason": "no affordable step"})
+        objective = self.build_objective(f, belief, drills)
+        x = dyn.rollout(x0, u)
+
+        def context(route: np.ndarray, obj: Objective) -> SelectionContext:
+            return SelectionContext(
+                x0=x0,
+                goal=self._goal,
+                left=left,
+                step_cost=f.step_cost,
+                drill_cost=f.drill_cost,
+                max_speed=f.max_speed,
+                dynamics=dyn,
+                objective=obj,
+                route=route,
+                horizon=horizon,
+                max_subsets=s.max_subsets,
+                lattice=np.asarray(f.lattice),
+                spec_var=f.spectrometer.noise_var,
+                drill_var=f.drill.noise_var,
+            )
+
+        rounds = changes = evaluations = 0
+        selection_info: dict[str, Any] = {}
+
+        def select(route: np.ndarray, obj: Objective):
+            nonlocal rounds, evaluations, selection_info
+            sel = select_in_loop(context(route, obj), method, belief)
+            rounds += 1
+            evaluations += sel.info.get("evaluations", 0)
+            selection_info = sel.info
+            return sel
+
+        # The initial plan starts without drills on the longest horizon; its drill count comes
+        # from the same selection rounds, after a first optimisation has spread the route (on the
+        # straight line every reading is redundant with its neighbours and drills look too good).
+        J = objective.value(x, u)
+        used, history, statuses = 0, [J], []
+        while used < s.max_iters:
+            res = optimize(dyn, objective, x0, u, s.pto(min(s.selection_every, s.max_iters - used)))
+            used += max(res.iterations, 1)
+            history.extend(r.value for r in res.history[1:])
+            statuses.append(res.status)
+            improved = res.value < J - _TOL
+            x, u, objective, J = res.x, res.u, res.objective, min(res.value, J)
+            if used >= s.max_iters:
+                break
+            sel = select(x, objective)
+            changed = False
+            if sel.drills != objective["variance"].drills:
+                trial = objective.replace("variance", objective["variance"].with_drills(sel.drills))
+                n = min(s.selection_iters, s.max_iters - used)
+                if n >= 1:
+                    res2 = optimize(dyn, trial, x0, sel.u, s.pto(n))
+                    used += max(res2.iterations, 1)
+                    cand = (res2.value, res2.x, res2.u, res2.objective)
+                else:
+                    cand = (sel.value, sel.x, sel.u, trial)
+                if cand[0] < J - _TOL:
+                    J, x, u, objective = cand
+                    changed = True
+                    changes += 1
+                    history.append(J)
+            if not improved and not changed:
+                break  # neither the trajectory nor the drills improve
+        drills = objective["variance"].drills
+        info = {
+            "history": history,
+            "status": statuses[-1] if statuses else "max_iters",
+            "iterations": used,
+            "terms": objective.term_values(x, u),
+            "start": start,
+            "sensor_selection": method,
+            "selection_rounds": rounds,
+            "selection_changes": changes,
+            "selection_evaluations": evaluations,
+            "drill_proposals": rounds,
+            "drills_accepted": changes,
+        }
+        for key in ("relaxed_bound", "relaxed_trace", "relaxed_drills", "exact"):
+            if key in selection_info:
+                info[key] = selection_info[key]
+        return self._finish(state, x, u, drills, left, info)
+
 
 class GPPTOOfflinePlanner(GPPTOPlanner):
     """GP-PTO offline: one optimisation of 5000 iterations, the best plan executed open-loop.
@@ -519,3 +711,16 @@ class GPPTOOfflinePlanner(GPPTOPlanner):
     name = "gp-pto-offline"
     open_loop = True
     default_settings = GPPTOSettings(max_iters=5000)
+
+
+class GPPTOJointPlanner(GPPTOPlanner):
+    """GP-PTO deciding how many drills and where (``gp-pto-joint``).
+
+    :class:`GPPTOPlanner` with the best combination measured in REPRODUCTION.md ("Multimodal
+    sensing, optimised"): ``sensor_selection="greedy"`` (lazy greedy from zero drills plus swaps,
+    inside the loop) on ``variance_objective="integrated"`` (the closed-form integral of the
+    posterior variance). Every setting can still be overridden (``-O``).
+    """
+
+    name = "gp-pto-joint"
+    default_settings = GPPTOSettings(sensor_selection="greedy", variance_objective="integrated")
