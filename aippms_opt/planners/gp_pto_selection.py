@@ -22,9 +22,11 @@ resampled path of each drill count):
 * ``"exact"``: enumeration of every drill set on every affordable drill count when there are at
   most ``max_subsets`` of them (the greedy result otherwise, flagged in the plan info);
 * ``"relaxed"``: the convex relaxation of :func:`aippms_opt.sensing.select_relaxed` on the
-  lattice-trace selection problem of the longest path (the drills shorten it from its end), its
-  drills moved to the nearest points of the resampled path and repaired by the same swaps; its
-  certified lower bound on that selection problem is kept.
+  lattice-trace selection problem of the longest path (the drills shorten it from its end),
+  rounded under the planner's objective (for every affordable count ``k``, the ``k`` largest
+  relaxed weights moved to the nearest states of the ``k``-drill path; the best count, zero
+  included) and repaired by moving single drills to neighbouring states; its certified lower
+  bound on that selection problem is kept in the plan info.
 
 The planner alternates: a few optimiser iterations on the trajectory, a selection round whose
 proposal (if it differs from the current drills) is re-optimised for ``selection_iters``
@@ -218,8 +220,8 @@ def _exact(ctx: SelectionContext) -> tuple[tuple[int, ...], dict[str, Any]] | No
 
 
 def _relaxed(ctx: SelectionContext, belief: Any) -> tuple[tuple[int, ...], dict[str, Any]]:
-    """Relaxation on the longest path's lattice-trace problem; drills snapped to the resampled
-    path of their count, then swaps."""
+    """The relaxation on the longest path's lattice-trace problem, rounded under the planner's
+    objective, then single drills moved to neighbouring states."""
     x_full, _ = ctx.path(0)
     problem = DrillProblem(
         points=x_full[1:],
@@ -233,20 +235,28 @@ def _relaxed(ctx: SelectionContext, belief: Any) -> tuple[tuple[int, ...], dict[
         shorten=True,
     )
     sel = select_relaxed(problem, **ctx.relaxed_options)
-    k = len(sel.drills)
-    S: tuple[int, ...] = ()
-    if k and ctx.reachable(k):
-        xk, _ = ctx.path(k)
-        pos = x_full[[d + 1 for d in sel.drills]]
-        nearest = [1 + int(np.argmin(np.linalg.norm(xk[1:] - p, axis=1))) for p in pos]
-        S = snap_drills(nearest, range(1, ctx.horizon(k) + 1))
     info = {
         "relaxed_bound": sel.bound,
         "relaxed_trace": sel.trace,
         "relaxed_drills": [d + 1 for d in sel.drills],
         "relaxed_solver": sel.info.get("solver"),
     }
-    # repair: single swaps to better-ranked points of the same path
+    # rounding: for every affordable count k, the k points of the largest relaxed weights moved
+    # to the nearest states of the k-drill path, repaired by moving single drills to neighbouring
+    # states while the objective falls; the best count (zero included)
+    order = np.argsort(-np.asarray(sel.info["weights"]), kind="stable")
+    best: tuple[float, tuple[int, ...]] = (ctx.value(()), ())
+    for k in range(1, ctx.max_drills() + 1):
+        xk, _ = ctx.path(k)
+        pos = x_full[1 + order[:k]]
+        nearest = [1 + int(np.argmin(np.linalg.norm(xk[1:] - p, axis=1))) for p in pos]
+        S_k = snap_drills(nearest, range(1, ctx.horizon(k) + 1))
+        best = min(best, _neighbour_repair(ctx, S_k))
+    return best[1], info
+
+
+def _neighbour_repair(ctx: SelectionContext, S: tuple[int, ...]) -> tuple[float, tuple[int, ...]]:
+    """Move single drills to a neighbouring state while the objective falls (bounded)."""
     F = ctx.value(S)
     T = ctx.horizon(len(S))
     evals, improved = 0, True
@@ -264,10 +274,7 @@ def _relaxed(ctx: SelectionContext, belief: Any) -> tuple[tuple[int, ...], dict[
                     break
             if improved:
                 break
-    # the empty selection stays a candidate (a plan can drop every drill)
-    if ctx.value(()) < F:
-        S = ()
-    return S, info
+    return F, S
 
 
 def select_in_loop(ctx: SelectionContext, method: str, belief: Any = None) -> SelectionResult:

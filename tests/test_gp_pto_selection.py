@@ -1,0 +1,211 @@
+"""GP-PTO's sensor selection inside the loop: enumeration oracle, zero drills, energy, drills
+added and removed mid-episode, gp-pto-joint through the registry and the CLI."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from aippms_opt.errors import PlannerError
+from aippms_opt.gp import GPBelief
+from aippms_opt.optim import CallableTerm, SingleIntegrator
+from aippms_opt.planners import make_planner
+from aippms_opt.planners.base import RoverState
+from aippms_opt.planners.gp_pto import GPPTOPlanner, gp_pto_horizon, straight_controls
+from aippms_opt.planners.gp_pto_selection import (
+    SelectionContext,
+    resample_controls,
+    select_in_loop,
+)
+from aippms_opt.problems import RoverProblem
+from aippms_opt.simulate import run_episode
+
+FAST = {"max_iters": 12, "selection_every": 4, "selection_iters": 2}
+
+
+def _context(left, sigma_s, seed, objective_kind="lattice"):
+    problem = RoverProblem(budget=30.0, sigma_s=sigma_s, seed=seed)
+    facts = problem.make_world().facts
+    rng = np.random.default_rng(seed)
+    belief = GPBelief()
+    belief.add_many(rng.uniform(size=(4, 2)), rng.normal(size=4), sigma_s**2)
+    planner = GPPTOPlanner(variance_objective=objective_kind)
+    planner.reset(facts, problem.planner_rng())
+    x0 = np.array([0.6, 0.55])
+    objective = planner.build_objective(facts, belief, ())
+    dyn = SingleIntegrator(h=1.0, max_speed=facts.max_speed)
+
+    def horizon(k):
+        return gp_pto_horizon(left, k, facts.step_cost, facts.drill_cost)
+
+    route = dyn.rollout(x0, straight_controls(x0, np.asarray(facts.goal), horizon(0), 0.1))
+    ctx = SelectionContext(
+        x0=x0, goal=np.asarray(facts.goal), left=left, step_cost=1.0, drill_cost=3.0,
+        max_speed=0.1, dynamics=dyn, objective=objective, route=route, horizon=horizon,
+        lattice=np.asarray(facts.lattice), spec_var=sigma_s**2, drill_var=1e-9,
+    )  # fmt: skip
+    return ctx, belief, facts, objective
+
+
+def _brute_force(ctx, belief, facts, objective):
+    """Independent oracle: every drill set of every affordable count, the variance from a belief
+    conditioned on the path's readings (GPBelief.predict, not the trace objective), the other
+    terms of the objective as they are."""
+    best = None
+    others = [t for t in objective.terms if t.name != "variance"]
+    k = 0
+    while ctx.reachable(k) and ctx.horizon(k) >= k:
+        T = ctx.horizon(k)
+        u = resample_controls(ctx.route, T, ctx.max_speed)
+        x = ctx.dynamics.rollout(ctx.x0, u)
+        for S in itertools.combinations(range(1, T + 1), k):
+            noise = np.full(T, ctx.spec_var)
+            noise[[s - 1 for s in S]] = ctx.drill_var
+            post = belief.conditioned(x[1:], np.zeros(T), noise)
+            value = float(post.predict(facts.lattice)[1].sum()) + sum(t.value(x, u) for t in others)
+            if best is None or value < best[0] - 1e-12:
+                best = (value, S)
+        k += 1
+    return best
+
+
+@pytest.mark.parametrize(
+    ("left", "sigma_s", "seed"), [(9.0, 1.0, 0), (10.0, 1.0, 1), (9.0, 0.5, 2)]
+)
+def test_selection_equals_enumeration_on_small_instances(left, sigma_s, seed):
+    ctx, belief, facts, objective = _context(left, sigma_s, seed)
+    value, S = _brute_force(ctx, belief, facts, objective)
+    exact = select_in_loop(ctx, "exact")
+    assert exact.info["exact"] is True
+    assert exact.drills == S and exact.value == pytest.approx(value, rel=1e-9)
+    for method in ("greedy", "relaxed"):
+        ctx2, *_ = _context(left, sigma_s, seed)
+        sel = select_in_loop(ctx2, method, belief)
+        assert sel.drills == S, method
+        assert sel.value == pytest.approx(value, rel=1e-9)
+
+
+def test_relaxed_selection_keeps_a_certified_bound():
+    ctx, belief, *_ = _context(10.0, 1.0, 1)
+    sel = select_in_loop(ctx, "relaxed", belief)
+    # a lower bound on the lattice-trace selection problem of the longest path
+    assert sel.info["relaxed_bound"] <= sel.info["relaxed_trace"] + 1e-9
+
+
+@pytest.mark.parametrize("method", ["greedy", "relaxed", "exact"])
+def test_selection_can_return_zero_drills(method):
+    # sigma_s = 0.1: a spectrometer reading is almost exact; a drill's 3 energy units buy nothing
+    ctx, belief, facts, objective = _context(9.0, 0.1, 3)
+    assert _brute_force(ctx, belief, facts, objective)[1] == ()
+    sel = select_in_loop(ctx, method, belief)
+    assert sel.drills == () and len(sel.u) == ctx.horizon(0)
+
+
+@pytest.mark.parametrize("method", ["greedy", "relaxed", "exact"])
+def test_plans_never_exceed_the_energy_left_and_episodes_reach_the_goal(method):
+    problem = RoverProblem(budget=20.0, sigma_s=1.0, seed=1)
+    planner = GPPTOPlanner(sensor_selection=method, **FAST)
+    facts = problem.make_world().facts
+    costs = []
+    original = planner.plan
+
+    def plan(state, belief):
+        p = original(state, belief)
+        if p.steps:
+            costs.append((p.info["planned_cost"], state.budget_left))
+        return p
+
+    planner.plan = plan
+    rec = run_episode(problem, planner, evaluate=False)
+    assert costs and all(c <= left + 1e-9 for c, left in costs)
+    assert all(c > left - facts.step_cost for c, left in costs)  # the horizon uses what is left
+    assert rec.budget_spent <= 20.0 + 1e-9 and rec.goal_reached
+
+
+def test_drills_added_and_removed_mid_episode_keep_the_budget_exact_and_reach_the_goal():
+    # An extra term that rewards long horizons (no drills) for three steps, then short ones (more
+    # drills) for three, then long ones again: the selection adds drills mid-episode and removes
+    # the ones not yet executed.
+    def extra(facts, belief):
+        w = 2.0 if 3 <= belief.n_obs < 6 else -2.0
+        return CallableTerm(
+            lambda x, u: w * len(u),
+            grad=lambda x, u: (np.zeros_like(x), np.zeros_like(u)),
+            name="horizon",
+        )
+
+    problem = RoverProblem(budget=30.0, sigma_s=0.5, seed=2)
+    planner = GPPTOPlanner(sensor_selection="greedy", extra_terms=extra, **FAST)
+    log = []
+    original = planner.plan
+
+    def plan(state, belief):
+        p = original(state, belief)
+        if p.steps:
+            log.append((len(p.info["drills"]), p.info["planned_cost"], state.budget_left))
+        return p
+
+    planner.plan = plan
+    rec = run_episode(problem, planner, evaluate=False)
+    counts = [k for k, _, _ in log]
+    assert counts[0] == 0, counts
+    assert any(b > a for a, b in itertools.pairwise(counts)), counts  # drills added
+    assert len(rec.drills) < max(counts), (counts, rec.drills)  # some removed before executed
+    assert all(c <= left + 1e-9 and c > left - 1.0 for _, c, left in log)
+    assert rec.budget_spent <= 30.0 + 1e-9 and rec.budget_spent > 29.0
+    assert rec.goal_reached
+
+
+def test_joint_method_registered_with_its_settings_and_overridable():
+    joint = make_planner("gp-pto-joint")
+    assert joint.settings.sensor_selection == "greedy"
+    assert joint.settings.variance_objective == "integrated"
+    assert make_planner("gp-pto").settings.sensor_selection == "perturbation"
+    other = make_planner("gp-pto-joint", sensor_selection="exact", max_subsets=50)
+    assert other.settings.sensor_selection == "exact" and other.settings.max_subsets == 50
+    with pytest.raises(PlannerError, match="sensor_selection must be one of"):
+        make_planner("gp-pto", sensor_selection="random")
+    with pytest.raises(PlannerError, match="variance_objective must be one of"):
+        make_planner("gp-pto-joint", variance_objective="grid")
+
+
+def test_joint_runs_from_the_cli(tmp_path, capsys):
+    from aippms_opt.cli import main
+
+    code = main(["run", "--method", "gp-pto-joint", "--budget", "16", "--sigma", "1.0",
+                 "--seed", "0", "--out", str(tmp_path), "--no-plot",
+                 "-O", "max_iters=8", "-O", "selection_every=4"])  # fmt: skip
+    assert code in (0, None)
+    assert any(tmp_path.iterdir())
+
+
+def test_resample_controls_keeps_start_end_and_speed():
+    x = np.array([[0.0, 0.0], [0.3, 0.0], [0.3, 0.4]])
+    u = resample_controls(x, 10, 0.1)
+    assert u.shape == (10, 2)
+    np.testing.assert_allclose(u.sum(axis=0), [0.3, 0.4], atol=1e-12)
+    assert np.all(np.linalg.norm(u, axis=1) <= 0.1 + 1e-12)
+    short = resample_controls(x, 5, 0.1)  # 0.7 long, only 0.5 affordable: clamped
+    assert np.all(np.linalg.norm(short, axis=1) <= 0.1 + 1e-12)
+
+
+def test_perturbation_default_is_the_paper_rule():
+    problem = RoverProblem(budget=20.0, sigma_s=0.5, seed=0)
+    a = run_episode(problem, GPPTOPlanner(max_iters=10), evaluate=False)
+    same = GPPTOPlanner(max_iters=10, sensor_selection="perturbation", variance_objective="lattice")
+    b = run_episode(problem, same, evaluate=False)
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
+    assert a.drills == b.drills and len(a.drills) >= 1
+
+
+def test_rover_state_helper_is_consistent():
+    # the plan's first state is the rover's position (no hidden reading at x0)
+    problem = RoverProblem(budget=20.0, sigma_s=0.5, seed=0)
+    facts = problem.make_world().facts
+    planner = GPPTOPlanner(sensor_selection="greedy", **FAST)
+    planner.reset(facts, problem.planner_rng())
+    pos = np.asarray(facts.start, dtype=float)
+    plan = planner.plan(RoverState(pos, 0.0, facts.budget, 0, pos[None]), GPBelief())
+    np.testing.assert_allclose(plan.info["trajectory"][0], pos)
