@@ -162,6 +162,7 @@ def test_joint_method_registered_with_its_settings_and_overridable():
     joint = make_planner("gp-pto-joint")
     assert joint.settings.sensor_selection == "greedy"
     assert joint.settings.variance_objective == "integrated"
+    assert joint.settings.line_search == "expand"
     assert make_planner("gp-pto").settings.sensor_selection == "perturbation"
     other = make_planner("gp-pto-joint", sensor_selection="exact", max_subsets=50)
     assert other.settings.sensor_selection == "exact" and other.settings.max_subsets == 50

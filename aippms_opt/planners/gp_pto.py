@@ -718,9 +718,14 @@ class GPPTOJointPlanner(GPPTOPlanner):
 
     :class:`GPPTOPlanner` with the best combination measured in REPRODUCTION.md ("Multimodal
     sensing, optimised"): ``sensor_selection="greedy"`` (lazy greedy from zero drills plus swaps,
-    inside the loop) on ``variance_objective="integrated"`` (the closed-form integral of the
-    posterior variance). Every setting can still be overridden (``-O``).
+    inside the loop, changes judged after re-optimisation), ``variance_objective="integrated"``
+    (the closed-form integral of the posterior variance, the quantity the evaluation grid
+    approximates) and ``line_search="expand"`` (each Armijo search starts near the last accepted
+    step: fewer evaluations of the costlier integrated objective). Drills are paid by resampling
+    the route (``drill_payment`` is not used). Every setting can be overridden (``-O``).
     """
 
     name = "gp-pto-joint"
-    default_settings = GPPTOSettings(sensor_selection="greedy", variance_objective="integrated")
+    default_settings = GPPTOSettings(
+        sensor_selection="greedy", variance_objective="integrated", line_search="expand"
+    )

@@ -16,9 +16,10 @@ the goal, as the re-optimised trajectory does, where cutting the end steps would
 Selection methods (each evaluates the planner's own objective, every term included, on the
 resampled path of each drill count):
 
-* ``"greedy"``: lazy marginal-gain greedy from no drills, adding the best drill while the objective
-  after paying for it falls, then single swaps (a drill moved to one of the best-ranked free
-  points) while they improve (Joshi & Boyd 2009 style local search);
+* ``"greedy"``: lazy marginal-gain greedy from no drills over at most ``max_candidates`` (24)
+  evenly spread states, adding the best drill while the objective after paying for it falls,
+  then single swaps (a drill moved to a neighbouring state or to one of the best-ranked free
+  candidates) while they improve (Joshi & Boyd 2009 style local search);
 * ``"exact"``: enumeration of every drill set on every affordable drill count when there are at
   most ``max_subsets`` of them (the greedy result otherwise, flagged in the plan info);
 * ``"relaxed"``: the convex relaxation of :func:`aippms_opt.sensing.select_relaxed` on the
@@ -49,6 +50,7 @@ from aippms_opt.optim import Objective, SingleIntegrator
 from aippms_opt.sensing import DrillProblem, select_relaxed, snap_drills
 
 __all__ = [
+    "LOOP_RELAXED_OPTIONS",
     "SENSOR_SELECTIONS",
     "SelectionContext",
     "SelectionResult",
@@ -58,6 +60,10 @@ __all__ = [
 
 #: ``GPPTOPlanner(sensor_selection=...)`` values.
 SENSOR_SELECTIONS = ("perturbation", "greedy", "relaxed", "exact")
+#: :func:`~aippms_opt.sensing.select_relaxed` options inside the loop: Frank-Wolfe steps only (an
+#: interior-point solve of the cone takes 1-2 s at 20 points, Frank-Wolfe 30-80 ms at 20-60 points
+#: for the same certified bound there), no refinement (the loop repairs under its own objective).
+LOOP_RELAXED_OPTIONS = {"solver": "frank-wolfe", "fw_iters": 5, "refine_evals": 0}
 _TOL = 1e-9
 
 
@@ -99,9 +105,10 @@ class SelectionContext:
     route: np.ndarray  # states [T+1, 2] of the current plan (the route every horizon follows)
     horizon: Callable[[int], int]
     max_subsets: int = 2000
+    max_candidates: int = 24
     swap_candidates: int = 8
     max_swap_evals: int = 24
-    relaxed_options: dict[str, Any] = field(default_factory=dict)
+    relaxed_options: dict[str, Any] = field(default_factory=lambda: dict(LOOP_RELAXED_OPTIONS))
     lattice: np.ndarray | None = None
     spec_var: float = 0.25
     drill_var: float = 1e-9
@@ -156,6 +163,13 @@ def _map_drills(drills: tuple[int, ...], T_from: int, T_to: int) -> tuple[int, .
     return snap_drills([round(d * T_to / max(T_from, 1)) for d in drills], range(1, T_to + 1))
 
 
+def _spread(T: int, n: int) -> list[int]:
+    """At most ``n`` states of ``1..T``, evenly spread (all of them when ``T <= n``)."""
+    if T <= n:
+        return list(range(1, T + 1))
+    return sorted({int(round(v)) for v in np.linspace(1, T, n)})
+
+
 def _greedy(ctx: SelectionContext) -> tuple[tuple[int, ...], dict[str, Any]]:
     """Lazy greedy from zero drills upward, then single swaps."""
     S: tuple[int, ...] = ()
@@ -169,7 +183,7 @@ def _greedy(ctx: SelectionContext) -> tuple[tuple[int, ...], dict[str, Any]]:
         base = _map_drills(S, ctx.horizon(k), T1)
         if len(base) < k:
             break
-        cands = [j for j in range(1, T1 + 1) if j not in base]
+        cands = [j for j in _spread(T1, ctx.max_candidates) if j not in base]
         heap = [(-stale.get(round(j / T1, 2), math.inf), j) for j in cands]
         heapq.heapify(heap)
         best_v, best_j, fresh = math.inf, -1, 0
@@ -191,7 +205,9 @@ def _greedy(ctx: SelectionContext) -> tuple[tuple[int, ...], dict[str, Any]]:
     while S and improved and evals < ctx.max_swap_evals:
         improved = False
         T = ctx.horizon(len(S))
+        near = sorted({j for d in S for j in (d - 1, d + 1) if 1 <= j <= T} - set(S))
         top = [j for j in ranking if j <= T and j not in S][: ctx.swap_candidates]
+        top = near + [j for j in top if j not in near]
         for i, j in itertools.product(range(len(S)), top):
             if evals >= ctx.max_swap_evals:
                 break
