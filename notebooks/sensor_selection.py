@@ -347,3 +347,133 @@ show_selections(
 # path: the online choice had to be made before the rest of the path was known, so matching
 # the hindsight optimum is not expected. Where enumeration is out of reach (the longer
 # episode), the relaxation's bound still tells how much any placement could gain.
+
+# %% [markdown]
+# ## 5. Inside the loop: GP-PTO choosing its own drills
+#
+# Sections 1-4 select drills on a *fixed* path. `GPPTOPlanner(sensor_selection=...)` makes
+# the choice inside the planner instead, at every replan, with the budget coupling from zero
+# drills upward (`k` drills leave `T(k)` steps, and the path of a `k`-drill plan is the current
+# route resampled to `T(k)` steps), each change judged after a few re-optimisation iterations
+# of the trajectory for its new horizon:
+#
+# * `"perturbation"`: the paper's rule (a random drill now and then, the end steps cut);
+# * `"greedy"`: lazy marginal-gain greedy plus single swaps;
+# * `"relaxed"`: the convex relaxation above, rounded and repaired under the planner's
+#   objective; its certified bound goes into the plan's `info`;
+# * `"exact"`: enumeration when a round has at most `max_subsets` drill sets.
+#
+# `gp-pto-joint` is the greedy rule on the closed-form integrated variance. Here all four run
+# on the same worlds (same seeds) with the integrated objective, against the paper's GP-PTO.
+
+# %%
+from aippms_opt.planners.gp_pto import GPPTOPlanner  # noqa: E402
+
+LOOP_CASES = [(20, 1.0)] if SMALL else [(30, 1.0), (60, 1.0)]
+LOOP_SEEDS = range(1) if SMALL else range(2)
+LOOP_ITERS = {"max_iters": 12, "selection_every": 6} if SMALL else {}
+VARIANTS = {
+    "gp-pto (paper)": {},
+    "perturbation": {"sensor_selection": "perturbation", "variance_objective": "integrated"},
+    "greedy (gp-pto-joint)": {"sensor_selection": "greedy", "variance_objective": "integrated"},
+    "relaxed": {"sensor_selection": "relaxed", "variance_objective": "integrated"},
+    "exact": {"sensor_selection": "exact", "variance_objective": "integrated"},
+}
+
+
+class Recording(GPPTOPlanner):
+    """GP-PTO that keeps, for every plan, the belief it planned with and the plan's info."""
+
+    def plan(self, state, belief):
+        out = super().plan(state, belief)
+        self.calls.append((state.budget_left, belief.copy(), out.info))
+        return out
+
+    def reset(self, facts, rng):
+        super().reset(facts, rng)
+        self.calls = []
+
+
+loop_rows, relaxed_calls = [], []
+for budget, sigma in LOOP_CASES:
+    for seed in LOOP_SEEDS:
+        world = RoverProblem(budget=budget, sigma_s=sigma, seed=seed)
+        for name, settings in VARIANTS.items():
+            planner = Recording(line_search="expand", **{**LOOP_ITERS, **settings})
+            rec = run_episode(world, planner)
+            loop_rows.append(
+                {
+                    "case": f"b={budget}, s={sigma}",
+                    "seed": seed,
+                    "method": name,
+                    "variance reduction %": 100 * rec.metrics["variance_reduction"],
+                    "drills": rec.metrics["n_drills"],
+                    "plan ms": 1000 * rec.metrics["plan_time_mean"],
+                    "goal": rec.goal_reached,
+                }
+            )
+            if name == "relaxed":
+                relaxed_calls += [
+                    (world, *call) for call in planner.calls if call[2].get("trajectory")
+                ]
+loop_table = pd.DataFrame(loop_rows)
+loop_table.groupby(["case", "method"], sort=False)[
+    ["variance reduction %", "drills", "plan ms"]
+].mean().round(2)
+
+# %% [markdown]
+# The relaxed rule's certificate, plan by plan: at each replan it solved the lattice-trace
+# selection problem of its longest path (the drills shortening it from the end) and kept the
+# relaxation's proven lower bound on that problem's optimum. Where the problem is small enough
+# to enumerate (the late replans, with little energy left), the exact optimum shows how tight
+# the bound and the relaxation's own rounding are.
+
+# %%
+cert_rows = []
+for world, left, belief, info in relaxed_calls:
+    if "relaxed_points" not in info:
+        continue
+    facts = world.make_world().facts
+    problem = DrillProblem(
+        np.array(info["relaxed_points"]),
+        facts.lattice,
+        spec_var=facts.spectrometer.noise_var,
+        budget=left,
+        belief=belief,
+        shorten=True,
+    )
+    if count_selections(problem) > 20_000:
+        continue  # enumeration out of reach: only the bound is known
+    best = select_drills(problem, "exact")
+    cert_rows.append(
+        {
+            "energy left": left,
+            "points": problem.n_points,
+            "relaxed bound": info["relaxed_bound"],
+            "exact optimum": best.trace,
+            "relaxed rounding": info["relaxed_trace"],
+            "bound gap": best.trace - info["relaxed_bound"],
+        }
+    )
+cert = pd.DataFrame(cert_rows)
+assert (cert["relaxed bound"] <= cert["exact optimum"] + 1e-8).all()  # a bound, every time
+cert.describe().loc[["count", "mean", "max"]].round(4) if len(cert) else cert
+
+# %%
+if len(cert):
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    order = np.argsort(-cert["energy left"].to_numpy())
+    ax.plot(cert["exact optimum"].to_numpy()[order], "o-", label="exact optimum")
+    ax.plot(cert["relaxed bound"].to_numpy()[order], "s--", label="relaxed bound (certified)")
+    ax.plot(cert["relaxed rounding"].to_numpy()[order], "x:", label="relaxed rounding")
+    ax.set_xlabel("replans where enumeration runs (energy left decreasing)")
+    ax.set_ylabel("summed lattice variance")
+    ax.legend()
+    fig.tight_layout()
+
+# %% [markdown]
+# Inside the loop the choice is judged on the planner's full objective after the trajectory
+# has re-optimised for the new horizon, so the rules mostly agree on *how many* drills (often
+# none at low noise, a few at sigma_s = 1), while the paper's perturbation keeps the initial
+# plan's three. REPRODUCTION.md ("Multimodal sensing, optimised") measures the four rules and
+# `gp-pto-joint` on the nine cases with 20 seeds each.

@@ -718,7 +718,7 @@ class GPPTOPlanner(Planner):
             "drill_proposals": rounds,
             "drills_accepted": changes,
         }
-        for key in ("relaxed_bound", "relaxed_trace", "relaxed_drills", "exact"):
+        for key in ("relaxed_bound", "relaxed_trace", "relaxed_drills", "relaxed_points", "exact"):
             if key in selection_info:
                 info[key] = selection_info[key]
         return self._finish(state, x, u, drills, left, info)

@@ -256,6 +256,7 @@ def _relaxed(ctx: SelectionContext, belief: Any) -> tuple[tuple[int, ...], dict[
         "relaxed_trace": sel.trace,
         "relaxed_drills": [d + 1 for d in sel.drills],
         "relaxed_solver": sel.info.get("solver"),
+        "relaxed_points": x_full[1:].tolist(),  # the selection problem's path, to check the bound
     }
     # rounding: for every affordable count k, the k points of the largest relaxed weights moved
     # to the nearest states of the k-drill path, repaired by moving single drills to neighbouring
