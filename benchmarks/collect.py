@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ORDER = ["gp", "solvers", "optim", "gp_pto", "baselines", "problems", "experiments"]
+ORDER = ["gp", "sensing", "solvers", "optim", "gp_pto", "baselines", "problems", "experiments"]
 
 HEADER = """# Benchmarks
 
