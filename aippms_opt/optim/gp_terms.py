@@ -14,8 +14,10 @@ Observed states are ``x[1:]`` (the rover reads at each new position; docs/method
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Iterable, Sequence
+from typing import TypeVar
 
 import numpy as np
 from scipy.special import ndtr
@@ -138,7 +140,45 @@ class _CandidateTerm(ObjectiveTerm):
         return gx, gu
 
 
-class GPVarianceTerm(_CandidateTerm):
+_V = TypeVar("_V", bound="_VarianceTerm")
+
+
+class _VarianceTerm(_CandidateTerm):
+    """A weight ``q`` times a candidate objective (``value`` / ``value_and_grad`` of candidate
+    points and noises) of the trajectory's readings; subclasses set ``self._objective``."""
+
+    name = "variance"
+    lower_bound = 0.0  # a sum or an integral of variances
+    cost = 100.0
+    _objective: TraceObjective | IntegratedVarianceObjective
+
+    def _setup_weight(self, belief: GPBelief, q: float) -> None:
+        what = type(self).__name__
+        if not isinstance(belief, GPBelief):
+            raise ProblemError(f"{what}: belief must be a GPBelief, got {type(belief)!r}.")
+        self.q = _finite_float("q", q, what)
+        if self.q <= 0:
+            raise ProblemError(f"{what}: q must be a finite positive weight, got {q!r}.")
+        self.belief = belief
+
+    def with_drills(self: _V, drills: Iterable[int]) -> _V:
+        """The same term with another drill set (shares the precomputed objective)."""
+        out = copy.copy(self)
+        out.drills = self._check_drills(drills)
+        out._noise_cache = {}
+        return out
+
+    def value(self, x: np.ndarray, u: np.ndarray) -> float:
+        return self.q * self._objective.value(*self._candidates(x))
+
+    def value_and_gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        res = self._objective.value_and_grad(*self._candidates(x))
+        return self.q * res.value, self._scatter(x, res.d_x, self.q), np.zeros_like(u)
+
+
+class GPVarianceTerm(_VarianceTerm):
     """``q * Tr(Sigma_post(query))`` after observing the trajectory (docs/method.md §3, paper eq.
     objective).
 
@@ -165,10 +205,6 @@ class GPVarianceTerm(_CandidateTerm):
         State dims that are the position (``(0, 1)`` for the rover).
     """
 
-    name = "variance"
-    lower_bound = 0.0  # a trace of a covariance
-    cost = 100.0
-
     def __init__(
         self,
         belief: GPBelief,
@@ -182,41 +218,14 @@ class GPVarianceTerm(_CandidateTerm):
         position_dims: Sequence[int] = (0, 1),
         _trace: TraceObjective | None = None,
     ) -> None:
-        if not isinstance(belief, GPBelief):
-            raise ProblemError(f"GPVarianceTerm: belief must be a GPBelief, got {type(belief)!r}.")
-        self.q = _finite_float("q", q, "GPVarianceTerm")
-        if self.q <= 0:
-            raise ProblemError(f"GPVarianceTerm: q must be a finite positive weight, got {q!r}.")
-        self.belief = belief
+        self._setup_weight(belief, q)
         self.trace = TraceObjective(belief, query) if _trace is None else _trace
+        self._objective = self.trace
         self.query = self.trace.Xq
         self._setup_candidates(noise_var, drills, drill_var, include_x0, position_dims, belief.dim)
 
-    def with_drills(self, drills: Iterable[int]) -> GPVarianceTerm:
-        """The same term with another drill set (shares the precomputed trace objective)."""
-        return GPVarianceTerm(
-            self.belief,
-            self.query,
-            q=self.q,
-            noise_var=self.noise_var,
-            drills=drills,
-            drill_var=self.drill_var,
-            include_x0=self.include_x0,
-            position_dims=self.position_dims,
-            _trace=self.trace,
-        )
 
-    def value(self, x: np.ndarray, u: np.ndarray) -> float:
-        return self.q * self.trace.value(*self._candidates(x))
-
-    def value_and_gradient(
-        self, x: np.ndarray, u: np.ndarray
-    ) -> tuple[float, np.ndarray, np.ndarray]:
-        res = self.trace.value_and_grad(*self._candidates(x))
-        return self.q * res.value, self._scatter(x, res.d_x, self.q), np.zeros_like(u)
-
-
-class GPIntegratedVarianceTerm(_CandidateTerm):
+class GPIntegratedVarianceTerm(_VarianceTerm):
     """``q * integral over the box of the posterior variance`` after observing the trajectory.
 
     The closed form of :mod:`aippms_opt.gp_integrated` (squared-exponential kernel) with exact
@@ -227,10 +236,6 @@ class GPIntegratedVarianceTerm(_CandidateTerm):
     reduction); ``q`` scales it (a planner on the 121-point lattice uses ``q = 121 / |box|`` for
     the same weight as the trace).
     """
-
-    name = "variance"
-    lower_bound = 0.0  # an integral of variances
-    cost = 100.0
 
     def __init__(
         self,
@@ -243,43 +248,12 @@ class GPIntegratedVarianceTerm(_CandidateTerm):
         drill_var: float = 1e-9,
         include_x0: bool = False,
         position_dims: Sequence[int] = (0, 1),
-        _objective: IntegratedVarianceObjective | None = None,
     ) -> None:
-        what = "GPIntegratedVarianceTerm"
-        if not isinstance(belief, GPBelief):
-            raise ProblemError(f"{what}: belief must be a GPBelief, got {type(belief)!r}.")
-        self.q = _finite_float("q", q, what)
-        if self.q <= 0:
-            raise ProblemError(f"{what}: q must be a finite positive weight, got {q!r}.")
-        self.belief = belief
-        self.integral = (
-            IntegratedVarianceObjective(belief, bounds) if _objective is None else _objective
-        )
+        self._setup_weight(belief, q)
+        self.integral = IntegratedVarianceObjective(belief, bounds)
+        self._objective = self.integral
         self.bounds = self.integral.bounds
         self._setup_candidates(noise_var, drills, drill_var, include_x0, position_dims, belief.dim)
-
-    def with_drills(self, drills: Iterable[int]) -> GPIntegratedVarianceTerm:
-        """The same term with another drill set (shares the precomputed objective)."""
-        return GPIntegratedVarianceTerm(
-            self.belief,
-            self.bounds,
-            q=self.q,
-            noise_var=self.noise_var,
-            drills=drills,
-            drill_var=self.drill_var,
-            include_x0=self.include_x0,
-            position_dims=self.position_dims,
-            _objective=self.integral,
-        )
-
-    def value(self, x: np.ndarray, u: np.ndarray) -> float:
-        return self.q * self.integral.value(*self._candidates(x))
-
-    def value_and_gradient(
-        self, x: np.ndarray, u: np.ndarray
-    ) -> tuple[float, np.ndarray, np.ndarray]:
-        res = self.integral.value_and_grad(*self._candidates(x))
-        return self.q * res.value, self._scatter(x, res.d_x, self.q), np.zeros_like(u)
 
 
 class ExpectedImprovementTerm(_CandidateTerm):
