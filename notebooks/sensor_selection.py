@@ -451,13 +451,18 @@ for world, left, belief, info in relaxed_calls:
             "points": problem.n_points,
             "relaxed bound": info["relaxed_bound"],
             "exact optimum": best.trace,
+            "exact drills": len(best.drills),
             "relaxed rounding": info["relaxed_trace"],
             "bound gap": best.trace - info["relaxed_bound"],
         }
     )
 cert = pd.DataFrame(cert_rows)
 assert (cert["relaxed bound"] <= cert["exact optimum"] + 1e-8).all()  # a bound, every time
-cert.describe().loc[["count", "mean", "max"]].round(4) if len(cert) else cert
+print(
+    f"{len(cert)} replans enumerated; the optimum drills in {(cert['exact drills'] > 0).sum()}; "
+    f"bound gap 0 in {(cert['bound gap'] < 1e-9).sum()}, largest {cert['bound gap'].max():.4f}"
+)
+cert.describe().loc[["count", "mean", "max"]].round(4)
 
 # %%
 if len(cert):
@@ -472,8 +477,15 @@ if len(cert):
     fig.tight_layout()
 
 # %% [markdown]
+# On these replans the certificate is tight: the lattice-trace problem of the longest path
+# (each drill shortening it by three readings from its end) is best solved by drilling
+# nowhere, and the relaxation proves it (its spectral bound for every drill count is above
+# the no-drill value), so bound, rounding and optimum coincide. The drills the relaxed rule
+# does plan come from its rounding under the planner's own objective, on the resampled
+# route, where paying for a drill keeps the route and the goal.
+#
 # Inside the loop the choice is judged on the planner's full objective after the trajectory
-# has re-optimised for the new horizon, so the rules mostly agree on *how many* drills (often
-# none at low noise, a few at sigma_s = 1), while the paper's perturbation keeps the initial
-# plan's three. REPRODUCTION.md ("Multimodal sensing, optimised") measures the four rules and
+# has re-optimised for the new horizon, so the rules mostly agree on *how many* drills (none
+# at low noise, a few at sigma_s = 1), while the paper's perturbation keeps the initial plan's
+# three. REPRODUCTION.md ("Multimodal sensing, optimised") measures the four rules and
 # `gp-pto-joint` on the nine cases with 20 seeds each.

@@ -123,6 +123,16 @@ def main() -> None:
             vals = [r["plan"] for r in runs[m][case].values()]
             cells.append(f"{np.mean(vals) / np.mean(base):.2f}" if vals and base else "-")
         print(f"| {case_label(*case)} | " + " | ".join(cells) + " |")
+    base_all = [r["plan"] for d in runs["gp-pto"].values() for r in d.values()]
+    for m in methods:
+        if m == "gp-pto":
+            continue
+        vals = [r["plan"] for d in runs[m].values() for r in d.values()]
+        if vals:
+            print(
+                f"\nAll cases: {m} {np.mean(vals):.0f} ms per step against gp-pto "
+                f"{np.mean(base_all):.0f} ms ({np.mean(vals) / np.mean(base_all):.2f}x)"
+            )
     bad = [
         (m, c, s)
         for m in methods
