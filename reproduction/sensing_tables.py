@@ -102,6 +102,19 @@ def main() -> None:
                 wins += 1
         print(f"| {case_label(*case)} | " + " | ".join(cells) + " |")
     print(f"\ngp-pto-joint ahead of mcts-dpw at 5 %: {wins} of 9 cases")
+    print("\n### Paired Wilcoxon tests of the final RMSE (two-sided; bold: lower at 5 %)\n")
+    print("| case | " + " | ".join(f"{a} - {b}" for a, b in pairs) + " |")
+    print("| --- |" + " --- |" * len(pairs))
+    for case in CASES:
+        cells = []
+        for a, b in pairs:
+            if a not in runs or b not in runs:
+                cells.append("-")
+                continue
+            n, d, p = paired(runs, a, b, case, "rmse")
+            mark = "**" if p < 0.05 and d < 0 else ""
+            cells.append(f"{mark}{d:+.3f} (p = {p:.2g}){mark}")
+        print(f"| {case_label(*case)} | " + " | ".join(cells) + " |")
     print("\n### Drills per run by sigma_s (all budgets)\n")
     print("| method | " + " | ".join(f"sigma_s = {s:g}" for s in (0.1, 0.5, 1.0)) + " |")
     print("| --- | --- | --- | --- |")
@@ -133,14 +146,11 @@ def main() -> None:
                 f"\nAll cases: {m} {np.mean(vals):.0f} ms per step against gp-pto "
                 f"{np.mean(base_all):.0f} ms ({np.mean(vals) / np.mean(base_all):.2f}x)"
             )
-    bad = [
-        (m, c, s)
-        for m in methods
-        for c, d in runs[m].items()
-        for s, r in d.items()
-        if not r["goal"] or r["spent"] > c[0] + 1e-9
-    ]
-    print(f"\nRuns that missed the goal or overspent: {len(bad)} {bad[:10]}")
+    for m in methods:
+        missed = sum(not r["goal"] for d in runs[m].values() for r in d.values())
+        over = sum(r["spent"] > c[0] + 1e-9 for c, d in runs[m].items() for r in d.values())
+        total = sum(len(d) for d in runs[m].values())
+        print(f"\n{m}: {total} runs, goal missed in {missed}, budget exceeded in {over}")
 
 
 if __name__ == "__main__":
