@@ -138,6 +138,12 @@ class EpisodeRecord:
         Seconds per planning call.
     metrics
         Histories and statistics from :func:`aippms_opt.metrics.episode_metrics`.
+    planned
+        ``None`` (the default), or one entry per planning call when the episode was run with
+        ``keep_plans=True``: ``{"step": k, "trajectory": [[x, y], ...], "drills": [i, ...]}``,
+        the plan made after ``k`` executed steps as positions from the rover's position then
+        (row 0) and the indices of its drilled positions. Saved under the ``planned`` key only
+        when kept.
     """
 
     method: str
@@ -153,6 +159,7 @@ class EpisodeRecord:
     settings: dict[str, Any] = field(default_factory=dict)
     wall_time: float | None = None
     error: str | None = None
+    planned: list[dict[str, Any]] | None = None
 
     def __post_init__(self) -> None:
         self.true_map = np.asarray(self.true_map, dtype=float)
@@ -173,6 +180,8 @@ class EpisodeRecord:
         self.observations = [
             o if isinstance(o, Observation) else Observation.from_dict(o) for o in self.observations
         ]
+        if self.planned is not None:
+            self.planned = [_planned_entry(p) for p in self.planned]
 
     @property
     def budget(self) -> float:
@@ -213,7 +222,7 @@ class EpisodeRecord:
             "settings": _plain(self.settings),
             "wall_time": self.wall_time,
             "error": self.error,
-        }
+        } | ({} if self.planned is None else {"planned": _plain(self.planned)})
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EpisodeRecord:
@@ -237,6 +246,7 @@ class EpisodeRecord:
             settings=dict(d.get("settings", {})),
             wall_time=d.get("wall_time"),
             error=d.get("error"),
+            planned=d.get("planned"),
         )
 
     def to_json(self) -> str:
@@ -329,8 +339,7 @@ def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
     unless the run failed (``status = "error"``), that the observations, trajectory and drills
     agree, the energy spent stays within the budget, the histories ``trace``, ``rmse``, ``ei``
     have one finite value >= 0 per budget unit 0..b with ``trace`` never above its prior value,
-    and the
-    statistics are finite and in range (``variance_reduction`` in [0, 1] and equal to the
+    and the statistics are finite and in range (``variance_reduction`` in [0, 1] and equal to the
     history's (max - min) / max, ``final_*`` equal to the histories' last values).
 
     Raises
@@ -429,6 +438,23 @@ def _check_expected(method: str, case: dict[str, Any], expect: dict[str, Any]) -
         want = ", ".join(f"{k} = {expect[k]!r}" for k in wrong)
         have = ", ".join(f"{k} = {v!r}" for k, v in wrong.items())
         raise RecordError(f"the record is of {have}, but its path says {want}.")
+
+
+def _planned_entry(entry: Any) -> dict[str, Any]:
+    """One ``planned`` entry checked: ``step`` >= 0, ``trajectory`` [k, 2] finite, ``drills``
+    indices into it."""
+    try:
+        step = int(entry["step"])
+        traj = np.asarray(entry["trajectory"], dtype=float).reshape(-1, 2)
+        drills = [int(i) for i in entry.get("drills", [])]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RecordError(
+            "a planned entry is {'step': k, 'trajectory': [[x, y], ...], 'drills': [...]}, "
+            f"got {entry!r} ({exc})."
+        ) from None
+    if step < 0 or not np.all(np.isfinite(traj)) or any(not 0 <= i < len(traj) for i in drills):
+        raise RecordError(f"planned entry at step {step} is inconsistent: {entry!r}.")
+    return {"step": step, "trajectory": traj, "drills": drills}
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -9,7 +9,8 @@ Layout of a sweep folder ``DIR``::
     DIR/histories.parquet, DIR/plan_times.parquet, DIR/drills.parquet
 
 Every file is written atomically (temporary file + rename), so an interrupted sweep leaves only
-whole files. A rerun with the same settings skips the runs whose record exists; a rerun with
+whole files. A rerun with the same settings skips the runs whose record exists and passes the record
+checks (:func:`record_status`; a corrupt file is named and run again); a rerun with
 *different* planner options or world settings for a method already in the folder is refused, because
 it would mix two experiments in one table.
 """
@@ -36,6 +37,7 @@ __all__ = [
     "folder_lock",
     "load_manifest",
     "prepare_folder",
+    "check_folder",
     "add_session",
     "record_state",
     "record_status",
@@ -126,6 +128,17 @@ def prepare_folder(out: str | Path, spec: SweepSpec, targets: dict[str, str]) ->
     SweepFolderError
         When ``out`` was made with other settings for a method of ``spec`` or other world settings.
     """
+    data, merged = check_folder(Path(out), spec, targets)
+    _write_manifest(Path(out), data)
+    (Path(out) / "records").mkdir(exist_ok=True)
+    return merged
+
+
+def check_folder(
+    out: str | Path, spec: SweepSpec, targets: dict[str, str]
+) -> tuple[dict[str, Any], SweepSpec]:
+    """What :func:`prepare_folder` would write (the manifest and the merged description), with the
+    same errors, writing nothing (``aippms bench --dry-run``)."""
     out = Path(out)
     old = load_manifest(out)
     if old is None:
@@ -166,9 +179,7 @@ def prepare_folder(out: str | Path, spec: SweepSpec, targets: dict[str, str]) ->
         "targets": {**stored_targets, **targets},
         "sessions": sessions,
     }
-    _write_manifest(out, data)
-    (out / "records").mkdir(exist_ok=True)
-    return merged
+    return data, merged
 
 
 def _as_json(settings: Any) -> Any:
