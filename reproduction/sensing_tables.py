@@ -63,9 +63,19 @@ def main() -> None:
     parser.add_argument(
         "--methods", default="gp-pto,gp-pto-joint,gp-pto-relaxed,gp-pto-exact,mcts-dpw"
     )
+    parser.add_argument(
+        "--common-seeds",
+        action="store_true",
+        help="keep, per case, only the seeds every listed method has (a partial sweep)",
+    )
     args = parser.parse_args()
     runs = load(args.folders)
     methods = [m for m in args.methods.split(",") if m in runs]
+    if args.common_seeds:
+        for case in CASES:
+            common = set.intersection(*(set(runs[m][case]) for m in methods))
+            for m in methods:
+                runs[m][case] = {k: v for k, v in runs[m][case].items() if k in common}
     for key, title, fmt in [
         ("vr", "Variance reduction (%), 101 x 101 grid", "{:.1f} ± {:.1f}"),
         ("ivr", "Integrated-variance reduction (%), closed form", "{:.1f} ± {:.1f}"),
@@ -84,7 +94,7 @@ def main() -> None:
                 cells.append(f"{cell} (n={len(vals)})" if vals and len(vals) != 20 else cell)
             print(f"| {case_label(*case)} | " + " | ".join(cells) + " |")
     print("\n### Paired Wilcoxon tests of the variance reduction (two-sided)\n")
-    pairs = [("gp-pto-joint", "mcts-dpw"), ("gp-pto-joint", "gp-pto")]
+    pairs = [(a, b) for a, b in [("gp-pto-joint", "mcts-dpw"), ("gp-pto-joint", "gp-pto")]]
     pairs += [(m, "gp-pto-joint") for m in ("gp-pto-relaxed", "gp-pto-exact") if m in runs]
     print("| case | " + " | ".join(f"{a} - {b}" for a, b in pairs) + " |")
     print("| --- |" + " --- |" * len(pairs))
@@ -136,6 +146,8 @@ def main() -> None:
             vals = [r["plan"] for r in runs[m][case].values()]
             cells.append(f"{np.mean(vals) / np.mean(base):.2f}" if vals and base else "-")
         print(f"| {case_label(*case)} | " + " | ".join(cells) + " |")
+    if "gp-pto" not in runs:
+        return
     base_all = [r["plan"] for d in runs["gp-pto"].values() for r in d.values()]
     for m in methods:
         if m == "gp-pto":
