@@ -428,6 +428,73 @@ class GPBelief:
         out.add_many(X, y, noise_var)
         return out
 
+    # -- hyperparameters ----------------------------------------------------------------------
+
+    def fit_hyperparameters(
+        self,
+        *,
+        length_scale_bounds: tuple[float, float] = (1e-2, 1e1),
+        variance_bounds: tuple[float, float] = (1e-2, 1e2),
+        learn_noise: bool = False,
+        noise_bounds: tuple[float, float] = (1e-6, 1e1),
+        restarts: int = 2,
+        priors: dict[str, tuple[float, float]] | None = None,
+        rng: np.random.Generator | int | None = 0,
+    ):
+        """Type-II maximum likelihood of the kernel on the readings; the belief is refitted.
+
+        Maximises the log marginal likelihood over the log length scale and log signal variance
+        (and, with ``learn_noise``, one log noise variance shared by the non-exact readings) with
+        L-BFGS-B within the bounds, from the current kernel (warm start) and ``restarts`` log-uniform
+        starts from ``rng``; ``priors`` ``{"length_scale": (mu, sigma), ...}`` add normal priors on
+        the log-parameters (MAP). The same optimum as scikit-learn's ``GaussianProcessRegressor``
+        with ``ConstantKernel * RBF`` (and ``+ WhiteKernel``) on the same bounds. See
+        :mod:`aippms_opt.hyper`.
+
+        Returns
+        -------
+        aippms_opt.hyper.HyperparameterFit
+            The fitted values and the log marginal likelihood; :attr:`kernel` (and the noise of the
+            noisy readings) now hold them and the factor is rebuilt.
+        """
+        from aippms_opt.hyper import EXACT_NOISE, fit_se_hyperparameters
+
+        k = self._k
+        noise = np.array(self._noise[:k])
+        fit = fit_se_hyperparameters(
+            self._X[:k],
+            self._y[:k],
+            noise,
+            length_scale=self.kernel.length_scale,
+            variance=self.kernel.variance,
+            prior_mean=self.prior_mean,
+            jitter=self.jitter,
+            length_scale_bounds=length_scale_bounds,
+            variance_bounds=variance_bounds,
+            learn_noise=learn_noise,
+            noise_bounds=noise_bounds,
+            restarts=restarts,
+            priors=priors,
+            rng=rng,
+        )
+        if fit.noise_var is not None:
+            noise[noise > EXACT_NOISE] = fit.noise_var
+        self.refit(SquaredExponential(fit.length_scale, fit.variance), noise_var=noise)
+        return fit
+
+    def refit(self, kernel: SquaredExponential, noise_var: object | None = None) -> None:
+        """Use ``kernel`` (and optionally new noise variances ``[k]``) and rebuild the factor."""
+        if not isinstance(kernel, SquaredExponential):
+            raise BeliefError(f"kernel must be a SquaredExponential, got {type(kernel).__name__}.")
+        k = self._k
+        X, y = np.array(self._X[:k]), np.array(self._y[:k])
+        noise = np.array(self._noise[:k]) if noise_var is None else noise_var
+        noise = check_vector("noise_var", noise, k, nonnegative=True)
+        self.kernel = kernel
+        self._k = 0
+        self._allocate(max(16, self._X.shape[0]))
+        self.add_many(X.reshape(k, self.dim), y, noise)
+
     # -- prediction ---------------------------------------------------------------------------
 
     def predict(self, Xq: object, full_cov: bool = False) -> tuple[np.ndarray, np.ndarray]:

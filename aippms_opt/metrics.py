@@ -2,7 +2,8 @@
 
 Evaluation replays a method's observations, in order, into a fresh GP (squared-exponential kernel,
 length scale 0.1, signal variance 1, zero prior mean) and predicts on the 101 x 101 evaluation grid
-(spacing 0.01), comparing with the true map there (nearest lattice cell). Histories have one
+(spacing 0.01), comparing with the true map there (nearest lattice cell). On another domain
+(``case["bounds"]``) the grid spans it and the length scale is 0.1 of its longer side. Histories have one
 value per budget unit u = 0..floor(b): the value after every observation with
 ``budget_spent <= u``; the last value is carried to b.
 
@@ -25,7 +26,7 @@ EI).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -33,7 +34,7 @@ from scipy.linalg import LinAlgError, cholesky, solve_triangular
 
 from aippms_opt.errors import RecordError
 from aippms_opt.gp import SquaredExponential, expected_improvement
-from aippms_opt.problems import nearest_cells
+from aippms_opt.problems import UNIT_BOUNDS, check_bounds, domain_points, domain_scale, grid_indices
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.record import EpisodeRecord
@@ -43,6 +44,8 @@ __all__ = [
     "DEFAULT_EVALUATION",
     "evaluation_grid",
     "lattice_value",
+    "record_bounds",
+    "domain_evaluation",
     "prefix_posteriors",
     "metric_histories",
     "variance_reduction",
@@ -73,22 +76,41 @@ class EvaluationSettings:
 DEFAULT_EVALUATION = EvaluationSettings()
 
 
-def evaluation_grid(size: int = 101) -> np.ndarray:
-    """The ``size`` x ``size`` grid over the unit square, [size*size, 2], row k = (i, j) with
-    k = i*size + j at (i/(size-1), j/(size-1))."""
+def record_bounds(record: EpisodeRecord) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The domain of a record's world: ``case["bounds"]``, else the unit square."""
+    bounds = record.case.get("bounds")
+    return UNIT_BOUNDS if bounds is None else check_bounds(bounds)
+
+
+def domain_evaluation(settings: EvaluationSettings, bounds: object) -> EvaluationSettings:
+    """``settings`` with the length scale in the domain's units: ``length_scale`` times the
+    domain's longer side (unchanged on the unit square)."""
+    scale = domain_scale(check_bounds(bounds))
+    if scale == 1.0:
+        return settings
+    return replace(settings, length_scale=settings.length_scale * scale)
+
+
+def evaluation_grid(size: int = 101, bounds: object = None) -> np.ndarray:
+    """The ``size`` x ``size`` grid over the unit square (or the domain ``bounds``),
+    [size*size, 2], row k = (i, j) with k = i*size + j at (i/(size-1), j/(size-1))."""
+    if bounds is not None and check_bounds(bounds) != UNIT_BOUNDS:
+        return domain_points((size, size), check_bounds(bounds))
     g = np.linspace(0.0, 1.0, size)
     gx, gy = np.meshgrid(g, g, indexing="ij")
     return np.column_stack([gx.ravel(), gy.ravel()])
 
 
-def lattice_value(true_map: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Value of the nearest lattice cell of ``true_map`` [n, n] at points ``X`` [k, 2].
+def lattice_value(true_map: np.ndarray, X: np.ndarray, bounds: object = None) -> np.ndarray:
+    """Value of the nearest grid point of ``true_map`` [nx, ny] (spanning ``bounds``, default the
+    unit square) at points ``X`` [k, 2].
 
     Ties (a point exactly half-way between two cells) go to the upper cell; coordinates are rounded
     to 9 decimals first so that 0.15 and 0.1 + 0.05 fall in the same cell.
     """
     true_map = np.asarray(true_map, dtype=float)
-    idx = nearest_cells(np.asarray(X, dtype=float).reshape(-1, 2), true_map.shape[0])
+    domain = UNIT_BOUNDS if bounds is None else check_bounds(bounds)
+    idx = grid_indices(np.asarray(X, dtype=float).reshape(-1, 2), true_map.shape, domain)
     return true_map[idx[:, 0], idx[:, 1]]
 
 
@@ -158,8 +180,10 @@ def metric_histories(
         raise RecordError(
             f"the record spends {spent[-1]:.6g} energy units, more than its budget {budget:.6g}."
         )
-    grid = evaluation_grid(settings.grid)
-    truth = lattice_value(record.true_map, grid)
+    bounds = record_bounds(record)
+    settings = domain_evaluation(settings, bounds)
+    grid = evaluation_grid(settings.grid, bounds)
+    truth = lattice_value(record.true_map, grid, bounds)
     mean, var = prefix_posteriors(X, y, s, grid, settings)
     trace_p = var.sum(axis=1)
     rmse_p = np.sqrt(np.mean((mean - truth) ** 2, axis=1))

@@ -7,8 +7,10 @@ The JSON form is a contract that outside tools read; its keys are fixed:
 ``case``
     ``{"budget": b, "sigma_s": s, "seed": i, ...}`` (extra world parameters may follow).
 ``true_map``
-    A list of n lists; ``true_map[i][j]`` is the value at the lattice point
-    (x = i/(n-1), y = j/(n-1)).
+    A list of nx lists of ny values; ``true_map[i][j]`` is the value at the i-th x and j-th y grid
+    point: (x = i/(n-1), y = j/(n-1)) on the unit square; on another domain (``case["bounds"] =
+    [[x_min, x_max], [y_min, y_max]]``, with ``case["field_source"]`` saying where a field came
+    from) the grid spans the domain.
 ``observations``
     In order, each ``{"x": [x, y], "value": v, "noise_var": s2, "sensor": "spectrometer" | "drill",
     "budget_spent": e}`` where ``e`` is the energy spent once that reading had been taken.
@@ -23,8 +25,9 @@ The JSON form is a contract that outside tools read; its keys are fixed:
     ``{"trace": [...], "rmse": [...], "ei": [...], "variance_reduction": r, ...}``, histories with
     one value per budget unit 0..b (see :mod:`aippms_opt.metrics`).
 
-Further keys (``goal_reached``, ``status``, ``settings``, ``wall_time``, ``error``, ``version``) are
-additions that readers may ignore.
+Further keys (``goal_reached``, ``status``, ``settings``, ``wall_time``, ``error``, ``version``,
+``hyperparameters``: the belief's kernel values used at each planning call) are additions that
+readers may ignore.
 """
 
 from __future__ import annotations
@@ -115,6 +118,9 @@ class EpisodeRecord:
         Seconds per planning call.
     metrics
         Histories and statistics from :func:`aippms_opt.metrics.episode_metrics`.
+    hyperparameters
+        One entry per planning call: ``{"step", "length_scale", "variance", "noise_var"}``, the
+        belief's kernel values the planner was given (refits under ``hyperparameters="learn"``).
     """
 
     method: str
@@ -130,12 +136,13 @@ class EpisodeRecord:
     settings: dict[str, Any] = field(default_factory=dict)
     wall_time: float | None = None
     error: str | None = None
+    hyperparameters: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.true_map = np.asarray(self.true_map, dtype=float)
-        if self.true_map.ndim != 2 or self.true_map.shape[0] != self.true_map.shape[1]:
-            raise RecordError(f"true_map must be a square [n, n] array, got {self.true_map.shape}.")
-        if self.true_map.shape[0] < 2 or not np.all(np.isfinite(self.true_map)):
+        if self.true_map.ndim != 2:
+            raise RecordError(f"true_map must be a 2-D [nx, ny] array, got {self.true_map.shape}.")
+        if min(self.true_map.shape) < 2 or not np.all(np.isfinite(self.true_map)):
             raise RecordError("true_map must be at least 2 x 2 and finite.")
         missing = {"budget", "sigma_s", "seed"} - set(self.case)
         if missing:
@@ -190,6 +197,7 @@ class EpisodeRecord:
             "settings": _plain(self.settings),
             "wall_time": self.wall_time,
             "error": self.error,
+            "hyperparameters": _plain(self.hyperparameters),
         }
 
     @classmethod
@@ -214,6 +222,7 @@ class EpisodeRecord:
             settings=dict(d.get("settings", {})),
             wall_time=d.get("wall_time"),
             error=d.get("error"),
+            hyperparameters=list(d.get("hyperparameters", [])),
         )
 
     def to_json(self) -> str:

@@ -1,6 +1,7 @@
 """Worlds and benchmark cases (installed as ``aippms_opt.problems``).
 
-The Rover Exploration world of docs/method.md §1: seeded maps (:func:`generate_map`, a GP family),
+The Rover Exploration world of docs/method.md §1: seeded maps (:func:`generate_map`, a GP family, the Jacksboro terrain),
+fields from data (:class:`Field`, :func:`load_field`), obstacles (:class:`Disc`, :class:`Polygon`),
 settings (:class:`RoverProblem`), the planner's view (:class:`WorldFacts`), the true world
 (:class:`RoverWorld`), the grid action model (:class:`GridModel`) and the 9 benchmark cases.
 """
@@ -15,6 +16,18 @@ from .cases import (
     get_case,
     parse_case,
 )
+from .fields import (
+    UNIT_BOUNDS,
+    Field,
+    check_bounds,
+    domain_points,
+    domain_scale,
+    field_from_array,
+    grid_indices,
+    jacksboro_field,
+    jacksboro_window,
+    load_field,
+)
 from .grid import GRID_ACTIONS, MOVES, GridModel
 from .maps import (
     MAP_FAMILIES,
@@ -23,6 +36,14 @@ from .maps import (
     gp_sample,
     lattice_points,
     nearest_cells,
+)
+from .obstacles import (
+    Disc,
+    Polygon,
+    first_crossing,
+    obstacle_from_dict,
+    path_length,
+    shortest_path,
 )
 from .rover import (
     START_BASE,
@@ -36,6 +57,22 @@ from .seeding import STREAMS, stream_rng, stream_seed
 from .sensors import DRILL, DRILL_NOISE_VAR, SENSOR_NAMES, SPECTROMETER, Sensor
 
 __all__ = [
+    "UNIT_BOUNDS",
+    "Disc",
+    "Field",
+    "Polygon",
+    "check_bounds",
+    "domain_points",
+    "domain_scale",
+    "field_from_array",
+    "first_crossing",
+    "grid_indices",
+    "jacksboro_field",
+    "jacksboro_window",
+    "load_field",
+    "obstacle_from_dict",
+    "path_length",
+    "shortest_path",
     "BENCHMARK_CASES",
     "BUDGETS",
     "DRILL",

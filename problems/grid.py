@@ -23,7 +23,7 @@ import numpy as np
 from aippms_opt.errors import ProblemError
 
 from ._checks import check_cell, check_float, check_int
-from .maps import nearest_cells
+from .fields import UNIT_BOUNDS, Bounds, check_bounds, domain_points, grid_indices
 
 __all__ = ["GRID_ACTIONS", "MOVES", "GridModel"]
 
@@ -61,12 +61,20 @@ class GridModel:
     step_cost, drill_cost
         Energy of a cardinal move or wait (> 0; diagonals cost sqrt(2) times it) and of a drill
         (> 0).
+    bounds
+        The domain the lattice spans (default the unit square).
+    blocked
+        Moves ``(i, j, action)`` that enter or cross an obstacle (from :meth:`from_facts`); they
+        are never feasible, and the cost to the goal is then the shortest path round them
+        (Dijkstra) instead of the octile distance.
     """
 
     n: int = 11
     goal_cell: tuple[int, int] = (10, 10)
     step_cost: float = 1.0
     drill_cost: float = 3.0
+    bounds: Bounds = UNIT_BOUNDS
+    blocked: frozenset[tuple[int, int, str]] = frozenset()
     # Precomputed in __post_init__: (action, di, dj, cost) rows and the cost-to-goal table [n, n].
     _table: tuple[tuple[str, int, int, float], ...] = field(init=False, repr=False, compare=False)
     _ctg: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
@@ -77,8 +85,13 @@ class GridModel:
         for name in ("step_cost", "drill_cost"):
             value = check_float(name, getattr(self, name), minimum=0.0, strict_min=True)
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "bounds", check_bounds(self.bounds))
+        object.__setattr__(self, "blocked", frozenset(self.blocked))
         table = tuple((a, *MOVES[a], self.cost(a)) for a in GRID_ACTIONS)
-        ctg = tuple(tuple(self._octile(i, j) for j in range(self.n)) for i in range(self.n))
+        if self.blocked:
+            ctg = self._dijkstra(table)
+        else:
+            ctg = tuple(tuple(self._octile(i, j) for j in range(self.n)) for i in range(self.n))
         object.__setattr__(self, "_table", table)
         object.__setattr__(self, "_ctg", ctg)
 
@@ -87,9 +100,34 @@ class GridModel:
         lo, hi = min(di, dj), max(di, dj)
         return (_SQRT2 * lo + (hi - lo)) * self.step_cost
 
+    def _dijkstra(self, table: tuple) -> tuple[tuple[float, ...], ...]:
+        """Cost to the goal of every cell over the unblocked moves (inf if cut off)."""
+        import heapq
+
+        n = self.n
+        dist = [[math.inf] * n for _ in range(n)]
+        gi, gj = self.goal_cell
+        dist[gi][gj] = 0.0
+        heap = [(0.0, gi, gj)]
+        moves = [(a, di, dj, c) for a, di, dj, c in table if (di, dj) != (0, 0)]
+        while heap:
+            d, i, j = heapq.heappop(heap)
+            if d > dist[i][j]:
+                continue
+            for action, di, dj, cost in moves:
+                # the move (i - di, j - dj) --action--> (i, j), looked at from its start
+                pi, pj = i - di, j - dj
+                if 0 <= pi < n and 0 <= pj < n and (pi, pj, action) not in self.blocked:
+                    nd = d + cost
+                    if nd < dist[pi][pj]:
+                        dist[pi][pj] = nd
+                        heapq.heappush(heap, (nd, pi, pj))
+        return tuple(tuple(row) for row in dist)
+
     @classmethod
     def from_facts(cls, facts: object) -> GridModel:
-        """The grid model of a world: its lattice size, the goal's nearest cell and its costs."""
+        """The grid model of a world: its lattice size, the goal's nearest cell, its costs, its
+        domain, and the moves its obstacles block."""
         try:
             n, goal, step_cost, drill_cost = (
                 facts.n,  # type: ignore[attr-defined]
@@ -101,8 +139,18 @@ class GridModel:
             raise ProblemError(
                 f"from_facts needs a WorldFacts, got {type(facts).__name__}."
             ) from exc
-        i, j = nearest_cells(np.asarray(goal, dtype=float), n)
-        return cls(n=n, goal_cell=(int(i), int(j)), step_cost=step_cost, drill_cost=drill_cost)
+        bounds = check_bounds(getattr(facts, "bounds", UNIT_BOUNDS))
+        obstacles = tuple(getattr(facts, "obstacles", ()))
+        i, j = grid_indices(np.asarray(goal, dtype=float), (n, n), bounds)
+        blocked = blocked_moves(n, bounds, obstacles) if obstacles else frozenset()
+        return cls(
+            n=n,
+            goal_cell=(int(i), int(j)),
+            step_cost=step_cost,
+            drill_cost=drill_cost,
+            bounds=bounds,
+            blocked=blocked,
+        )
 
     def cost(self, action: str) -> float:
         """Energy of ``action``: cardinal/wait ``step_cost``, diagonal ``sqrt(2) step_cost``, drill
@@ -138,11 +186,14 @@ class GridModel:
         ``cost(a) + cost_to_goal(next) <= budget_left`` (up to 1e-9). Empty when none is."""
         i, j = check_cell("cell", cell, self.n)
         budget_left = check_float("budget_left", budget_left)
-        n, ctg, limit = self.n, self._ctg, budget_left + _TOL
+        n, ctg, limit, blocked = self.n, self._ctg, budget_left + _TOL, self.blocked
         return tuple(
             action
             for action, di, dj, cost in self._table
-            if 0 <= i + di < n and 0 <= j + dj < n and cost + ctg[i + di][j + dj] <= limit
+            if 0 <= i + di < n
+            and 0 <= j + dj < n
+            and cost + ctg[i + di][j + dj] <= limit
+            and (not blocked or (i, j, action) not in blocked)
         )
 
     def cell_of(self, x: np.ndarray) -> tuple[int, int]:
@@ -150,10 +201,38 @@ class GridModel:
         x = np.asarray(x, dtype=float)
         if x.shape != (2,) or not np.all(np.isfinite(x)):
             raise ProblemError(f"x must be a finite point [2], got {x!r}.")
-        i, j = nearest_cells(x, self.n)
+        i, j = grid_indices(x, (self.n, self.n), self.bounds)
         return (int(i), int(j))
 
     def point_of(self, cell: tuple[int, int]) -> np.ndarray:
-        """The point ``[i/(n-1), j/(n-1)]`` of an in-bounds cell."""
+        """The point ``[i/(n-1), j/(n-1)]`` of an in-bounds cell (on the domain: its lattice
+        point)."""
         i, j = check_cell("cell", cell, self.n)
-        return np.array([i, j], dtype=float) / (self.n - 1)
+        if self.bounds == UNIT_BOUNDS:
+            return np.array([i, j], dtype=float) / (self.n - 1)
+        (x0, x1), (y0, y1) = self.bounds
+        return np.array(
+            [x0 + (i / (self.n - 1)) * (x1 - x0), y0 + (j / (self.n - 1)) * (y1 - y0)]
+        )
+
+
+def blocked_moves(n: int, bounds: Bounds, obstacles: tuple) -> frozenset[tuple[int, int, str]]:
+    """Moves ``(i, j, action)`` of the ``n x n`` lattice over ``bounds`` that cross an obstacle
+    (a "wait" or "drill" in a cell inside one is blocked too)."""
+    from .obstacles import first_crossing, inside_any
+
+    pts = domain_points((n, n), bounds).reshape(n, n, 2)
+    out = set()
+    for i in range(n):
+        for j in range(n):
+            a = pts[i, j]
+            if inside_any(a, obstacles) is not None:
+                out.update((i, j, act) for act in GRID_ACTIONS)
+                continue
+            for action in GRID_ACTIONS:
+                di, dj = MOVES[action]
+                if (di, dj) == (0, 0) or not (0 <= i + di < n and 0 <= j + dj < n):
+                    continue
+                if first_crossing(a, pts[i + di, j + dj], obstacles) is not None:
+                    out.add((i, j, action))
+    return frozenset(out)

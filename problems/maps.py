@@ -24,21 +24,28 @@ __all__ = [
 ]
 
 #: Map families a :class:`~aippms_opt.problems.RoverProblem` can draw from.
-MAP_FAMILIES: tuple[str, ...] = ("paper", "gp")
+MAP_FAMILIES: tuple[str, ...] = ("paper", "gp", "jacksboro")
 
 #: Levels per unit: level k has the value k / 10, the double nearest to k * 0.1 (so 0.3 == 0.3).
 LEVELS_PER_UNIT = 10
 
 
-def lattice_points(n: int) -> np.ndarray:
-    """The ``n x n`` lattice of the unit square.
+def lattice_points(n: int, bounds: object = None) -> np.ndarray:
+    """The ``n x n`` lattice of the unit square (or of the domain ``bounds``).
 
     Returns
     -------
     np.ndarray
-        ``[n*n, 2]``; row ``k = i*n + j`` is the point ``(i/(n-1), j/(n-1))``.
+        ``[n*n, 2]``; row ``k = i*n + j`` is the point ``(i/(n-1), j/(n-1))`` (on a domain
+        ``((x0, x1), (y0, y1))``: ``(x0 + i/(n-1) (x1 - x0), y0 + j/(n-1) (y1 - y0))``).
     """
     n = check_int("n", n, minimum=2)
+    if bounds is not None:
+        from .fields import UNIT_BOUNDS, check_bounds, domain_points
+
+        checked = check_bounds(bounds)
+        if checked != UNIT_BOUNDS:
+            return domain_points((n, n), checked)
     axis = np.arange(n) / (n - 1)
     xx, yy = np.meshgrid(axis, axis, indexing="ij")
     return np.column_stack([xx.ravel(), yy.ravel()])

@@ -13,14 +13,33 @@ the planner each have their own stream of the seed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
+from dataclasses import field as dc_field
 
 import numpy as np
 
 from aippms_opt.errors import ProblemError
 
-from ._checks import check_float, check_int, check_point, frozen_array
-from .maps import MAP_FAMILIES, generate_gp_map, generate_map, lattice_points, nearest_cells
+from ._checks import check_float, check_int, frozen_array
+from .fields import (
+    UNIT_BOUNDS,
+    Bounds,
+    Field,
+    check_bounds,
+    domain_scale,
+    grid_indices,
+    jacksboro_window,
+)
+from .maps import MAP_FAMILIES, generate_gp_map, generate_map, lattice_points
+from .obstacles import (
+    Disc,
+    Polygon,
+    check_obstacles,
+    inside_any,
+    obstacle_from_dict,
+    path_length,
+    shortest_path,
+)
 from .seeding import stream_rng
 from .sensors import DRILL, DRILL_NOISE_VAR, SENSOR_NAMES, SPECTROMETER, Sensor, drill, spectrometer
 
@@ -41,10 +60,47 @@ START_JITTER_STD = 0.01
 _BOUNDS = (0.0, 1.0)
 
 
-def jittered_start(seed: int) -> np.ndarray:
-    """The paper's start of seed ``seed``: ``(0.003, 0.01) + |N(0, 0.01^2)|`` ("start" stream)."""
+def jittered_start(seed: int, bounds: Bounds = UNIT_BOUNDS) -> np.ndarray:
+    """The paper's start of seed ``seed``: ``(0.003, 0.01) + |N(0, 0.01^2)|`` ("start" stream).
+
+    On another domain the same relative position: ``lower + u * (upper - lower)``.
+    """
     jitter = np.abs(stream_rng(seed, "start").normal(0.0, START_JITTER_STD, size=2))
-    return np.minimum(np.asarray(START_BASE) + jitter, _BOUNDS[1])
+    u = np.minimum(np.asarray(START_BASE) + jitter, _BOUNDS[1])
+    if tuple(bounds) == UNIT_BOUNDS:
+        return u
+    lo, span = _lower_span(bounds)
+    return lo + u * span
+
+
+def _lower_span(bounds: Bounds) -> tuple[np.ndarray, np.ndarray]:
+    (x0, x1), (y0, y1) = bounds
+    return np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
+
+
+def _check_domain_point(name: str, value: object, bounds: Bounds) -> tuple[float, float]:
+    """``value`` as a finite point ``(x, y)`` inside ``bounds``."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name} must be a point (x, y) of two numbers, got {value!r}.") from exc
+    if arr.shape != (2,):
+        raise ProblemError(
+            f"{name} must be a point (x, y) of two numbers, got shape {arr.shape}: {value!r}."
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ProblemError(f"{name} must have finite coordinates, got {value!r}.")
+    (x0, x1), (y0, y1) = bounds
+    if not (x0 <= arr[0] <= x1 and y0 <= arr[1] <= y1):
+        if bounds == UNIT_BOUNDS:
+            where = "[0, 1]^2"
+        else:
+            where = f"[{x0:g}, {x1:g}] x [{y0:g}, {y1:g}]"
+        raise ProblemError(
+            f"{name} = ({arr[0]:g}, {arr[1]:g}) lies outside the domain {where}; "
+            "give a point inside the domain (in the domain's units)."
+        )
+    return (float(arr[0]), float(arr[1]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +124,11 @@ class WorldFacts:
     seed
         The world seed (planners draw from ``RoverProblem.planner_rng``, not from this).
     bounds
-        The domain is ``[bounds[0], bounds[1]]^2``.
+        The domain ``((x_min, x_max), (y_min, y_max))`` (the unit square by default; a legacy
+        ``(lo, hi)`` means the square ``[lo, hi]^2``).
+    obstacles
+        Keep-out :class:`~aippms_opt.problems.Disc` s and
+        :class:`~aippms_opt.problems.Polygon` s; no step may cross one.
     """
 
     start: np.ndarray
@@ -83,11 +143,16 @@ class WorldFacts:
     n: int
     lattice: np.ndarray
     seed: int
-    bounds: tuple[float, float] = _BOUNDS
+    bounds: Bounds = UNIT_BOUNDS
+    obstacles: tuple[Disc | Polygon, ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "start", frozen_array(check_point("start", self.start)))
-        object.__setattr__(self, "goal", frozen_array(check_point("goal", self.goal)))
+        bounds = check_bounds(self.bounds)
+        object.__setattr__(self, "bounds", bounds)
+        for name in ("start", "goal"):
+            point = _check_domain_point(name, getattr(self, name), bounds)
+            object.__setattr__(self, name, frozen_array(point))
+        object.__setattr__(self, "obstacles", check_obstacles(self.obstacles, bounds))
         for name in ("budget", "step_cost", "max_speed"):
             value = check_float(name, getattr(self, name), minimum=0.0, strict_min=True)
             object.__setattr__(self, name, value)
@@ -110,11 +175,33 @@ class WorldFacts:
                 f"got {lattice.shape}; use lattice_points(n)."
             )
         object.__setattr__(self, "lattice", frozen_array(lattice))
-        if tuple(self.bounds) != _BOUNDS:
+
+    @property
+    def lower(self) -> np.ndarray:
+        """``[x_min, y_min]``."""
+        return np.array([self.bounds[0][0], self.bounds[1][0]])
+
+    @property
+    def upper(self) -> np.ndarray:
+        """``[x_max, y_max]``."""
+        return np.array([self.bounds[0][1], self.bounds[1][1]])
+
+    @property
+    def scale(self) -> float:
+        """The longer side of the domain (1 on the unit square): the unit of the default belief
+        and evaluation length scales."""
+        return domain_scale(self.bounds)
+
+    @property
+    def square_bounds(self) -> tuple[float, float]:
+        """``(lo, hi)`` of a square domain ``[lo, hi]^2``; raises for another rectangle."""
+        (x0, x1), (y0, y1) = self.bounds
+        if (x0, x1) != (y0, y1):
             raise ProblemError(
-                f"only the unit square bounds {_BOUNDS} are supported, got {self.bounds}."
+                f"this method needs a square domain [lo, hi]^2, got {self.bounds}; give the field "
+                "square bounds (e.g. --bounds 0,1,0,1) or use another planner."
             )
-        object.__setattr__(self, "bounds", _BOUNDS)
+        return (x0, x1)
 
     def sensor(self, name: str) -> Sensor:
         """The sensor called ``name`` ("spectrometer" or "drill")."""
@@ -138,7 +225,8 @@ class WorldFacts:
             "max_speed": self.max_speed,
             "n": self.n,
             "seed": self.seed,
-            "bounds": list(self.bounds),
+            "bounds": [list(b) for b in self.bounds],
+            "obstacles": [ob.to_dict() for ob in self.obstacles],
         }
 
     @classmethod
@@ -148,8 +236,9 @@ class WorldFacts:
         try:
             data["spectrometer"] = Sensor.from_dict(data["spectrometer"])
             data["drill"] = Sensor.from_dict(data["drill"])
-            data["bounds"] = tuple(data.get("bounds", _BOUNDS))
-            data["lattice"] = lattice_points(data["n"])
+            data["bounds"] = check_bounds(data.get("bounds", _BOUNDS))
+            data["obstacles"] = tuple(obstacle_from_dict(o) for o in data.get("obstacles", ()))
+            data["lattice"] = lattice_points(data["n"], data["bounds"])
             return cls(**data)
         except (KeyError, TypeError) as exc:
             raise ProblemError(f"malformed WorldFacts dictionary: {exc}.") from exc
@@ -177,20 +266,35 @@ class RoverProblem:
     seed
         World seed (integer >= 0); trial i of a benchmark uses seed i.
     n, beta, p_g
-        Lattice size (>= 2), number of measurement levels (>= 1), neighbour-mean probability [0, 1].
+        Planning lattice size (>= 2; ``n x n`` points over the domain), number of measurement levels
+        (>= 1), neighbour-mean probability [0, 1].
     map_family
-        "paper" (the paper's rule, :func:`generate_map`) or "gp" (a smooth GP draw,
-        :func:`generate_gp_map`; ``beta`` and ``p_g`` are then unused).
+        "paper" (the paper's rule, :func:`generate_map`), "gp" (a smooth GP draw,
+        :func:`generate_gp_map`; ``beta`` and ``p_g`` are then unused) or "jacksboro" (a random
+        window of the Jacksboro fault elevation model, :func:`jacksboro_window`). Ignored when
+        ``field`` is given.
     step_cost, drill_cost, max_speed, drill_noise_var
         Energy per step (> 0), extra energy per drill (> 0), largest move per step (> 0), drill GP
         noise variance (>= 0).
     goal
-        Goal point in the unit square.
+        Goal point in the domain; ``None`` for the domain's top-right corner (``(1, 1)`` on the
+        unit square, the default).
     start
-        Start point in the unit square, or ``None`` for the paper's jitter rule
-        (:func:`jittered_start`).
+        Start point in the domain, or ``None`` for the paper's jitter rule
+        (:func:`jittered_start`, placed relative to the domain).
     gp_length_scale
-        Length scale of the "gp" map family (> 0); the belief's 0.1 by default.
+        Length scale of the "gp" map family (> 0, relative to the unit square); the belief's 0.1
+        by default.
+    field
+        A :class:`~aippms_opt.problems.Field` (a map from data) used as the true map, or ``None``
+        to draw one from ``map_family``. Start, goal and ``max_speed`` are in its units.
+    bounds
+        The domain ``((x_min, x_max), (y_min, y_max))``; default the field's bounds, else the unit
+        square. A field is placed on these bounds.
+    obstacles
+        Keep-out discs and polygons (:class:`~aippms_opt.problems.Disc`,
+        :class:`~aippms_opt.problems.Polygon` or their dictionaries). A world whose goal cannot be
+        reached within the budget around them is refused here, with the shortest path's length.
     """
 
     budget: float = 60.0
@@ -204,10 +308,15 @@ class RoverProblem:
     drill_cost: float = 3.0
     max_speed: float = 0.1
     drill_noise_var: float = DRILL_NOISE_VAR
-    goal: tuple[float, float] = (1.0, 1.0)
+    goal: tuple[float, float] | None = (1.0, 1.0)
     start: tuple[float, float] | None = None
     gp_length_scale: float = 0.1
-    _start_point: tuple[float, float] = field(init=False, repr=False, compare=False)
+    field: Field | None = None
+    bounds: Bounds | None = None
+    obstacles: tuple[Disc | Polygon, ...] = ()
+    _start_point: tuple[float, float] = dc_field(init=False, repr=False, compare=False)
+    _bounds: Bounds = dc_field(init=False, repr=False, compare=False)
+    _path_length: float = dc_field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -226,21 +335,70 @@ class RoverProblem:
         put(
             self, "drill_noise_var", check_float("drill_noise_var", self.drill_noise_var, minimum=0)
         )
-        put(self, "goal", check_point("goal", self.goal, _BOUNDS))
+        if self.field is not None and not isinstance(self.field, Field):
+            if isinstance(self.field, dict):
+                put(self, "field", Field.from_dict(self.field))
+            else:
+                raise ProblemError(
+                    f"field must be a Field (see load_field, field_from_array), got "
+                    f"{type(self.field).__name__}."
+                )
+        if self.bounds is not None:
+            put(self, "bounds", check_bounds(self.bounds))
+        bounds = self.bounds or (self.field.bounds if self.field is not None else UNIT_BOUNDS)
+        put(self, "_bounds", bounds)
+        if self.field is not None and self.field.bounds != bounds:
+            put(self, "field", self.field.with_bounds(bounds))
+        goal = self.goal if self.goal is not None else (bounds[0][1], bounds[1][1])
+        put(self, "goal", _check_domain_point("goal", goal, bounds))
         if self.start is not None:
-            put(self, "start", check_point("start", self.start, _BOUNDS))
+            put(self, "start", _check_domain_point("start", self.start, bounds))
             put(self, "_start_point", self.start)
         else:
-            put(self, "_start_point", tuple(float(v) for v in jittered_start(self.seed)))
+            put(self, "_start_point", tuple(float(v) for v in jittered_start(self.seed, bounds)))
+        obstacles = check_obstacles(self.obstacles, bounds)
+        put(self, "obstacles", obstacles)
+        put(self, "_path_length", math.dist(self._start_point, self.goal))
+        if obstacles:
+            self._check_obstacle_path(obstacles, bounds)
         if self.budget < self.min_budget - 1e-9:
-            dist = math.dist(self._start_point, self.goal)
+            detour = " around the obstacles" if obstacles else ""
             raise ProblemError(
                 f"budget {self.budget:g} is too small to reach the goal {self.goal} from the start "
-                f"({self._start_point[0]:.4f}, {self._start_point[1]:.4f}): the distance "
-                f"{dist:.4f} needs {self.min_steps} steps of at most {self.max_speed:g} at "
-                f"{self.step_cost:g} each, so the budget must be >= {self.min_budget:g}. Raise the "
-                "budget or move the start or goal."
+                f"({self._start_point[0]:.4f}, {self._start_point[1]:.4f}): the shortest feasible "
+                f"path{detour}, of length {self._path_length:.4f}, needs {self.min_steps} steps of "
+                f"at most {self.max_speed:g} at {self.step_cost:g} each, so the budget must be >= "
+                f"{self.min_budget:g}. Raise the budget or move the start, goal or obstacles."
             )
+
+    def _check_obstacle_path(self, obstacles: tuple, bounds: Bounds) -> None:
+        for name, point in (("start", self._start_point), ("goal", self.goal)):
+            k = inside_any(np.asarray(point), obstacles)
+            if k is not None:
+                raise ProblemError(
+                    f"the {name} ({point[0]:g}, {point[1]:g}) lies inside obstacle {k} "
+                    f"({obstacles[k]!r}); move the {name} or the obstacle."
+                )
+        path = shortest_path(self._start_point, self.goal, obstacles, bounds)
+        if path is None:
+            raise ProblemError(
+                f"the obstacles {list(obstacles)} cut the start {self._start_point} off from the "
+                f"goal {self.goal}: no feasible path exists. Move or shrink an obstacle."
+            )
+        object.__setattr__(self, "_path_length", path_length(path))
+
+    @property
+    def domain(self) -> Bounds:
+        """The domain ``((x_min, x_max), (y_min, y_max))`` (``bounds``, the field's, or the unit
+        square)."""
+        return self._bounds
+
+    @property
+    def shortest_path(self) -> np.ndarray:
+        """The shortest feasible path ``[m, 2]`` from the start to the goal round the obstacles."""
+        path = shortest_path(self._start_point, self.goal, self.obstacles, self._bounds)
+        assert path is not None  # checked when built
+        return path
 
     @property
     def start_point(self) -> np.ndarray:
@@ -250,29 +408,34 @@ class RoverProblem:
     @property
     def start_cell(self) -> tuple[int, int]:
         """The lattice cell of the start (set to 0.0 by the paper's map rule)."""
-        i, j = nearest_cells(self.start_point, self.n)
+        i, j = grid_indices(self.start_point, (self.n, self.n), self._bounds)
         return (int(i), int(j))
 
     @property
     def min_steps(self) -> int:
-        """Fewest steps of length ``max_speed`` from the start to the goal."""
-        dist = math.dist(self._start_point, self.goal)
-        return max(0, math.ceil(dist / self.max_speed - 1e-9))
+        """Fewest steps of length ``max_speed`` along the shortest feasible path to the goal."""
+        return max(0, math.ceil(self._path_length / self.max_speed - 1e-9))
 
     @property
     def min_budget(self) -> float:
-        """Smallest budget reaching the goal: ``ceil(|goal - start| / max_speed) * step_cost``."""
+        """Smallest budget reaching the goal: ``ceil(path length / max_speed) * step_cost`` (the
+        path is the straight segment without obstacles)."""
         return self.min_steps * self.step_cost
 
     def make_map(self) -> np.ndarray:
-        """The true map ``[n, n]`` of this seed (from the seed's "map" stream).
+        """The true map of this seed: the field's values ``[nx, ny]`` when a field is given,
+        otherwise ``[n, n]`` from the seed's "map" stream.
 
         It depends only on the seed, the map parameters and :attr:`start_cell`; the jittered start
         lies in cell (0, 0) unless a jitter exceeds 4.7 standard deviations.
         """
+        if self.field is not None:
+            return np.array(self.field.values)
         rng = stream_rng(self.seed, "map")
         if self.map_family == "gp":
             return generate_gp_map(self.n, rng, length_scale=self.gp_length_scale)
+        if self.map_family == "jacksboro":
+            return jacksboro_window(self.n, rng)
         return generate_map(self.n, self.beta, self.p_g, rng, self.start_cell)
 
     def make_facts(self) -> WorldFacts:
@@ -288,15 +451,17 @@ class RoverProblem:
             drill_cost=self.drill_cost,
             max_speed=self.max_speed,
             n=self.n,
-            lattice=lattice_points(self.n),
+            lattice=lattice_points(self.n, self._bounds),
             seed=self.seed,
+            bounds=self._bounds,
+            obstacles=self.obstacles,
         )
 
     def make_world(self, true_map: np.ndarray | None = None) -> RoverWorld:
-        """Draw the world of this seed, or wrap a given ``true_map`` ``[n, n]`` in these settings.
+        """Draw the world of this seed, or wrap a given ``true_map`` in these settings.
 
-        A given map must be finite with shape ``[n, n]``; the start, goal and sensors are still
-        those of these settings.
+        A given map must be a finite 2-D grid (at least 2 x 2) spanning the domain; the start,
+        goal and sensors are still those of these settings.
         """
         true_map = self.make_map() if true_map is None else true_map
         facts = self.make_facts()
@@ -307,10 +472,22 @@ class RoverProblem:
         return stream_rng(self.seed, "planner")
 
     def to_dict(self) -> dict[str, object]:
-        """A JSON-ready dictionary of the settings; :meth:`from_dict` inverts it."""
+        """A JSON-ready dictionary of the settings; :meth:`from_dict` inverts it.
+
+        ``field``, ``bounds`` and ``obstacles`` appear only when set (so the dictionary of a
+        unit-square world is what it always was).
+        """
         data = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
         data["goal"] = list(self.goal)
         data["start"] = None if self.start is None else list(self.start)
+        for key in ("field", "bounds", "obstacles"):
+            del data[key]
+        if self.field is not None:
+            data["field"] = self.field.to_dict()
+        if self._bounds != UNIT_BOUNDS:
+            data["bounds"] = [list(b) for b in self._bounds]
+        if self.obstacles:
+            data["obstacles"] = [ob.to_dict() for ob in self.obstacles]
         return data
 
     @classmethod
@@ -326,12 +503,17 @@ class RoverProblem:
         for key in ("goal", "start"):
             if data.get(key) is not None:
                 data[key] = tuple(data[key])
+        if data.get("field") is not None:
+            data["field"] = Field.from_dict(data["field"])
+        if data.get("obstacles"):
+            data["obstacles"] = tuple(obstacle_from_dict(o) for o in data["obstacles"])
         return cls(**data)
 
 
 @dataclass(frozen=True, eq=False)
 class RoverWorld:
-    """One drawn world: settings, true map ``[n, n]``, start ``[2]``, goal ``[2]`` and its facts."""
+    """One drawn world: settings, true map ``[nx, ny]`` over the domain (``[n, n]`` for the drawn
+    families), start ``[2]``, goal ``[2]`` and its facts."""
 
     problem: RoverProblem
     true_map: np.ndarray
@@ -342,20 +524,30 @@ class RoverWorld:
     def __post_init__(self) -> None:
         n = self.problem.n
         true_map = np.asarray(self.true_map, dtype=float)
-        if true_map.shape != (n, n) or not np.all(np.isfinite(true_map)):
+        if true_map.ndim != 2 or min(true_map.shape) < 2 or not np.all(np.isfinite(true_map)):
             raise ProblemError(
-                f"true_map must be a finite [{n}, {n}] array (n = {n}), got shape {true_map.shape}."
+                f"true_map must be a finite 2-D grid of at least 2 x 2 values (e.g. [{n}, {n}]), "
+                f"got shape {true_map.shape}."
             )
         object.__setattr__(self, "true_map", frozen_array(true_map))
-        object.__setattr__(self, "start", frozen_array(check_point("start", self.start)))
-        object.__setattr__(self, "goal", frozen_array(check_point("goal", self.goal)))
+        bounds = self.facts.bounds
+        for name in ("start", "goal"):
+            point = _check_domain_point(name, getattr(self, name), bounds)
+            object.__setattr__(self, name, frozen_array(point))
         if self.facts.n != n:
             raise ProblemError(f"facts.n = {self.facts.n} does not match problem.n = {n}.")
 
     @property
     def lattice(self) -> np.ndarray:
-        """``[n*n, 2]`` lattice points; ``true_map.ravel()`` lines up with them."""
+        """``[n*n, 2]`` planning lattice points (``true_map.ravel()`` lines up with them for the
+        drawn families)."""
         return self.facts.lattice
+
+    @property
+    def field(self) -> Field:
+        """The true map as a :class:`~aippms_opt.problems.Field` over the domain."""
+        source = self.problem.field.source if self.problem.field is not None else "generated"
+        return Field(self.true_map, self.facts.bounds, source)
 
     @property
     def spectrometer(self) -> Sensor:
@@ -366,16 +558,18 @@ class RoverWorld:
         return self.facts.drill
 
     def true_value(self, x: np.ndarray) -> float | np.ndarray:
-        """True value at ``x`` (``[2]`` -> float, ``[k, 2]`` -> ``[k]``): the nearest lattice cell.
+        """True value at ``x`` (``[2]`` -> float, ``[k, 2]`` -> ``[k]``): the nearest grid point of
+        the true map.
 
-        Ties round up (``i = floor(x (n-1) + 0.5)``); points outside the domain are clamped to it.
+        Ties round up (``i = floor(u (nx-1) + 0.5)`` with ``u`` the relative position); points
+        outside the domain are clamped to it.
         """
         x = np.asarray(x, dtype=float)
         if x.ndim not in (1, 2) or x.shape[-1] != 2 or not np.all(np.isfinite(x)):
             raise ProblemError(
                 f"x must be a finite point [2] or points [k, 2], got shape {x.shape}."
             )
-        cells = nearest_cells(x, self.problem.n)
+        cells = grid_indices(x, self.true_map.shape, self.facts.bounds)
         values = self.true_map[cells[..., 0], cells[..., 1]]
         return float(values) if x.ndim == 1 else values
 

@@ -116,12 +116,12 @@ class GridWorld:
     """
 
     def __init__(self, facts: WorldFacts) -> None:
-        spacing = 1.0 / (facts.n - 1)
+        spacing = facts.scale / (facts.n - 1)  # the longer axis' spacing (1/(n-1) on the square)
         if spacing > facts.max_speed * (1 + 1e-9):
             raise PlannerError(
                 f"grid planners move one lattice cell per step, but the lattice spacing "
                 f"{spacing:.4g} (n = {facts.n}) exceeds the speed limit max_speed = "
-                f"{facts.max_speed:g}; use n >= {math.ceil(1 / facts.max_speed) + 1} or a "
+                f"{facts.max_speed:g}; use n >= {math.ceil(facts.scale / facts.max_speed) + 1} or a "
                 "continuous planner."
             )
         self.facts = facts
@@ -177,6 +177,8 @@ class GridWorld:
         if di == 0 and dj == 0:
             return None
         action = next(a for a, d in MOVES.items() if d == (di, dj) and a not in ("wait", "drill"))
+        if (cell[0], cell[1], action) in self.model.blocked:
+            return None  # an obstacle is in the way: stop rather than cross it
         gs = self.resolve(position, cell, action)
         return gs if gs.step.cost <= budget_left + _TOL else None
 
