@@ -83,12 +83,16 @@ def record_bounds(record: EpisodeRecord) -> tuple[tuple[float, float], tuple[flo
 
 
 def domain_evaluation(settings: EvaluationSettings, bounds: object) -> EvaluationSettings:
-    """``settings`` with the length scale in the domain's units: ``length_scale`` times the
+    """``settings`` with the length scale and the goal region in the domain's units: times the
     domain's longer side (unchanged on the unit square)."""
     scale = domain_scale(check_bounds(bounds))
     if scale == 1.0:
         return settings
-    return replace(settings, length_scale=settings.length_scale * scale)
+    return replace(
+        settings,
+        length_scale=settings.length_scale * scale,
+        goal_tolerance=settings.goal_tolerance * scale,
+    )
 
 
 def evaluation_grid(size: int = 101, bounds: object = None) -> np.ndarray:
@@ -208,6 +212,7 @@ def episode_metrics(
 ) -> dict[str, Any]:
     """Every metric of docs/method.md §2 for one record, as plain JSON-ready values."""
     h = metric_histories(record, settings)
+    settings = domain_evaluation(settings, record_bounds(record))
     traj = record.trajectory
     goal = np.asarray(record.case.get("goal", (1.0, 1.0)), dtype=float)
     goal_reached = bool(len(traj) and np.linalg.norm(traj[-1] - goal) <= settings.goal_tolerance)

@@ -10,6 +10,9 @@ Guarantees, whatever the planner does:
 * the energy spent never exceeds the budget b (a step that would overspend ends the episode with
   ``status = "budget_stop"`` instead of being executed);
 * positions are clipped into the domain (the rover cannot leave the map);
+* a step whose segment enters an obstacle is refused: the episode ends with
+  ``status = "obstacle_stop"`` and ``record.error`` naming the planner and the obstacle (every
+  reading taken so far is kept);
 * a step never moves faster than the world's speed limit for the energy it spends on motion,
   its cost less the sensor's own cost (``|dx| <= max_speed * (cost - sensor.cost) / step_cost``:
   a drill's 3 units buy no motion); a planner that tries raises :class:`PlannerError`;
@@ -20,7 +23,9 @@ Guarantees, whatever the planner does:
 from __future__ import annotations
 
 import contextlib
+import math
 import time
+from dataclasses import dataclass, replace
 from collections.abc import Callable
 from typing import Any
 
@@ -31,12 +36,22 @@ from aippms_opt.errors import PlannerError
 from aippms_opt.gp import GPBelief, SquaredExponential
 from aippms_opt.metrics import DEFAULT_EVALUATION, EvaluationSettings, episode_metrics
 from aippms_opt.planners import Planner, RoverState, make_planner
-from aippms_opt.problems import RoverProblem
+from aippms_opt.problems import UNIT_BOUNDS, RoverProblem, RoverWorld, first_crossing, stream_rng
 from aippms_opt.record import EpisodeRecord, Observation
 
-__all__ = ["run_episode", "make_belief"]
+__all__ = ["run_episode", "make_belief", "HyperparameterSettings", "HYPERPARAMETER_KEYS"]
 
 _EPS = 1e-9
+
+#: Settings of the belief layer that every planner takes (in ``planner_settings`` or as keywords
+#: of :func:`run_episode`); the simulator applies them, the planner never sees them.
+HYPERPARAMETER_KEYS = (
+    "hyperparameters",
+    "refit_every",
+    "belief_length_scale",
+    "belief_variance",
+    "hyper_restarts",
+)
 
 
 def make_belief(length_scale: float = 0.1, variance: float = 1.0, prior_mean: float = 0.0):
@@ -45,8 +60,77 @@ def make_belief(length_scale: float = 0.1, variance: float = 1.0, prior_mean: fl
     return GPBelief(SquaredExponential(length_scale, variance), prior_mean=prior_mean)
 
 
+@dataclass(frozen=True)
+class HyperparameterSettings:
+    """How the simulator treats the belief's kernel hyperparameters (every planner takes these).
+
+    Parameters
+    ----------
+    hyperparameters
+        ``"fixed"`` (the given kernel throughout, docs/method.md §2) or ``"learn"``: type-II
+        maximum likelihood (:meth:`GPBelief.fit_hyperparameters`) before a planning call once
+        ``refit_every`` new readings have come in (and at least 3 in all), warm-started from the
+        current values.
+    refit_every
+        Readings between refits (>= 1).
+    belief_length_scale, belief_variance
+        The initial kernel when no belief is given (default 0.1 of the domain's longer side, 1).
+    hyper_restarts
+        Random restarts per refit besides the warm start (from the seed's "hyper" stream).
+    length_scale_bounds, variance_bounds
+        Bounds of the fit, the length scale's relative to the domain's longer side.
+    """
+
+    hyperparameters: str = "fixed"
+    refit_every: int = 5
+    belief_length_scale: float | None = None
+    belief_variance: float = 1.0
+    hyper_restarts: int = 2
+    length_scale_bounds: tuple[float, float] = (0.02, 2.0)
+    variance_bounds: tuple[float, float] = (0.01, 10.0)
+
+    def __post_init__(self) -> None:
+        if self.hyperparameters not in ("fixed", "learn"):
+            raise PlannerError(
+                f"hyperparameters must be 'fixed' or 'learn', got {self.hyperparameters!r}."
+            )
+        for name in ("refit_every", "hyper_restarts"):
+            v = getattr(self, name)
+            low = 1 if name == "refit_every" else 0
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise PlannerError(f"{name} must be an integer >= {low}, got {v!r}.")
+        for name in ("belief_length_scale", "belief_variance"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise PlannerError(f"{name} must be a finite number > 0, got {v!r}.")
+
+    @classmethod
+    def split(cls, settings: dict[str, Any] | None) -> tuple[HyperparameterSettings, dict]:
+        """The belief-layer settings out of a planner-settings dict, and the rest."""
+        rest = dict(settings or {})
+        mine = {k: rest.pop(k) for k in HYPERPARAMETER_KEYS if k in rest}
+        return cls(**mine), rest
+
+    def to_dict(self, defaults_too: bool = False) -> dict[str, Any]:
+        out = {k: getattr(self, k) for k in HYPERPARAMETER_KEYS}
+        if defaults_too:
+            return out
+        base = HyperparameterSettings()
+        return {k: v for k, v in out.items() if v != getattr(base, k)}
+
+
+def _kernel_entry(step: int, belief: GPBelief, refit: bool) -> dict[str, Any]:
+    return {
+        "step": step,
+        "n_obs": belief.n_obs,
+        "length_scale": belief.kernel.length_scale,
+        "variance": belief.kernel.variance,
+        "refit": refit,
+    }
+
+
 def run_episode(
-    problem: RoverProblem,
+    problem: RoverProblem | RoverWorld,
     planner: Planner | str,
     *,
     planner_settings: dict[str, Any] | None = None,
@@ -56,19 +140,26 @@ def run_episode(
     evaluation: EvaluationSettings = DEFAULT_EVALUATION,
     on_step: Callable[[RoverState, EpisodeRecord], None] | None = None,
     single_thread: bool = True,
+    hyperparameters: str | HyperparameterSettings | None = None,
+    refit_every: int | None = None,
 ) -> EpisodeRecord:
     """Run one episode of ``planner`` on the world of ``problem`` and return its record.
 
     Parameters
     ----------
     problem
-        The world's settings (budget, sigma_s, seed, ...).
+        The world's settings (budget, sigma_s, seed, field, obstacles, ...), or a world built with
+        :meth:`RoverProblem.make_world` (e.g. on a map of your own).
     planner
         A planner instance or a registry name (see :func:`aippms_opt.planners.available_planners`).
     planner_settings
-        Keyword settings for the planner when ``planner`` is a name.
+        Keyword settings for the planner when ``planner`` is a name. The belief-layer keys
+        :data:`HYPERPARAMETER_KEYS` (``hyperparameters="fixed" | "learn"``, ``refit_every``, ...,
+        see :class:`HyperparameterSettings`) are taken out and applied by the simulator, for every
+        planner.
     belief
-        The initial belief (default: :func:`make_belief`). It is copied, never mutated.
+        The initial belief (default: :func:`make_belief` with length scale 0.1 of the domain's
+        longer side). It is copied, never mutated.
     max_steps
         Safety limit on executed steps (default: enough for the whole budget at the cheapest step).
     evaluate
@@ -77,25 +168,51 @@ def run_episode(
         Called after every executed step with the new state and the record so far.
     single_thread
         Run BLAS single-threaded (small matrices are ~20x faster so; see BENCHMARKS.md).
+    hyperparameters, refit_every
+        Shortcuts for the belief-layer settings (or a whole :class:`HyperparameterSettings`).
     """
     method = planner if isinstance(planner, str) else None
+    hyper, planner_settings = HyperparameterSettings.split(planner_settings)
+    if isinstance(hyperparameters, HyperparameterSettings):
+        hyper = hyperparameters
+    elif hyperparameters is not None or refit_every is not None:
+        hyper = replace(
+            hyper,
+            hyperparameters=hyperparameters or hyper.hyperparameters,
+            refit_every=refit_every or hyper.refit_every,
+        )
     if isinstance(planner, str):
-        planner = make_planner(planner, **(planner_settings or {}))
+        planner = make_planner(planner, **planner_settings)
     elif planner_settings:
         raise PlannerError("planner_settings apply only when the planner is given by name.")
-    world = problem.make_world()
+    if isinstance(problem, RoverWorld):
+        world, problem = problem, problem.problem
+    else:
+        world = problem.make_world()
     facts = world.facts
-    belief = make_belief() if belief is None else belief.copy()
+    if belief is None:
+        ls = hyper.belief_length_scale or 0.1 * facts.scale
+        belief = make_belief(ls, hyper.belief_variance)
+    else:
+        belief = belief.copy()
+    learn = hyper.hyperparameters == "learn"
+    hyper_rng = stream_rng(problem.seed, "hyper") if learn else None
+    last_fit, fit_time = 0, 0.0
     noise_rng = world.noise_rng()
     min_cost = min(facts.step_cost, facts.drill_cost)
     if max_steps is None:
         max_steps = int(np.ceil(facts.budget / min_cost)) + 1
 
     case = {"budget": facts.budget, "sigma_s": facts.sigma_s, "seed": facts.seed}
-    case.update({k: v for k, v in problem.to_dict().items() if k not in case})
+    case.update({k: v for k, v in problem.to_dict().items() if k not in case and k != "field"})
     case["goal"] = [float(v) for v in facts.goal]
     case["start"] = [float(v) for v in facts.start]
-    record = EpisodeRecord(method=method or planner.name, case=case, true_map=world.true_map)
+    if facts.domain != UNIT_BOUNDS:
+        case["bounds"] = [list(b) for b in facts.domain]
+    if problem.field is not None:
+        case["field_source"] = problem.field.source
+    name = method or planner.name
+    record = EpisodeRecord(method=name, case=case, true_map=world.true_map)
     positions = [np.asarray(facts.start, dtype=float)]
     spent = 0.0
     status = "completed"
@@ -114,9 +231,21 @@ def run_episode(
                 step=len(positions) - 1,
                 trajectory=np.array(positions),
             )
+            refit = learn and belief.n_obs >= 3 and belief.n_obs - last_fit >= hyper.refit_every
+            if refit:
+                t_fit = time.perf_counter()
+                belief.fit_hyperparameters(
+                    length_scale_bounds=tuple(v * facts.scale for v in hyper.length_scale_bounds),
+                    variance_bounds=hyper.variance_bounds,
+                    restarts=hyper.hyper_restarts,
+                    rng=hyper_rng,
+                )
+                last_fit = belief.n_obs
+                fit_time = time.perf_counter() - t_fit
+            record.hyperparameters.append(_kernel_entry(len(positions) - 1, belief, refit))
             t0 = time.perf_counter()
             plan = planner.plan(state, belief)
-            record.plan_times.append(time.perf_counter() - t0)
+            record.plan_times.append(time.perf_counter() - t0 + (fit_time if refit else 0.0))
             if len(plan.steps) == 0:
                 break
             steps = plan.steps if plan.open_loop else plan.steps[:1]
@@ -129,7 +258,18 @@ def run_episode(
                 _check_speed(positions[-1], step, facts)
                 # the rover cannot leave the mapped domain: a plan that grazes the border (the
                 # boundary penalty is soft) is executed at the nearest point inside it
-                position = np.clip(step.position, *facts.bounds)
+                position = np.clip(step.position, facts.lower, facts.upper)
+                hit = first_crossing(positions[-1], position, facts.obstacles)
+                if hit is not None:
+                    status, stop = "obstacle_stop", True
+                    record.error = (
+                        f"planner {name!r} asked at step {len(positions)} to move from "
+                        f"({positions[-1][0]:.4g}, {positions[-1][1]:.4g}) to ({position[0]:.4g}, "
+                        f"{position[1]:.4g}) across obstacle {hit} ({facts.obstacles[hit]!r}); the "
+                        "step was refused and the episode ended there (the readings so far are "
+                        "kept)."
+                    )
+                    break
                 value, noise_var = world.read(position, step.sensor, noise_rng)
                 belief.add(position, value, noise_var)
                 spent += step.cost
@@ -159,9 +299,10 @@ def run_episode(
     record.trajectory = np.array(positions)
     record.status = status
     record.settings = planner.settings_dict()
+    record.settings.update(hyper.to_dict())
     record.wall_time = time.perf_counter() - t_start
     goal_distance = float(np.linalg.norm(record.trajectory[-1] - facts.goal))
-    record.goal_reached = goal_distance <= evaluation.goal_tolerance
+    record.goal_reached = goal_distance <= evaluation.goal_tolerance * facts.scale
     if evaluate:
         record.metrics = episode_metrics(record, evaluation)
     return record

@@ -139,7 +139,7 @@ class GridModel:
             raise ProblemError(
                 f"from_facts needs a WorldFacts, got {type(facts).__name__}."
             ) from exc
-        bounds = check_bounds(getattr(facts, "bounds", UNIT_BOUNDS))
+        bounds = check_bounds(getattr(facts, "domain", UNIT_BOUNDS))
         obstacles = tuple(getattr(facts, "obstacles", ()))
         i, j = grid_indices(np.asarray(goal, dtype=float), (n, n), bounds)
         blocked = blocked_moves(n, bounds, obstacles) if obstacles else frozenset()

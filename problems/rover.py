@@ -13,6 +13,7 @@ the planner each have their own stream of the seed.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, fields
 from dataclasses import field as dc_field
 
@@ -29,6 +30,7 @@ from .fields import (
     domain_scale,
     grid_indices,
     jacksboro_window,
+    load_field,
 )
 from .maps import MAP_FAMILIES, generate_gp_map, generate_map, lattice_points
 from .obstacles import (
@@ -124,8 +126,9 @@ class WorldFacts:
     seed
         The world seed (planners draw from ``RoverProblem.planner_rng``, not from this).
     bounds
-        The domain ``((x_min, x_max), (y_min, y_max))`` (the unit square by default; a legacy
-        ``(lo, hi)`` means the square ``[lo, hi]^2``).
+        The domain, given as ``((x_min, x_max), (y_min, y_max))`` or ``(lo, hi)`` for the square
+        ``[lo, hi]^2``. Kept as ``(lo, hi)`` on a square (so ``BoundaryTerm(*facts.bounds)`` works)
+        and as the pair of intervals otherwise; :attr:`domain` is always the pair of intervals.
     obstacles
         Keep-out :class:`~aippms_opt.problems.Disc` s and
         :class:`~aippms_opt.problems.Polygon` s; no step may cross one.
@@ -145,10 +148,12 @@ class WorldFacts:
     seed: int
     bounds: Bounds = UNIT_BOUNDS
     obstacles: tuple[Disc | Polygon, ...] = ()
+    domain: Bounds = dc_field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         bounds = check_bounds(self.bounds)
-        object.__setattr__(self, "bounds", bounds)
+        object.__setattr__(self, "domain", bounds)
+        object.__setattr__(self, "bounds", bounds[0] if bounds[0] == bounds[1] else bounds)
         for name in ("start", "goal"):
             point = _check_domain_point(name, getattr(self, name), bounds)
             object.__setattr__(self, name, frozen_array(point))
@@ -179,26 +184,35 @@ class WorldFacts:
     @property
     def lower(self) -> np.ndarray:
         """``[x_min, y_min]``."""
-        return np.array([self.bounds[0][0], self.bounds[1][0]])
+        return np.array([self.domain[0][0], self.domain[1][0]])
 
     @property
     def upper(self) -> np.ndarray:
         """``[x_max, y_max]``."""
-        return np.array([self.bounds[0][1], self.bounds[1][1]])
+        return np.array([self.domain[0][1], self.domain[1][1]])
 
     @property
     def scale(self) -> float:
         """The longer side of the domain (1 on the unit square): the unit of the default belief
         and evaluation length scales."""
-        return domain_scale(self.bounds)
+        return domain_scale(self.domain)
+
+    @property
+    def box(self) -> tuple[float, float] | tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)`` for a boundary penalty: two numbers on a square ``[lo, hi]^2``, else the
+        arrays :attr:`lower` and :attr:`upper`."""
+        (x0, x1), (y0, y1) = self.domain
+        if (x0, x1) == (y0, y1):
+            return (x0, x1)
+        return (self.lower, self.upper)
 
     @property
     def square_bounds(self) -> tuple[float, float]:
         """``(lo, hi)`` of a square domain ``[lo, hi]^2``; raises for another rectangle."""
-        (x0, x1), (y0, y1) = self.bounds
+        (x0, x1), (y0, y1) = self.domain
         if (x0, x1) != (y0, y1):
             raise ProblemError(
-                f"this method needs a square domain [lo, hi]^2, got {self.bounds}; give the field "
+                f"this method needs a square domain [lo, hi]^2, got {self.domain}; give the field "
                 "square bounds (e.g. --bounds 0,1,0,1) or use another planner."
             )
         return (x0, x1)
@@ -225,7 +239,9 @@ class WorldFacts:
             "max_speed": self.max_speed,
             "n": self.n,
             "seed": self.seed,
-            "bounds": [list(b) for b in self.bounds],
+            "bounds": list(self.bounds) if self.domain == UNIT_BOUNDS else [
+                list(b) for b in self.domain
+            ],
             "obstacles": [ob.to_dict() for ob in self.obstacles],
         }
 
@@ -286,8 +302,9 @@ class RoverProblem:
         Length scale of the "gp" map family (> 0, relative to the unit square); the belief's 0.1
         by default.
     field
-        A :class:`~aippms_opt.problems.Field` (a map from data) used as the true map, or ``None``
-        to draw one from ``map_family``. Start, goal and ``max_speed`` are in its units.
+        A :class:`~aippms_opt.problems.Field` (a map from data) used as the true map, a path
+        (``"map.npy"``, ``"map.npz::key"``) read with :func:`~aippms_opt.problems.load_field`, or
+        ``None`` to draw one from ``map_family``. Start, goal and ``max_speed`` are in its units.
     bounds
         The domain ``((x_min, x_max), (y_min, y_max))``; default the field's bounds, else the unit
         square. A field is placed on these bounds.
@@ -338,6 +355,10 @@ class RoverProblem:
         if self.field is not None and not isinstance(self.field, Field):
             if isinstance(self.field, dict):
                 put(self, "field", Field.from_dict(self.field))
+            elif isinstance(self.field, (str, os.PathLike)):
+                # "path" or "path::key" (an .npz array); the file's own bounds unless given
+                path, _, key = str(self.field).partition("::")
+                put(self, "field", load_field(path, key=key or None))
             else:
                 raise ProblemError(
                     f"field must be a Field (see load_field, field_from_array), got "
@@ -530,7 +551,7 @@ class RoverWorld:
                 f"got shape {true_map.shape}."
             )
         object.__setattr__(self, "true_map", frozen_array(true_map))
-        bounds = self.facts.bounds
+        bounds = self.facts.domain
         for name in ("start", "goal"):
             point = _check_domain_point(name, getattr(self, name), bounds)
             object.__setattr__(self, name, frozen_array(point))
@@ -547,7 +568,7 @@ class RoverWorld:
     def field(self) -> Field:
         """The true map as a :class:`~aippms_opt.problems.Field` over the domain."""
         source = self.problem.field.source if self.problem.field is not None else "generated"
-        return Field(self.true_map, self.facts.bounds, source)
+        return Field(self.true_map, self.facts.domain, source)
 
     @property
     def spectrometer(self) -> Sensor:
@@ -569,7 +590,7 @@ class RoverWorld:
             raise ProblemError(
                 f"x must be a finite point [2] or points [k, 2], got shape {x.shape}."
             )
-        cells = grid_indices(x, self.true_map.shape, self.facts.bounds)
+        cells = grid_indices(x, self.true_map.shape, self.facts.domain)
         values = self.true_map[cells[..., 0], cells[..., 1]]
         return float(values) if x.ndim == 1 else values
 

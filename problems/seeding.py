@@ -28,7 +28,7 @@ from ._checks import check_int
 __all__ = ["STREAMS", "stream_seed", "stream_rng", "as_generator"]
 
 #: Names of the per-world random streams, in spawn order.
-STREAMS: tuple[str, ...] = ("map", "start", "noise", "planner")
+STREAMS: tuple[str, ...] = ("map", "start", "noise", "planner", "hyper")
 
 
 def stream_seed(seed: int, stream: str) -> np.random.SeedSequence:

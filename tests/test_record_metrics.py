@@ -178,8 +178,8 @@ def test_bad_observation(kwargs, match):
 
 
 def test_bad_records(tmp_path):
-    with pytest.raises(RecordError, match="square"):
-        _record([], [[0, 0]], true_map=np.zeros((3, 4)))
+    with pytest.raises(RecordError, match="2-D"):
+        _record([], [[0, 0]], true_map=np.zeros(4))
     with pytest.raises(RecordError, match="drill indices"):
         _record([], [[0, 0]], drills=[3])
     with pytest.raises(RecordError, match="missing keys"):

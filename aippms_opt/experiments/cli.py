@@ -110,7 +110,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="planner setting, repeatable (e.g. -O mcts-dpw:n_iterations=20)",
     )
     bench.add_argument("--n", type=int, default=None, help="lattice size n of every world (11)")
-    bench.add_argument("--map-family", default=None, help="'paper' (default) or 'gp'")
+    bench.add_argument(
+        "--map-family", default=None, help="'paper' (default), 'gp' or 'jacksboro'"
+    )
+    from aippms_opt.cli import add_field_args
+
+    add_field_args(bench)
     bench.add_argument(
         "--world",
         action="append",
@@ -158,12 +163,26 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 def _world(args: argparse.Namespace) -> dict[str, Any]:
     from aippms_opt.cli import parse_options
 
+    from aippms_opt.cli import field_world
+
     world = parse_options(args.world)
+    world.update(field_world(args))
     if args.n is not None:
         world["n"] = args.n
     if args.map_family is not None:
         world["map_family"] = args.map_family
     return world
+
+
+def _with_belief_options(options: dict, methods: tuple[str, ...], args) -> dict:
+    """Every method gets the belief-layer settings of ``--hyperparameters`` and friends."""
+    from aippms_opt.cli import belief_options
+
+    extra = belief_options(args)
+    if extra:
+        for m in methods:
+            options[m] = {**extra, **options.get(m, {})}
+    return options
 
 
 def _register(items: list[str] | None) -> None:
@@ -189,7 +208,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         budgets=parse_list(args.budgets, "budgets"),
         sigmas=parse_list(args.sigmas, "sigmas"),
         trials=args.trials,
-        options=parse_method_options(args.option, methods),
+        options=_with_belief_options(parse_method_options(args.option, methods), methods, args),
         world=_world(args),
     )
     out = Path(args.out)

@@ -240,7 +240,11 @@ class SweepSpec:
         for m in self.methods:
             targets[m] = planner_target(m)
             try:
-                planner = make_planner(m, **self.options[m])
+                from aippms_opt.simulate import HyperparameterSettings
+
+                # the belief-layer settings (hyperparameters=..., every planner) are the simulator's
+                _, planner_options = HyperparameterSettings.split(self.options[m])
+                planner = make_planner(m, **planner_options)
             except ImportError as exc:
                 raise PlannerError(
                     f"method {m!r} is registered as {targets[m]!r} but does not import ({exc}); "

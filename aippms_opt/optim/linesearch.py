@@ -58,7 +58,8 @@ def _box(objective: Objective) -> tuple[float, float, float] | None:
     if not all(t.lower_bound >= 0.0 for t in objective.terms):  # NaN or negative: no bound
         return None
     for t in objective.terms:
-        if type(t) is BoundaryTerm and sorted(t.dims) == [0, 1] and t.c > 0.0:
+        scalar = isinstance(t, BoundaryTerm) and isinstance(t.lo, float)
+        if type(t) is BoundaryTerm and scalar and sorted(t.dims) == [0, 1] and t.c > 0.0:
             return t.lo, t.hi, t.c
     return None
 

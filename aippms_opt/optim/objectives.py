@@ -398,7 +398,7 @@ class ControlTerm(ObjectiveTerm):
 
 class BoundaryTerm(ObjectiveTerm):
     """Boundary penalty ``c * sum_t sum_d dist(x_t[d], [lo, hi])^2`` (docs/method.md §3: c = 1e5,
-    unit box)."""
+    unit box). ``lo`` and ``hi`` may also be one value per dimension in ``dims`` (a rectangle)."""
 
     name = "boundary"
     lower_bound = 0.0
@@ -407,9 +407,21 @@ class BoundaryTerm(ObjectiveTerm):
         self, lo: float = 0.0, hi: float = 1.0, c: float = 1e5, dims: Sequence[int] = (0, 1)
     ) -> None:
         what = "BoundaryTerm"
-        self.lo, self.hi = _finite_float("lo", lo, what), _finite_float("hi", hi, what)
+        if np.ndim(lo) == 0 and np.ndim(hi) == 0:
+            self.lo, self.hi = _finite_float("lo", lo, what), _finite_float("hi", hi, what)
+        else:  # one interval per dimension
+            try:
+                self.lo = np.array(np.broadcast_to(np.asarray(lo, dtype=float), (len(dims),)))
+                self.hi = np.array(np.broadcast_to(np.asarray(hi, dtype=float), (len(dims),)))
+            except (TypeError, ValueError) as exc:
+                raise ProblemError(
+                    f"BoundaryTerm: lo and hi must be numbers or one per dimension of {dims}, got "
+                    f"lo={lo!r}, hi={hi!r}."
+                ) from exc
         self.c = _finite_float("c", c, what)
-        if not self.lo < self.hi:
+        if not (np.all(np.isfinite(self.lo)) and np.all(np.isfinite(self.hi))) or not np.all(
+            np.asarray(self.lo) < np.asarray(self.hi)
+        ):
             raise ProblemError(f"BoundaryTerm: need finite lo < hi, got lo={lo!r}, hi={hi!r}.")
         if not np.isfinite(self.c) or self.c < 0:
             raise ProblemError(f"BoundaryTerm: c must be finite and >= 0, got {c!r}.")

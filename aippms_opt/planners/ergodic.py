@@ -52,7 +52,7 @@ from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficient
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.gp_pto import gp_pto_horizon, straight_controls
 from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
-from aippms_opt.problems import nearest_cells
+from aippms_opt.problems import grid_indices
 from aippms_opt.sensing import propose_drill, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -210,7 +210,10 @@ class _ErgodicBase(Planner):
         check_rng(rng)
         self._facts, self._rng = facts, rng
         self._goal = np.asarray(facts.goal, dtype=float)
-        self._goal_cell = tuple(int(v) for v in nearest_cells(self._goal, facts.n))
+        self._goal_tol = self.settings.goal_tolerance * facts.scale  # relative to the domain
+        self._goal_cell = tuple(
+            int(v) for v in grid_indices(self._goal, (facts.n, facts.n), facts.domain)
+        )
 
     def _facts_or_raise(self) -> WorldFacts:
         if self._facts is None or self._rng is None:
@@ -219,12 +222,15 @@ class _ErgodicBase(Planner):
 
     def _objective(self, term: ErgodicTerm, Q_f: float, R: float):
         s = self.settings
-        lo, hi = self._facts.bounds  # type: ignore[union-attr]
+        lo, hi = self._facts.box  # type: ignore[union-attr]
+        # weights of the unit square: squared distances grow by L^2 on a domain L times larger,
+        # the ergodic metric shrinks by L^2 (its term is built with q = L^2); 1 on the unit square
+        area = self._facts.scale ** 2  # type: ignore[union-attr]
         return (
             term
-            + GoalTerm(self._goal, Q_f=Q_f)
-            + ControlTerm(R=R)
-            + BoundaryTerm(lo, hi, c=s.boundary_c)
+            + GoalTerm(self._goal, Q_f=Q_f / area)
+            + ControlTerm(R=R / area)
+            + BoundaryTerm(lo, hi, c=s.boundary_c / area)
         )
 
     def _finish(
@@ -242,16 +248,16 @@ class _ErgodicBase(Planner):
         ``info["ergodic"]`` is the metric of the returned plan's states (after any fallback).
         """
         f = self._facts_or_raise()
-        x = np.clip(x, *f.bounds)
+        x = np.clip(x, f.lower, f.upper)
         miss = float(np.linalg.norm(x[-1] - self._goal))
         info = dict(info, planned_goal_distance=miss, fallback=None)
-        if miss > self.settings.goal_tolerance:
+        if miss > self._goal_tol:
             x = goal_line(x0, self._goal, len(x) - 1, f.max_speed)
             info.update(
                 fallback="goal_line",
                 planned_goal_distance=float(np.linalg.norm(x[-1] - self._goal)),
             )
-        info["goal_reachable"] = info["planned_goal_distance"] <= self.settings.goal_tolerance
+        info["goal_reachable"] = info["planned_goal_distance"] <= self._goal_tol
         info["ergodic"] = term.value(x, np.zeros((len(x) - 1, 2)))
         info["trajectory"] = x.tolist()
         info["drills"] = list(drills)
@@ -293,10 +299,16 @@ class ErgodicPlanner(_ErgodicBase):
         if T < 1:
             return Plan((), info={"goal_reachable": False})
         drills = drill_indices(s.drill_fractions[:n_drills], T)
-        term = ErgodicTerm(K=s.K, bounds=f.bounds)
+        term = ErgodicTerm(K=s.K, bounds=f.square_bounds, q=f.scale**2)
         dyn = SingleIntegrator(h=1.0, max_speed=None)  # the original optimises unclamped
         u_init = straight_controls(x0, self._goal, T, f.max_speed)
-        pto = PTOSettings(max_iters=s.max_iters, solver=s.solver, stall_term=term.name)
+        pto = PTOSettings(
+            max_iters=s.max_iters,
+            solver=s.solver,
+            stall_term=term.name,
+            Qn=1.0 / f.scale**2,
+            Rn=1.0 / f.scale**2,
+        )
         Q_f, R, solves, res = s.Q_f, s.R, 0, None
         clamped = SingleIntegrator(h=1.0, max_speed=f.max_speed)
         for retry in range(s.goal_retries + 1):
@@ -309,7 +321,7 @@ class ErgodicPlanner(_ErgodicBase):
                     break
                 R *= 2.0  # the original's rule: double the control penalty and re-solve
             x = clamped.rollout(x0, res.u)  # the clamp only acts if the doublings ran out
-            if np.linalg.norm(x[-1] - self._goal) <= s.goal_tolerance:
+            if np.linalg.norm(x[-1] - self._goal) <= self._goal_tol:
                 break
         info = {"R": R, "Q_f": Q_f, "solves": solves, "status": res.status}  # type: ignore
         return self._finish(x, drills, x0, term, open_loop=True, info=info)[1]
@@ -369,13 +381,16 @@ class ErgodicGPPlanner(_ErgodicBase):
             self._u = None
             return Plan(
                 (),
-                info={"goal_reachable": bool(np.linalg.norm(x0 - self._goal) <= s.goal_tolerance)},
+                info={"goal_reachable": bool(np.linalg.norm(x0 - self._goal) <= self._goal_tol)},
             )
         # target: the posterior variance over the lattice (re-decomposed at every step)
         var = belief.predict(f.lattice)[1].reshape(f.n, f.n)
         if s.pin_goal_cell:
             var[self._goal_cell] = belief.kernel.variance
-        term = ErgodicTerm(lattice_coefficients(var, s.K, f.bounds), K=s.K, bounds=f.bounds)
+        box = f.square_bounds
+        term = ErgodicTerm(
+            lattice_coefficients(var, s.K, box), K=s.K, bounds=box, q=f.scale**2
+        )
         dyn = SingleIntegrator(h=1.0, max_speed=f.max_speed)
         gp = GPVarianceTerm(
             belief, f.lattice, noise_var=f.spectrometer.noise_var, drill_var=f.drill.noise_var
@@ -384,7 +399,7 @@ class ErgodicGPPlanner(_ErgodicBase):
         # drills are only ever added during one optimisation, each shortening the plan by `ratio`
         # steps, so the horizon identifies the drill set of any iterate the optimiser returns
         drills_by_T: dict[int, tuple[int, ...]] = {len(u_init): drills}
-        reach = float(np.linalg.norm(self._goal - x0)) + s.goal_tolerance
+        reach = float(np.linalg.norm(self._goal - x0)) + self._goal_tol
         current = {"drills": drills}
 
         def perturb(it, x, u, objective):
@@ -402,7 +417,13 @@ class ErgodicGPPlanner(_ErgodicBase):
                         return x_new, u_new, objective
             return None
 
-        pto = PTOSettings(max_iters=s.max_iters, solver=s.solver, stall_term=term.name)
+        pto = PTOSettings(
+            max_iters=s.max_iters,
+            solver=s.solver,
+            stall_term=term.name,
+            Qn=1.0 / f.scale**2,
+            Rn=1.0 / f.scale**2,
+        )
         res = optimize(dyn, self._objective(term, s.Q_f, s.R), x0, u_init, pto, perturb=perturb)
         drills = drills_by_T[len(res.u)]
         info = {"status": res.status, "iterations": res.iterations}

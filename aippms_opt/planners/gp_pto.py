@@ -180,9 +180,12 @@ class GPPTOSettings:
         if self.time_limit is not None:
             put(self, "time_limit", check_positive("time_limit", self.time_limit))
 
-    def pto(self) -> PTOSettings:
-        """The optimiser settings these imply."""
+    def pto(self, scale: float = 1.0) -> PTOSettings:
+        """The optimiser settings these imply (on a domain ``scale`` times the unit square the
+        descent metric is ``1 / scale^2``, so that the iterates are the unit square's, scaled)."""
         return PTOSettings(
+            Qn=1.0 / scale**2,
+            Rn=1.0 / scale**2,
             max_iters=self.max_iters,
             solver=self.solver,
             step0=self.step0,
@@ -397,7 +400,10 @@ class GPPTOPlanner(Planner):
         selection swaps its drills); every other term is free.
         """
         s = self.settings
-        lo, hi = facts.bounds
+        lo, hi = facts.box
+        # the weights are those of the unit square: on a domain L times larger the squared
+        # distances grow by L^2 and the weights shrink by it (exactly 1 on the unit square)
+        area = facts.scale**2
         variance = GPVarianceTerm(
             belief,
             facts.lattice,
@@ -408,9 +414,9 @@ class GPPTOPlanner(Planner):
         )
         objective = (
             variance
-            + GoalTerm(self._goal, Q_f=s.Q_f)
-            + ControlTerm(R=s.R, h=1.0)
-            + BoundaryTerm(lo, hi, c=s.boundary_c)
+            + GoalTerm(self._goal, Q_f=s.Q_f / area)
+            + ControlTerm(R=s.R / area, h=1.0)
+            + BoundaryTerm(lo, hi, c=s.boundary_c / area)
         )
         if self.extra_terms is not None:
             extra = self.extra_terms(facts, belief)
@@ -465,7 +471,7 @@ class GPPTOPlanner(Planner):
                 return x_new, u_new, obj_new
             return None
 
-        res = optimize(dyn, objective, x0, u_init, s.pto(), perturb=perturb)
+        res = optimize(dyn, objective, x0, u_init, s.pto(f.scale), perturb=perturb)
         x, u, obj = res.x, res.u, res.objective
         drills = obj["variance"].drills
         refined = 0
