@@ -188,9 +188,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     settings.update(belief_options(args))
     # fail on a bad method, setting or output folder before the episode, not after it
     _, planner_settings = HyperparameterSettings.split(settings)
-    make_planner(args.method, **planner_settings).reset(
-        problem.make_facts(), problem.planner_rng()
-    )
+    make_planner(args.method, **planner_settings).reset(problem.make_facts(), problem.planner_rng())
     out = Path(args.out)
     _writable_folder(out)
     record = run_episode(problem, args.method, planner_settings=settings)

@@ -107,8 +107,11 @@ class GPBelief:
         *,
         dim: int = 2,
     ) -> None:
-        if not isinstance(kernel, SquaredExponential):
-            raise BeliefError(f"kernel must be a SquaredExponential, got {type(kernel).__name__}.")
+        if not isinstance(kernel, Kernel):
+            raise BeliefError(
+                "kernel must be an aippms_opt.kernels.Kernel (SquaredExponential, Matern, ...), "
+                f"got {type(kernel).__name__}."
+            )
         if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
             raise BeliefError(f"dim must be an integer >= 1 (2 for the rover), got {dim!r}.")
         self.kernel = kernel
@@ -254,12 +257,14 @@ class GPBelief:
     ):
         """Type-II maximum likelihood of the kernel on the readings; the belief is refitted.
 
-        Maximises the log marginal likelihood over the log length scale and log signal variance
-        (and, with ``learn_noise``, one log noise variance shared by the non-exact readings) with
-        L-BFGS-B within the bounds, from the current kernel (warm start) and ``restarts`` log-uniform
+        Maximises the log marginal likelihood over the log length scale(s) (one per axis for an ARD
+        kernel) and log signal variance of the belief's stationary kernel (SE or Matern) (and, with
+        ``learn_noise``, one log noise variance shared by the non-exact readings) with
+        L-BFGS-B within the bounds, from the current kernel (warm start) and ``restarts``
+        log-uniform
         starts from ``rng``; ``priors`` ``{"length_scale": (mu, sigma), ...}`` add normal priors on
         the log-parameters (MAP). The same optimum as scikit-learn's ``GaussianProcessRegressor``
-        with ``ConstantKernel * RBF`` (and ``+ WhiteKernel``) on the same bounds. See
+        with ``ConstantKernel * RBF`` / ``* Matern`` (and ``+ WhiteKernel``) on the same bounds. See
         :mod:`aippms_opt.hyper`.
 
         Returns
@@ -268,16 +273,15 @@ class GPBelief:
             The fitted values and the log marginal likelihood; :attr:`kernel` (and the noise of the
             noisy readings) now hold them and the factor is rebuilt.
         """
-        from aippms_opt.hyper import EXACT_NOISE, fit_se_hyperparameters
+        from aippms_opt.hyper import EXACT_NOISE, fit_hyperparameters
 
         k = self._k
         noise = np.array(self._noise[:k])
-        fit = fit_se_hyperparameters(
+        fit = fit_hyperparameters(
+            self.kernel,  # type: ignore[arg-type]
             self._X[:k],
             self._y[:k],
             noise,
-            length_scale=self.kernel.length_scale,
-            variance=self.kernel.variance,
             prior_mean=self.prior_mean,
             jitter=self.jitter,
             length_scale_bounds=length_scale_bounds,
@@ -290,13 +294,13 @@ class GPBelief:
         )
         if fit.noise_var is not None:
             noise[noise > EXACT_NOISE] = fit.noise_var
-        self.refit(SquaredExponential(fit.length_scale, fit.variance), noise_var=noise)
+        self.refit(fit.kernel, noise_var=noise)
         return fit
 
-    def refit(self, kernel: SquaredExponential, noise_var: object | None = None) -> None:
+    def refit(self, kernel: Kernel, noise_var: object | None = None) -> None:
         """Use ``kernel`` (and optionally new noise variances ``[k]``) and rebuild the factor."""
-        if not isinstance(kernel, SquaredExponential):
-            raise BeliefError(f"kernel must be a SquaredExponential, got {type(kernel).__name__}.")
+        if not isinstance(kernel, Kernel):
+            raise BeliefError(f"kernel must be a Kernel, got {type(kernel).__name__}.")
         k = self._k
         X, y = np.array(self._X[:k]), np.array(self._y[:k])
         noise = np.array(self._noise[:k]) if noise_var is None else noise_var

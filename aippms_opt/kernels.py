@@ -16,20 +16,39 @@ A kernel is a frozen dataclass deriving from :class:`Kernel`. The belief
 
 Data flows one way: this module imports only :mod:`aippms_opt.linalg`; the belief, the objective and
 the metrics import it.
+
+Stationary kernels (:class:`StationaryKernel`: :class:`SquaredExponential` and :class:`Matern`
+with nu = 1/2, 3/2, 5/2) are functions of the scaled squared distance
+``r^2 = sum_d (x_d - x'_d)^2 / l_d^2``, with one length scale (isotropic) or one per axis (ARD,
+``length_scale=(l_x, l_y)``). Each gives its profile ``k(r^2)`` and ``w(r^2) = -2 dk/d(r^2)``, from
+which follow the point gradient ``dk/dx = -w (x - x') / l^2`` of the trace objective and the
+hyperparameter gradients ``dk/d log l_d = w (x_d - x'_d)^2 / l_d^2`` of
+:mod:`aippms_opt.hyper`. They equal scikit-learn's ``ConstantKernel(variance) * RBF(l)`` and
+``ConstantKernel(variance) * Matern(l, nu)`` on the same points.
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from aippms_opt.errors import BeliefError
 from aippms_opt.linalg import check_points, check_scalar
 
-__all__ = ["Kernel", "SquaredExponential", "se_kernel"]
+__all__ = [
+    "Kernel",
+    "StationaryKernel",
+    "SquaredExponential",
+    "Matern",
+    "KERNELS",
+    "make_kernel",
+    "se_kernel",
+]
 
 
 def se_kernel(
@@ -88,23 +107,135 @@ class Kernel(ABC):
         """
 
 
+def _check_length_scale(value: object) -> float | tuple[float, ...]:
+    """A length scale > 0, or a tuple of them (one per axis, ARD)."""
+    if isinstance(value, (list, tuple, np.ndarray)):
+        try:
+            items = [float(v) for v in np.asarray(value, dtype=float).reshape(-1)]
+        except (TypeError, ValueError) as exc:
+            raise BeliefError(f"length_scale must be numbers > 0, got {value!r}.") from exc
+        if not items:
+            raise BeliefError("length_scale must hold at least one number (one per axis).")
+        for v in items:
+            check_scalar("length_scale", v, minimum=0.0, strict=True)
+        return items[0] if len(items) == 1 and not isinstance(value, np.ndarray) else tuple(items)
+    return check_scalar("length_scale", value, minimum=0.0, strict=True)
+
+
+class StationaryKernel(Kernel):
+    """A kernel of the scaled squared distance ``r^2`` (see the module docstring).
+
+    Subclasses are frozen dataclasses with ``length_scale`` (a number, or one per axis) and
+    ``variance``, and give :meth:`profile`.
+    """
+
+    length_scale: float | tuple[float, ...]
+
+    @abstractmethod
+    def profile(self, r2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``k(r^2)`` and ``w(r^2) = -2 dk/d(r^2)`` for unit variance (``r^2`` is not modified)."""
+
+    @property
+    def n_length_scales(self) -> int:
+        """1 (isotropic) or the number of axes (ARD)."""
+        return len(self.length_scale) if isinstance(self.length_scale, tuple) else 1
+
+    def _inv_l(self) -> float | np.ndarray:
+        ls = self.length_scale
+        return 1.0 / np.asarray(ls) if isinstance(ls, tuple) else 1.0 / ls
+
+    def _check_dim(self, X: np.ndarray) -> None:
+        if isinstance(self.length_scale, tuple) and X.shape[1] != len(self.length_scale):
+            raise BeliefError(
+                f"the kernel has {len(self.length_scale)} length scales (ARD) but the points have "
+                f"dimension {X.shape[1]}; give one length scale per axis."
+            )
+
+    def r2(self, X1: np.ndarray, X2: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Scaled squared distances ``[a, b]``."""
+        inv = self._inv_l()
+        return cdist(X1 * inv, X2 * inv, "sqeuclidean", out=out)
+
+    def matrix(self, X1: np.ndarray, X2: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        self._check_dim(X1)
+        K = self.profile(self.r2(X1, X2, out=out))[0]
+        if out is not None and K is not out:
+            out[...] = K
+            K = out
+        if self.variance != 1.0:
+            K *= self.variance
+        return K
+
+    def diag(self, X: np.ndarray) -> np.ndarray:
+        """``k(x, x)`` for every row of ``X [a, d]``: the signal variance, ``[a]``."""
+        return np.full(check_points("X", X, None).shape[0], self.variance)
+
+    def grad_first(
+        self,
+        X: np.ndarray,
+        blocks: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+        *,
+        scale: float = 1.0,
+    ) -> np.ndarray:
+        # dk(x, y)/dx = -w(r^2) (x - y) / l^2: with E = G o W, row i is
+        # ((E Y)_i - sum_j E_ij x_i) / l^2
+        row: np.ndarray | None = None
+        d_x: np.ndarray | None = None
+        for G, _, Y in blocks:
+            W = self.profile(self.r2(X, Y))[1]
+            G *= W
+            if row is None:
+                row, d_x = G.sum(axis=1), G @ Y
+            else:
+                row += G.sum(axis=1)
+                d_x += G @ Y
+        if row is None or d_x is None:
+            return np.zeros_like(X)
+        d_x -= row[:, None] * X
+        d_x *= scale * self.variance * self._inv_l() ** 2
+        return d_x
+
+    def parameter_gradients(self, X: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """``K = matrix(X, X)`` and ``dK / d log l_p`` for every length scale (``[k, k]`` each);
+        ``dK / d log variance`` is ``K`` itself."""
+        self._check_dim(X)
+        r2 = self.r2(X, X)
+        k, w = self.profile(r2)
+        K, W = k * self.variance, w * self.variance
+        if not isinstance(self.length_scale, tuple):
+            return K, [W * r2]
+        inv = self._inv_l()
+        return K, [W * ((X[:, d, None] - X[None, :, d]) * inv[d]) ** 2 for d in range(X.shape[1])]
+
+    def with_parameters(self, length_scale: object, variance: float) -> StationaryKernel:
+        """The same kernel family with other values."""
+        return replace(self, length_scale=length_scale, variance=variance)
+
+
 @dataclass(frozen=True)
-class SquaredExponential(Kernel):
+class SquaredExponential(StationaryKernel):
     """Squared-exponential kernel ``k(x, x') = variance * exp(-|x - x'|^2 / (2 length_scale^2))``.
 
     Defaults are docs/method.md §2 (length scale 0.1 on the unit square, signal variance 1); the
-    same kernel as scikit-learn's ``ConstantKernel(variance) * RBF(length_scale)``.
+    same kernel as scikit-learn's ``ConstantKernel(variance) * RBF(length_scale)``. A tuple
+    ``length_scale=(l_x, l_y)`` gives one length scale per axis (ARD).
     """
 
-    length_scale: float = 0.1
+    length_scale: float | tuple[float, ...] = 0.1
     variance: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("length_scale", "variance"):
-            value = check_scalar(name, getattr(self, name), minimum=0.0, strict=True)
-            object.__setattr__(self, name, value)
+        object.__setattr__(self, "length_scale", _check_length_scale(self.length_scale))
+        value = check_scalar("variance", self.variance, minimum=0.0, strict=True)
+        object.__setattr__(self, "variance", value)
+
+    def profile(self, r2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = np.exp(-0.5 * r2)
+        return k, k
 
     def matrix(self, X1: np.ndarray, X2: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        if isinstance(self.length_scale, tuple):
+            return StationaryKernel.matrix(self, X1, X2, out=out)
         return se_kernel(X1, X2, self.length_scale, self.variance, out=out)
 
     def diag(self, X: np.ndarray) -> np.ndarray:
@@ -118,6 +249,10 @@ class SquaredExponential(Kernel):
         *,
         scale: float = 1.0,
     ) -> np.ndarray:
+        if isinstance(self.length_scale, tuple):
+            ls2 = np.square(np.asarray(self.length_scale))
+        else:
+            ls2 = self.length_scale * self.length_scale
         # dk(x, y)/dx = -k(x, y) (x - y) / l^2, so with E = G o K the gradient of row i is
         # ((E Y)_i - (sum_j E_ij) x_i) / l^2: elementwise and matrix products, no loop over points.
         row: np.ndarray | None = None
@@ -132,5 +267,72 @@ class SquaredExponential(Kernel):
         if row is None or d_x is None:
             return np.zeros_like(X)
         d_x -= row[:, None] * X
-        d_x *= scale / (self.length_scale * self.length_scale)
+        d_x *= scale / ls2
         return d_x
+
+
+_SQRT3, _SQRT5 = math.sqrt(3.0), math.sqrt(5.0)
+
+
+@dataclass(frozen=True)
+class Matern(StationaryKernel):
+    """Matern kernel of smoothness ``nu`` in {1/2, 3/2, 5/2}, with ``r = |x - x'| / l`` (per axis
+    with ARD length scales)::
+
+        nu = 1/2:  variance * exp(-r)
+        nu = 3/2:  variance * (1 + sqrt(3) r) exp(-sqrt(3) r)
+        nu = 5/2:  variance * (1 + sqrt(5) r + 5 r^2 / 3) exp(-sqrt(5) r)
+
+    scikit-learn's ``ConstantKernel(variance) * Matern(length_scale, nu)``. Sample paths are
+    continuous (1/2), once (3/2) or twice (5/2) differentiable; the trace objective's gradient
+    exists for all three (for 1/2 it is taken as 0 between coincident points).
+    """
+
+    nu: float = 1.5
+    length_scale: float | tuple[float, ...] = 0.1
+    variance: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.nu not in (0.5, 1.5, 2.5):
+            raise BeliefError(
+                f"Matern nu must be 0.5, 1.5 or 2.5 (the closed forms), got {self.nu!r}."
+            )
+        object.__setattr__(self, "nu", float(self.nu))
+        object.__setattr__(self, "length_scale", _check_length_scale(self.length_scale))
+        value = check_scalar("variance", self.variance, minimum=0.0, strict=True)
+        object.__setattr__(self, "variance", value)
+
+    def profile(self, r2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = np.sqrt(np.maximum(r2, 0.0))
+        if self.nu == 0.5:
+            k = np.exp(-r)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w = np.where(r > 0.0, k / np.where(r > 0.0, r, 1.0), 0.0)
+            return k, w
+        if self.nu == 1.5:
+            a = _SQRT3 * r
+            e = np.exp(-a)
+            return (1.0 + a) * e, 3.0 * e
+        a = _SQRT5 * r
+        e = np.exp(-a)
+        return (1.0 + a + a * a / 3.0) * e, (5.0 / 3.0) * (1.0 + a) * e
+
+
+#: Kernel families by name (``make_kernel``, the simulator's ``belief_kernel`` setting).
+KERNELS: dict[str, tuple[type, dict[str, float]]] = {
+    "se": (SquaredExponential, {}),
+    "matern12": (Matern, {"nu": 0.5}),
+    "matern32": (Matern, {"nu": 1.5}),
+    "matern52": (Matern, {"nu": 2.5}),
+}
+
+
+def make_kernel(
+    name: str, length_scale: float | tuple[float, ...] = 0.1, variance: float = 1.0
+) -> StationaryKernel:
+    """The kernel ``name`` (``"se"``, ``"matern12"``, ``"matern32"``, ``"matern52"``)."""
+    try:
+        cls, extra = KERNELS[name]
+    except KeyError:
+        raise BeliefError(f"unknown kernel {name!r}; choose one of {sorted(KERNELS)}.") from None
+    return cls(length_scale=length_scale, variance=variance, **extra)

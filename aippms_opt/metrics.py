@@ -3,8 +3,8 @@
 Evaluation replays a method's observations, in order, into a fresh GP (squared-exponential kernel,
 length scale 0.1, signal variance 1, zero prior mean) and predicts on the 101 x 101 evaluation grid
 (spacing 0.01), comparing with the true map there (nearest lattice cell). On another domain
-(``case["bounds"]``) the grid spans it and the length scale is 0.1 of its longer side. Histories have one
-value per budget unit u = 0..floor(b): the value after every observation with
+(``case["bounds"]``) the grid spans it and the length scale is 0.1 of its longer side. Histories
+have one value per budget unit u = 0..floor(b): the value after every observation with
 ``budget_spent <= u``; the last value is carried to b.
 
 All prefixes come from one Cholesky factorisation: with ``L L^T = K_oo + diag(noise)`` in the order

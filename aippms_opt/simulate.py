@@ -25,8 +25,8 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from dataclasses import dataclass, replace
 from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,7 @@ from threadpoolctl import threadpool_limits
 
 from aippms_opt.errors import PlannerError
 from aippms_opt.gp import GPBelief, SquaredExponential
+from aippms_opt.kernels import KERNELS, make_kernel
 from aippms_opt.metrics import DEFAULT_EVALUATION, EvaluationSettings, episode_metrics
 from aippms_opt.planners import Planner, RoverState, make_planner
 from aippms_opt.problems import UNIT_BOUNDS, RoverProblem, RoverWorld, first_crossing, stream_rng
@@ -50,6 +51,7 @@ HYPERPARAMETER_KEYS = (
     "refit_every",
     "belief_length_scale",
     "belief_variance",
+    "belief_kernel",
     "hyper_restarts",
 )
 
@@ -74,7 +76,11 @@ class HyperparameterSettings:
     refit_every
         Readings between refits (>= 1).
     belief_length_scale, belief_variance
-        The initial kernel when no belief is given (default 0.1 of the domain's longer side, 1).
+        The initial kernel when no belief is given (default 0.1 of the domain's longer side, 1); a
+        list gives one length scale per axis (ARD).
+    belief_kernel
+        Its family: "se" (docs/method.md §2), "matern12", "matern32" or "matern52"
+        (:func:`aippms_opt.kernels.make_kernel`).
     hyper_restarts
         Random restarts per refit besides the warm start (from the seed's "hyper" stream).
     length_scale_bounds, variance_bounds
@@ -83,8 +89,9 @@ class HyperparameterSettings:
 
     hyperparameters: str = "fixed"
     refit_every: int = 5
-    belief_length_scale: float | None = None
+    belief_length_scale: float | tuple[float, ...] | None = None
     belief_variance: float = 1.0
+    belief_kernel: str = "se"
     hyper_restarts: int = 2
     length_scale_bounds: tuple[float, float] = (0.02, 2.0)
     variance_bounds: tuple[float, float] = (0.01, 10.0)
@@ -99,10 +106,18 @@ class HyperparameterSettings:
             low = 1 if name == "refit_every" else 0
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise PlannerError(f"{name} must be an integer >= {low}, got {v!r}.")
+        if isinstance(self.belief_length_scale, list):
+            object.__setattr__(self, "belief_length_scale", tuple(self.belief_length_scale))
         for name in ("belief_length_scale", "belief_variance"):
             v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise PlannerError(f"{name} must be a finite number > 0, got {v!r}.")
+            for x in v if isinstance(v, tuple) else (v,):
+                ok = isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                if x is not None and not (ok and x > 0):
+                    raise PlannerError(f"{name} must be finite numbers > 0, got {v!r}.")
+        if self.belief_kernel not in KERNELS:
+            raise PlannerError(
+                f"belief_kernel must be one of {sorted(KERNELS)}, got {self.belief_kernel!r}."
+            )
 
     @classmethod
     def split(cls, settings: dict[str, Any] | None) -> tuple[HyperparameterSettings, dict]:
@@ -192,7 +207,10 @@ def run_episode(
     facts = world.facts
     if belief is None:
         ls = hyper.belief_length_scale or 0.1 * facts.scale
-        belief = make_belief(ls, hyper.belief_variance)
+        if hyper.belief_kernel == "se":
+            belief = make_belief(ls, hyper.belief_variance)
+        else:
+            belief = GPBelief(make_kernel(hyper.belief_kernel, ls, hyper.belief_variance))
     else:
         belief = belief.copy()
     learn = hyper.hyperparameters == "learn"

@@ -1,9 +1,10 @@
 """Worlds and benchmark cases (installed as ``aippms_opt.problems``).
 
-The Rover Exploration world of docs/method.md §1: seeded maps (:func:`generate_map`, a GP family, the Jacksboro terrain),
-fields from data (:class:`Field`, :func:`load_field`), obstacles (:class:`Disc`, :class:`Polygon`),
-settings (:class:`RoverProblem`), the planner's view (:class:`WorldFacts`), the true world
-(:class:`RoverWorld`), the grid action model (:class:`GridModel`) and the 9 benchmark cases.
+The Rover Exploration world of docs/method.md §1: seeded maps (:func:`generate_map`, a GP family,
+the Jacksboro terrain), fields from data (:class:`Field`, :func:`load_field`), obstacles
+(:class:`Disc`, :class:`Polygon`), settings (:class:`RoverProblem`), the planner's view
+(:class:`WorldFacts`), the true world (:class:`RoverWorld`), the grid action model
+(:class:`GridModel`) and the 9 benchmark cases.
 """
 
 from .cases import (

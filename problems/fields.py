@@ -439,4 +439,3 @@ def jacksboro_window(n: int, rng: np.random.Generator, vmax: float = 0.9, fracti
     idx = grid_indices(domain_points((n, n)), window.shape)
     values = window[idx[:, 0], idx[:, 1]].reshape(n, n)
     return Field(values).normalised(vmax).values.copy()
-

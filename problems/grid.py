@@ -211,9 +211,7 @@ class GridModel:
         if self.bounds == UNIT_BOUNDS:
             return np.array([i, j], dtype=float) / (self.n - 1)
         (x0, x1), (y0, y1) = self.bounds
-        return np.array(
-            [x0 + (i / (self.n - 1)) * (x1 - x0), y0 + (j / (self.n - 1)) * (y1 - y0)]
-        )
+        return np.array([x0 + (i / (self.n - 1)) * (x1 - x0), y0 + (j / (self.n - 1)) * (y1 - y0)])
 
 
 def blocked_moves(n: int, bounds: Bounds, obstacles: tuple) -> frozenset[tuple[int, int, str]]:

@@ -219,8 +219,11 @@ def check_obstacles(obstacles: object, bounds: Bounds) -> tuple[Disc | Polygon, 
     (x0, x1), (y0, y1) = bounds
     for k, ob in enumerate(items):
         pts = ob.polygon()
-        if pts[:, 0].max() < x0 or pts[:, 0].min() > x1 or pts[:, 1].max() < y0 or (
-            pts[:, 1].min() > y1
+        if (
+            pts[:, 0].max() < x0
+            or pts[:, 0].min() > x1
+            or pts[:, 1].max() < y0
+            or (pts[:, 1].min() > y1)
         ):
             raise ProblemError(
                 f"obstacle {k} ({ob!r}) lies wholly outside the domain {bounds}; drop it or fix "
@@ -270,14 +273,12 @@ def shortest_path(
     polys = [ob.polygon() for ob in obstacles]
     (x0, x1), (y0, y1) = bounds
     verts = np.vstack(polys)
-    keep = (
-        (verts[:, 0] >= x0) & (verts[:, 0] <= x1) & (verts[:, 1] >= y0) & (verts[:, 1] <= y1)
-    )
+    keep = (verts[:, 0] >= x0) & (verts[:, 0] <= x1) & (verts[:, 1] >= y0) & (verts[:, 1] <= y1)
     verts = verts[keep]
     # drop vertices inside another obstacle
-    verts = np.array(
-        [v for v in verts if inside_any(v, obstacles) is None], dtype=float
-    ).reshape(-1, 2)
+    verts = np.array([v for v in verts if inside_any(v, obstacles) is None], dtype=float).reshape(
+        -1, 2
+    )
     nodes = np.vstack([s, g, verts])
     m = len(nodes)
     dist = np.full(m, math.inf)
@@ -337,7 +338,8 @@ def inflated(ob: Disc | Polygon, margin: float) -> Disc | Polygon:
     n_in = np.column_stack([e_in[:, 1], -e_in[:, 0]]) / np.linalg.norm(e_in, axis=1)[:, None]
     n_out = np.column_stack([e_out[:, 1], -e_out[:, 0]]) / np.linalg.norm(e_out, axis=1)[:, None]
     bis = n_in + n_out
-    cos_half = np.maximum(np.einsum("kd,kd->k", bis, n_out) / np.maximum(
-        np.linalg.norm(bis, axis=1), 1e-300), 0.2)
+    cos_half = np.maximum(
+        np.einsum("kd,kd->k", bis, n_out) / np.maximum(np.linalg.norm(bis, axis=1), 1e-300), 0.2
+    )
     bis = bis / np.maximum(np.linalg.norm(bis, axis=1), 1e-300)[:, None]
     return Polygon(v + bis * (margin / cos_half)[:, None])

@@ -239,9 +239,9 @@ class WorldFacts:
             "max_speed": self.max_speed,
             "n": self.n,
             "seed": self.seed,
-            "bounds": list(self.bounds) if self.domain == UNIT_BOUNDS else [
-                list(b) for b in self.domain
-            ],
+            "bounds": list(self.bounds)
+            if self.domain == UNIT_BOUNDS
+            else [list(b) for b in self.domain],
             "obstacles": [ob.to_dict() for ob in self.obstacles],
         }
 

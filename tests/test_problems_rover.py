@@ -198,7 +198,10 @@ def test_budget_check_uses_whole_steps():
         ({"n": 1}, "n must be an integer >= 2, got 1"),
         ({"beta": 0}, "beta must be an integer >= 1, got 0"),
         ({"p_g": -0.5}, "p_g must be a finite number >= 0 and <= 1, got -0.5"),
-        ({"map_family": "perlin"}, r"unknown map_family 'perlin'; choose one of \('paper', 'gp', 'jacksboro'\)"),
+        (
+            {"map_family": "perlin"},
+            r"unknown map_family 'perlin'; choose one of \('paper', 'gp', 'jacksboro'\)",
+        ),
         ({"step_cost": 0.0}, "step_cost must be a finite number > 0, got 0.0"),
         ({"drill_cost": -3.0}, "drill_cost must be a finite number > 0, got -3.0"),
         ({"max_speed": 0.0}, "max_speed must be a finite number > 0, got 0.0"),

@@ -110,9 +110,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="planner setting, repeatable (e.g. -O mcts-dpw:n_iterations=20)",
     )
     bench.add_argument("--n", type=int, default=None, help="lattice size n of every world (11)")
-    bench.add_argument(
-        "--map-family", default=None, help="'paper' (default), 'gp' or 'jacksboro'"
-    )
+    bench.add_argument("--map-family", default=None, help="'paper' (default), 'gp' or 'jacksboro'")
     from aippms_opt.cli import add_field_args
 
     add_field_args(bench)
@@ -161,9 +159,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def _world(args: argparse.Namespace) -> dict[str, Any]:
-    from aippms_opt.cli import parse_options
-
-    from aippms_opt.cli import field_world
+    from aippms_opt.cli import field_world, parse_options
 
     world = parse_options(args.world)
     world.update(field_world(args))

@@ -52,6 +52,7 @@ from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficient
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.gp_pto import gp_pto_horizon, straight_controls
 from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
+from aippms_opt.planners.obstacle_support import guarded, obstacle_term, route_controls
 from aippms_opt.problems import grid_indices
 from aippms_opt.sensing import propose_drill, snap_drills
 
@@ -225,13 +226,22 @@ class _ErgodicBase(Planner):
         lo, hi = self._facts.box  # type: ignore[union-attr]
         # weights of the unit square: squared distances grow by L^2 on a domain L times larger,
         # the ergodic metric shrinks by L^2 (its term is built with q = L^2); 1 on the unit square
-        area = self._facts.scale ** 2  # type: ignore[union-attr]
-        return (
+        area = self._facts.scale**2  # type: ignore[union-attr]
+        objective = (
             term
             + GoalTerm(self._goal, Q_f=Q_f / area)
             + ControlTerm(R=R / area)
             + BoundaryTerm(lo, hi, c=s.boundary_c / area)
         )
+        obstacles = obstacle_term(self._facts, c=s.boundary_c / area)
+        return objective if obstacles is None else objective + obstacles
+
+    def _initial_controls(self, x0: np.ndarray, T: int) -> np.ndarray:
+        """The straight line to the goal, bent round the obstacles."""
+        f = self._facts_or_raise()
+        if f.obstacles:
+            return route_controls(x0, self._goal, T, f)
+        return straight_controls(x0, self._goal, T, f.max_speed)
 
     def _finish(
         self,
@@ -301,7 +311,7 @@ class ErgodicPlanner(_ErgodicBase):
         drills = drill_indices(s.drill_fractions[:n_drills], T)
         term = ErgodicTerm(K=s.K, bounds=f.square_bounds, q=f.scale**2)
         dyn = SingleIntegrator(h=1.0, max_speed=None)  # the original optimises unclamped
-        u_init = straight_controls(x0, self._goal, T, f.max_speed)
+        u_init = self._initial_controls(x0, T)
         pto = PTOSettings(
             max_iters=s.max_iters,
             solver=s.solver,
@@ -324,7 +334,8 @@ class ErgodicPlanner(_ErgodicBase):
             if np.linalg.norm(x[-1] - self._goal) <= self._goal_tol:
                 break
         info = {"R": R, "Q_f": Q_f, "solves": solves, "status": res.status}  # type: ignore
-        return self._finish(x, drills, x0, term, open_loop=True, info=info)[1]
+        plan = self._finish(x, drills, x0, term, open_loop=True, info=info)[1]
+        return guarded(x0, plan, f, state.budget_left)
 
 
 class ErgodicGPPlanner(_ErgodicBase):
@@ -357,9 +368,7 @@ class ErgodicGPPlanner(_ErgodicBase):
             k, T = _fit_drills(x0, self._goal, state.budget_left, len(s.drill_fractions), f)
             if T < 1:
                 return np.zeros((0, 2)), ()
-            return straight_controls(x0, self._goal, T, f.max_speed), drill_indices(
-                s.drill_fractions[:k], T
-            )
+            return self._initial_controls(x0, T), drill_indices(s.drill_fractions[:k], T)
         u = self._u[1:]
         drills = tuple(d - 1 for d in self._drills if d >= 2)  # a drill at 1 was just executed
         T = horizon(state.budget_left, len(drills), f.step_cost, f.drill_cost)
@@ -388,9 +397,7 @@ class ErgodicGPPlanner(_ErgodicBase):
         if s.pin_goal_cell:
             var[self._goal_cell] = belief.kernel.variance
         box = f.square_bounds
-        term = ErgodicTerm(
-            lattice_coefficients(var, s.K, box), K=s.K, bounds=box, q=f.scale**2
-        )
+        term = ErgodicTerm(lattice_coefficients(var, s.K, box), K=s.K, bounds=box, q=f.scale**2)
         dyn = SingleIntegrator(h=1.0, max_speed=f.max_speed)
         gp = GPVarianceTerm(
             belief, f.lattice, noise_var=f.spectrometer.noise_var, drill_var=f.drill.noise_var
@@ -431,4 +438,7 @@ class ErgodicGPPlanner(_ErgodicBase):
         self._u = np.diff(x, axis=0)
         self._drills = drills
         self._last_step = state.step
-        return plan
+        guard = guarded(x0, plan, f, state.budget_left)
+        if guard is not plan:
+            self._u = None  # the next plan starts afresh from the route
+        return guard

@@ -59,6 +59,8 @@ from aippms_opt.optim import (
 from aippms_opt.optim.pto import LINE_SEARCHES, single_threaded_blas
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
+from aippms_opt.planners.obstacle_support import guarded, obstacle_term, route, route_controls
+from aippms_opt.problems.obstacles import path_length
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -352,15 +354,25 @@ class GPPTOPlanner(Planner):
             and len(self._u) >= 2
         )
         if not warm:
-            u, drills = initial_plan(
-                x0,
-                self._goal,
-                left,
-                s.drill_fractions,
-                step_cost=f.step_cost,
-                drill_cost=f.drill_cost,
-                max_speed=f.max_speed,
-            )
+            fractions = s.drill_fractions
+            while True:
+                u, drills = initial_plan(
+                    x0,
+                    self._goal,
+                    left,
+                    fractions,
+                    step_cost=f.step_cost,
+                    drill_cost=f.drill_cost,
+                    max_speed=f.max_speed,
+                )
+                if not f.obstacles or len(u) == 0:
+                    break
+                # round the obstacles: fewer drills until the detour fits, then bend the line
+                detour = path_length(route(x0, self._goal, f))
+                if not fractions or len(u) * f.max_speed >= detour - _TOL:
+                    u = route_controls(x0, self._goal, len(u), f)
+                    break
+                fractions = fractions[:-1]
             return u, drills, "initial"
         u = self._u[1:]  # type: ignore[index]
         drills = tuple(d - 1 for d in self._drills if d >= 2)  # a drill at 1 was just executed
@@ -387,6 +399,10 @@ class GPPTOPlanner(Planner):
         t0 = time.perf_counter()
         with single_threaded_blas():
             plan = self._plan(state, belief)
+        if self._facts.obstacles:
+            plan = guarded(state.position, plan, self._facts, state.budget_left)
+            if plan.info.get("fallback") == "obstacle_route":
+                self._u = None  # the next plan starts afresh from the route
         plan.info["plan_time"] = time.perf_counter() - t0
         return plan
 
@@ -418,6 +434,9 @@ class GPPTOPlanner(Planner):
             + ControlTerm(R=s.R / area, h=1.0)
             + BoundaryTerm(lo, hi, c=s.boundary_c / area)
         )
+        obstacles = obstacle_term(facts, c=s.boundary_c / area)
+        if obstacles is not None:
+            objective = objective + obstacles
         if self.extra_terms is not None:
             extra = self.extra_terms(facts, belief)
             for term in extra if isinstance(extra, (list, tuple)) else (extra,):

@@ -121,8 +121,8 @@ class GridWorld:
             raise PlannerError(
                 f"grid planners move one lattice cell per step, but the lattice spacing "
                 f"{spacing:.4g} (n = {facts.n}) exceeds the speed limit max_speed = "
-                f"{facts.max_speed:g}; use n >= {math.ceil(facts.scale / facts.max_speed) + 1} or a "
-                "continuous planner."
+                f"{facts.max_speed:g}; use n >= "
+                f"{math.ceil(facts.scale / facts.max_speed) + 1} or a continuous planner."
             )
         self.facts = facts
         self.model = GridModel.from_facts(facts)
