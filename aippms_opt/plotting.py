@@ -16,9 +16,11 @@ import numpy as np
 from aippms_opt.metrics import (
     DEFAULT_EVALUATION,
     EvaluationSettings,
+    domain_evaluation,
     evaluation_grid,
     lattice_value,
     prefix_posteriors,
+    record_bounds,
 )
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -27,7 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from aippms_opt.record import EpisodeRecord
 
-__all__ = ["plot_episode", "draw_field", "draw_path"]
+__all__ = ["plot_episode", "draw_field", "draw_path", "draw_obstacles"]
 
 PATH_COLOR = "#ff3fa4"
 DRILL_COLOR = "#1fbf3f"
@@ -44,14 +46,24 @@ def _mpl():
 
 
 def draw_field(
-    ax: Axes, values: np.ndarray, size: int, *, title: str, cmap: str, vmin=None, vmax=None
+    ax: Axes,
+    values: np.ndarray,
+    size: int,
+    *,
+    title: str,
+    cmap: str,
+    vmin=None,
+    vmax=None,
+    bounds=((0.0, 1.0), (0.0, 1.0)),
 ):
-    """Draw grid values [size*size] (row k = i*size + j at (i, j)) with x right and y up."""
+    """Draw grid values [size*size] (row k = i*size + j at (i, j)) with x right and y up, over
+    the domain ``bounds`` (default the unit square)."""
+    (x0, x1), (y0, y1) = bounds
     img = np.asarray(values).reshape(size, size).T  # [j, i]: rows are y
     im = ax.imshow(
         img,
         origin="lower",
-        extent=(0, 1, 0, 1),
+        extent=(x0, x1, y0, y1),
         cmap=cmap,
         vmin=vmin,
         vmax=vmax,
@@ -60,9 +72,25 @@ def draw_field(
     ax.set_title(title)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.set_xlim(-0.02, 1.02)
-    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlim(x0 - 0.02 * (x1 - x0), x1 + 0.02 * (x1 - x0))
+    ax.set_ylim(y0 - 0.02 * (y1 - y0), y1 + 0.02 * (y1 - y0))
     return im
+
+
+def draw_obstacles(ax: Axes, obstacles) -> None:
+    """Outline keep-out discs and polygons (objects or their dictionaries) in black."""
+    from matplotlib.patches import Circle
+    from matplotlib.patches import Polygon as PolygonPatch
+
+    from aippms_opt.problems import obstacle_from_dict
+
+    for ob in obstacles or ():
+        ob = obstacle_from_dict(ob)
+        if ob.kind == "disc":
+            patch = Circle(tuple(ob.center), ob.radius, fill=True, fc="0.25", ec="k", alpha=0.8)
+        else:
+            patch = PolygonPatch(ob.vertices, closed=True, fc="0.25", ec="k", alpha=0.8)
+        ax.add_patch(patch)
 
 
 def draw_path(ax: Axes, record: EpisodeRecord, *, show_goal: bool = True) -> None:
@@ -93,19 +121,32 @@ def plot_episode(
     """
     plt = _mpl()
     size = evaluation.grid
-    grid = evaluation_grid(size)
+    bounds = record_bounds(record)
+    evaluation = domain_evaluation(evaluation, bounds)
+    grid = evaluation_grid(size, bounds)
     X, y, s, _ = record.observation_arrays()
     mean, var = prefix_posteriors(X, y, s, grid, evaluation)
-    truth = lattice_value(record.true_map, grid)
+    truth = lattice_value(record.true_map, grid, bounds)
     has_hist = bool(record.metrics.get("trace"))
     ncols = 4 if has_hist else 3
     fig, axes = plt.subplots(1, ncols, figsize=(4.3 * ncols, 4.2), constrained_layout=True)
     vmax = max(float(np.max(record.true_map)), 1e-9)
-    im = draw_field(axes[0], truth, size, title="true map", cmap="viridis", vmin=0, vmax=vmax)
+    im = draw_field(
+        axes[0], truth, size, title="true map", cmap="viridis", vmin=0, vmax=vmax, bounds=bounds
+    )
+    draw_obstacles(axes[0], record.case.get("obstacles"))
     fig.colorbar(im, ax=axes[0], shrink=0.8)
     im = draw_field(
-        axes[1], mean[-1], size, title="posterior mean", cmap="viridis", vmin=0, vmax=vmax
+        axes[1],
+        mean[-1],
+        size,
+        title="posterior mean",
+        cmap="viridis",
+        vmin=0,
+        vmax=vmax,
+        bounds=bounds,
     )
+    draw_obstacles(axes[1], record.case.get("obstacles"))
     draw_path(axes[1], record)
     fig.colorbar(im, ax=axes[1], shrink=0.8)
     im = draw_field(
@@ -116,7 +157,9 @@ def plot_episode(
         cmap="magma",
         vmin=0,
         vmax=evaluation.signal_variance,
+        bounds=bounds,
     )
+    draw_obstacles(axes[2], record.case.get("obstacles"))
     draw_path(axes[2], record)
     fig.colorbar(im, ax=axes[2], shrink=0.8)
     axes[2].legend(loc="upper left", fontsize=7, framealpha=0.8)

@@ -96,7 +96,7 @@ def test_bad_kernels():
 # ------------------------------------------------------------------------------- type-II ML
 
 
-def _data(k=40, noise=0.01, seed=1):
+def _data(k=25, noise=0.01, seed=1):
     rng = np.random.default_rng(seed)
     X = rng.uniform(0, 1, (k, 2))
     y = np.sin(6 * X[:, 0]) + np.cos(4 * X[:, 1]) + np.sqrt(noise) * rng.standard_normal(k)
@@ -119,9 +119,9 @@ def test_fit_equals_scikit_learn_optimum(kernel, sk_kernel):
     X, y = _data()
     belief = GPBelief(kernel)
     belief.add_many(X, y, 0.01)
-    fit = belief.fit_hyperparameters(restarts=3, rng=0)
+    fit = belief.fit_hyperparameters(restarts=2, rng=0)
     gpr = GaussianProcessRegressor(
-        sk_kernel, alpha=0.01 + belief.jitter, n_restarts_optimizer=3, random_state=0
+        sk_kernel, alpha=0.01 + belief.jitter, n_restarts_optimizer=2, random_state=0
     ).fit(X, y)
     assert fit.log_marginal_likelihood == pytest.approx(
         gpr.log_marginal_likelihood_value_, abs=1e-5

@@ -29,7 +29,13 @@ jupytext = pytest.importorskip("jupytext")
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
 SOURCES = sorted(NOTEBOOK_DIR.glob("*.py"))
-EXPECTED = {"solver_comparison", "sensor_selection", "custom_objectives", "reproduce_paper"}
+EXPECTED = {
+    "solver_comparison",
+    "sensor_selection",
+    "custom_objectives",
+    "reproduce_paper",
+    "your_own_field",
+}
 CELL_TIMEOUT = 600  # seconds per cell; the SMALL notebooks need a few seconds per cell
 IDS = [p.stem for p in SOURCES]
 REBUILD = "python tools/build_notebooks.py"

@@ -247,8 +247,10 @@ def test_world_and_facts_errors():
         dataclasses.replace(facts, lattice=lattice_points(5))
     with pytest.raises(ProblemError, match="WorldFacts.drill must be a Sensor named 'drill'"):
         dataclasses.replace(facts, drill=facts.spectrometer)
-    with pytest.raises(ProblemError, match="only the unit square bounds"):
-        dataclasses.replace(facts, bounds=(0.0, 2.0))
+    with pytest.raises(ProblemError, match="bounds must be finite with x_min < x_max"):
+        dataclasses.replace(facts, bounds=(1.0, 0.0))
+    with pytest.raises(ProblemError, match=r"goal = \(1, 1\) lies outside the domain"):
+        dataclasses.replace(facts, bounds=((0.0, 0.5), (0.0, 0.5)))
     with pytest.raises(ProblemError, match="malformed WorldFacts dictionary"):
         WorldFacts.from_dict({"n": 11})
     with pytest.raises(ProblemError, match=r"facts.n = 5 does not match problem.n = 11"):

@@ -36,6 +36,7 @@ cached ``threadpoolctl`` limit; docs/method.md §7).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -182,12 +183,9 @@ class GPPTOSettings:
         if self.time_limit is not None:
             put(self, "time_limit", check_positive("time_limit", self.time_limit))
 
-    def pto(self, scale: float = 1.0) -> PTOSettings:
-        """The optimiser settings these imply (on a domain ``scale`` times the unit square the
-        descent metric is ``1 / scale^2``, so that the iterates are the unit square's, scaled)."""
+    def pto(self) -> PTOSettings:
+        """The optimiser settings these imply."""
         return PTOSettings(
-            Qn=1.0 / scale**2,
-            Rn=1.0 / scale**2,
             max_iters=self.max_iters,
             solver=self.solver,
             step0=self.step0,
@@ -490,7 +488,12 @@ class GPPTOPlanner(Planner):
                 return x_new, u_new, obj_new
             return None
 
-        res = optimize(dyn, objective, x0, u_init, s.pto(f.scale), perturb=perturb)
+        pto = s.pto()
+        if f.scale != 1.0:
+            # on a domain L times the unit square the descent metric is 1 / L^2, so that the
+            # iterates are the unit square's, scaled
+            pto = dataclasses.replace(pto, Qn=pto.Qn / f.scale**2, Rn=pto.Rn / f.scale**2)
+        res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb)
         x, u, obj = res.x, res.u, res.objective
         drills = obj["variance"].drills
         refined = 0
