@@ -9,6 +9,7 @@ module).
 
 from __future__ import annotations
 
+import argparse
 import ast
 import importlib
 import tempfile
@@ -19,6 +20,9 @@ from aippms_opt.errors import AippmsError, PlannerError
 
 __all__ = [
     "FIGURE_FORMATS",
+    "add_field_args",
+    "field_world",
+    "belief_options",
     "parse_options",
     "parse_formats",
     "register_planners",
@@ -138,3 +142,89 @@ def writable_folder(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryFile(dir=out):
         pass
+
+
+def add_field_args(p: argparse.ArgumentParser) -> None:
+    """``--field FILE [--field-key K] [--bounds ...] [--start x,y] [--goal x,y]`` and the belief
+    settings ``--hyperparameters fixed|learn``, ``--refit-every``, ``--belief-length-scale``."""
+    p.add_argument(
+        "--field", default=None, metavar="FILE", help="your own map: .npy, .npz, .csv or .tif"
+    )
+    p.add_argument("--field-key", default=None, help="the array of an .npz holding several")
+    p.add_argument(
+        "--bounds",
+        default=None,
+        metavar="X_MIN,X_MAX,Y_MIN,Y_MAX",
+        help="the domain in the field's units (default the file's own, else the unit square)",
+    )
+    p.add_argument("--start", default=None, metavar="X,Y", help="start point (default near 0,0)")
+    p.add_argument("--goal", default=None, metavar="X,Y", help="goal (default the top-right)")
+    p.add_argument(
+        "--max-speed",
+        type=float,
+        default=None,
+        help="largest move per step in the domain's units (default 0.1 of its longer side)",
+    )
+    p.add_argument(
+        "--hyperparameters",
+        choices=("fixed", "learn"),
+        default=None,
+        help="the belief's kernel: 'fixed' (default) or 'learn' (type-II ML, every planner)",
+    )
+    p.add_argument("--refit-every", type=int, default=None, help="readings between refits (5)")
+    p.add_argument(
+        "--belief-length-scale",
+        type=float,
+        default=None,
+        help="the belief's initial length scale (default 0.1 of the domain's longer side)",
+    )
+
+
+def _numbers(text: str | None, count: int, flag: str) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != count:
+        raise AippmsError(f"{flag} takes {count} comma-separated numbers, got {text!r}.")
+    return values
+
+
+def field_world(args: argparse.Namespace) -> dict[str, object]:
+    """The RoverProblem settings of ``--field``, ``--bounds``, ``--start`` and ``--goal``."""
+    world: dict[str, object] = {}
+    bounds = _numbers(args.bounds, 4, "--bounds")
+    if args.field is not None:
+        path = Path(args.field).resolve()
+        world["field"] = str(path) if args.field_key is None else f"{path}::{args.field_key}"
+    if bounds is not None:
+        world["bounds"] = [bounds[:2], bounds[2:]]
+    for name in ("start", "goal"):
+        point = _numbers(getattr(args, name), 2, f"--{name}")
+        if point is not None:
+            world[name] = point
+    if args.field is not None and args.goal is None:
+        world["goal"] = None  # the domain's top-right corner
+    if args.max_speed is not None:
+        world["max_speed"] = args.max_speed
+    elif args.field is not None or bounds is not None:
+        # the benchmark's 0.1 per step on the unit square, in the domain's units
+        from aippms_opt.problems import RoverProblem
+
+        probe = RoverProblem(**{**world, "budget": 1e12})
+        world["max_speed"] = 0.1 * probe.make_facts().scale
+    return world
+
+
+def belief_options(args: argparse.Namespace) -> dict[str, object]:
+    """The belief-layer planner settings of ``--hyperparameters`` and friends."""
+    out: dict[str, object] = {}
+    if args.hyperparameters is not None:
+        out["hyperparameters"] = args.hyperparameters
+    if args.refit_every is not None:
+        out["refit_every"] = args.refit_every
+    if args.belief_length_scale is not None:
+        out["belief_length_scale"] = args.belief_length_scale
+    return out

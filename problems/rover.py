@@ -389,7 +389,12 @@ class RoverProblem:
                 f"({self._start_point[0]:.4f}, {self._start_point[1]:.4f}): the shortest feasible "
                 f"path{detour}, of length {self._path_length:.4f}, needs {self.min_steps} steps of "
                 f"at most {self.max_speed:g} at {self.step_cost:g} each, so the budget must be >= "
-                f"{self.min_budget:g}. Raise the budget or move the start, goal or obstacles."
+                f"{self.min_budget:g}. Raise the budget or move the start, goal or obstacles"
+                + (
+                    f" (max_speed is in the domain's units: {self.max_speed:g} per step here)."
+                    if bounds != UNIT_BOUNDS
+                    else "."
+                )
             )
 
     def _check_obstacle_path(self, obstacles: tuple, bounds: Bounds) -> None:

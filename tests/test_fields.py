@@ -218,14 +218,50 @@ def test_non_unit_domain_gives_the_scaled_episode(method, settings, L, off):
 def test_rectangular_domain_runs_every_grid_and_pto_planner():
     f = Field(generate_gp_map(11, 4), ((0.0, 2.0), (0.0, 1.0)))
     p = RoverProblem(budget=40, field=f, n=21, max_speed=0.1, goal=None, start=(0.05, 0.05))
-    for method in ("gp-pto", "mcts-dpw", "random"):
-        r = run_episode(p, method, planner_settings={"max_iters": 5} if method == "gp-pto" else {})
-        # five iterations per replan may end GP-PTO short of the goal region; the grid planners
-        # always reach the goal's lattice point
+    for method in ("gp-pto", "mcts-dpw", "random", "ergodic", "ergodic-gp"):
+        few = {"max_iters": 5} if method in ("gp-pto", "ergodic-gp") else {}
+        r = run_episode(p, method, planner_settings=few)
+        # five iterations per replan may end GP-PTO short of the goal region; the others reach it
         assert r.status == "completed" or (method == "gp-pto" and r.status == "goal_missed")
         assert np.all(r.trajectory <= [2.0, 1.0]) and np.all(r.trajectory >= 0)
-    with pytest.raises(ProblemError, match="needs a square domain"):
-        run_episode(p, "ergodic")
+
+
+def test_ergodic_basis_on_a_rectangle_against_quadrature():
+    from aippms_opt.optim.ergodic import (
+        basis_values,
+        ergodic_metric_and_gradient,
+        lattice_coefficients,
+        uniform_coefficients,
+    )
+
+    box = ((0.0, 2.0), (1.0, 1.5))
+    # the basis is orthonormal on the rectangle (midpoint rule on a fine grid)
+    g = 400
+    xs = np.linspace(0, 2, g, endpoint=False) + 1 / g
+    ys = 1.0 + np.linspace(0, 0.5, g, endpoint=False) + 0.25 / g
+    pts = np.column_stack([np.repeat(xs, g), np.tile(ys, g)])
+    F = basis_values(pts, 3, box).reshape(len(pts), -1)
+    gram = F.T @ F * (2.0 * 0.5 / len(pts))
+    np.testing.assert_allclose(gram, np.eye(16), atol=1e-3)
+    # a uniform target on the lattice is the uniform density
+    np.testing.assert_allclose(
+        lattice_coefficients(np.ones((11, 11)), 3, box), uniform_coefficients(3, box), atol=1e-12
+    )
+    # the exact gradient against central differences
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(0, 2, 8), rng.uniform(1, 1.5, 8)])
+    phi = lattice_coefficients(rng.uniform(0, 1, (11, 11)), 3, box)
+    _, grad = ergodic_metric_and_gradient(x, phi, 3, box)
+    h = 1e-6
+    for t in range(8):
+        for k in range(2):
+            e = np.zeros_like(x)
+            e[t, k] = h
+            fd = (
+                ergodic_metric_and_gradient(x + e, phi, 3, box)[0]
+                - ergodic_metric_and_gradient(x - e, phi, 3, box)[0]
+            ) / (2 * h)
+            assert grad[t, k] == pytest.approx(fd, rel=1e-5, abs=1e-8)
 
 
 # ------------------------------------------------------------------------------- Jacksboro
@@ -243,3 +279,26 @@ def test_jacksboro_field_and_family():
     assert a.min() == 0.0 and a.max() == pytest.approx(0.9)
     # a window of the real terrain: neighbouring lattice values are strongly correlated
     assert np.corrcoef(a[:-1].ravel(), a[1:].ravel())[0, 1] > 0.5
+
+
+def test_cli_run_and_bench_on_a_field_file(tmp_path):
+    from aippms_opt.cli import main
+
+    np.savetxt(tmp_path / "f.csv", generate_gp_map(15, 2), delimiter=",")
+    field = ["--field", str(tmp_path / "f.csv"), "--bounds", "0,600,0,500", "--start", "10,10"]
+    out = tmp_path / "run"
+    argv = ["run", "--method", "random", *field, "--budget", "30", "--sigma", "0.1"]
+    assert main([*argv, "--hyperparameters", "learn", "--no-plot", "--out", str(out)]) == 0
+    r = EpisodeRecord.load(out / "episode.json")
+    assert r.case["bounds"] == [[0.0, 600.0], [0.0, 500.0]] and r.case["field_source"] == "f.csv"
+    assert r.case["max_speed"] == 60.0  # 0.1 of the longer side by default
+    assert r.case["goal"] == [600.0, 500.0] and r.goal_reached
+    assert r.settings["hyperparameters"] == "learn" and r.true_map.shape == (15, 15)
+    assert any(e["refit"] for e in r.hyperparameters)
+    sweep = tmp_path / "sweep"
+    bench = ["bench", "--methods", "random", "--budgets", "30", "--sigmas", "0.1", "--trials", "2"]
+    assert main([*bench, *field, "--no-progress", "--out", str(sweep)]) == 0
+    recs = sorted((sweep / "records" / "random").glob("*/seed*.json"))
+    assert len(recs) == 2
+    assert EpisodeRecord.load(recs[0]).case["bounds"] == [[0.0, 600.0], [0.0, 500.0]]
+    assert main([*argv, "--bounds", "0,1,0", "--out", str(out)]) == 2  # a clear one-line error

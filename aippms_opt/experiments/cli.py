@@ -16,7 +16,14 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from aippms_opt.cli_options import parse_formats, parse_options, register_planners
+from aippms_opt.cli_options import (
+    add_field_args,
+    belief_options,
+    field_world,
+    parse_formats,
+    parse_options,
+    register_planners,
+)
 from aippms_opt.errors import AippmsError, PlannerError, ProblemError
 
 __all__ = ["add_parsers", "parse_method_options", "parse_list", "parse_example"]
@@ -116,8 +123,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     bench.add_argument("--n", type=int, default=None, help="lattice size n of every world (11)")
     bench.add_argument("--map-family", default=None, help="'paper' (default), 'gp' or 'jacksboro'")
-    from aippms_opt.cli import add_field_args
-
     add_field_args(bench)
     bench.add_argument(
         "--world",
@@ -174,8 +179,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def _world(args: argparse.Namespace) -> dict[str, Any]:
-    from aippms_opt.cli import field_world
-
     world = parse_options(args.world)
     world.update(field_world(args))
     if args.n is not None:
@@ -187,8 +190,6 @@ def _world(args: argparse.Namespace) -> dict[str, Any]:
 
 def _with_belief_options(options: dict, methods: tuple[str, ...], args) -> dict:
     """Every method gets the belief-layer settings of ``--hyperparameters`` and friends."""
-    from aippms_opt.cli import belief_options
-
     extra = belief_options(args)
     if extra:
         for m in methods:

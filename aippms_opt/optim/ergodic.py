@@ -33,6 +33,10 @@ Choices, each the authors' (Dressel's ErgodicControl.jl) unless said otherwise:
 
 The gradient (``dE/dx_t = 2/(T+1) sum_k Lambda_k (c_k - phi_k) grad F_k(x_t)``) is exact; every
 function here is pure and vectorised over states and wave numbers (O(T K^2)).
+
+A rectangle ``((x_lo, x_hi), (y_lo, y_hi))`` may stand for the square ``(lo, hi)`` in every
+``bounds``: each axis then has its own side (``L_x``, ``L_y`` in the basis, ``h_k`` the product of
+the per-axis normalisers, the uniform coefficient ``1 / sqrt(L_x L_y)``).
 """
 
 from __future__ import annotations
@@ -60,7 +64,7 @@ __all__ = [
 #: Largest wave number per axis of the paper's baselines (36 coefficients).
 DEFAULT_K = 5
 
-Bounds = tuple[float, float]
+Bounds = tuple[float, float] | tuple[tuple[float, float], tuple[float, float]]
 _UNIT: Bounds = (0.0, 1.0)
 
 
@@ -78,6 +82,14 @@ def _check_K(K: object) -> int:
 
 
 def _check_bounds(bounds: object) -> Bounds:
+    """``(lo, hi)`` of a square, or ``((x_lo, x_hi), (y_lo, y_hi))`` of a rectangle."""
+    try:
+        arr = np.asarray(bounds, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"bounds must be two numbers (lo, hi), got {bounds!r}.") from exc
+    if arr.shape == (2, 2):
+        axes = tuple(_check_bounds(tuple(row)) for row in arr)
+        return axes if axes[0] != axes[1] else axes[0]  # type: ignore[return-value]
     try:
         lo, hi = (float(v) for v in bounds)  # type: ignore[union-attr]
     except (TypeError, ValueError) as exc:
@@ -85,6 +97,13 @@ def _check_bounds(bounds: object) -> Bounds:
     if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
         raise ProblemError(f"bounds must be finite with hi > lo, got ({lo!r}, {hi!r}).")
     return lo, hi
+
+
+def _axes(bounds: Bounds) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The per-axis intervals of checked bounds."""
+    if isinstance(bounds[0], tuple):
+        return bounds  # type: ignore[return-value]
+    return (bounds, bounds)  # type: ignore[return-value]
 
 
 def _check_states(x: object) -> np.ndarray:
@@ -121,18 +140,20 @@ def basis_weights(K: int = DEFAULT_K) -> np.ndarray:
 
 def basis_norms(K: int = DEFAULT_K, bounds: Bounds = _UNIT) -> np.ndarray:
     """``h[k1, k2]`` with ``int_domain (cos cos / h)^2 = 1``: ``L * 2^(-nz/2)``, ``[K+1, K+1]``."""
-    lo, hi = _check_bounds(bounds)
-    per_axis = np.where(np.arange(_check_K(K) + 1) == 0, 1.0, math.sqrt(0.5)) * math.sqrt(hi - lo)
-    return per_axis[:, None] * per_axis[None, :]
+    (x0, x1), (y0, y1) = _axes(_check_bounds(bounds))
+    base = np.where(np.arange(_check_K(K) + 1) == 0, 1.0, math.sqrt(0.5))
+    return (base * math.sqrt(x1 - x0))[:, None] * (base * math.sqrt(y1 - y0))[None, :]
 
 
 def _cos_sin(x: np.ndarray, K: int, bounds: Bounds) -> tuple[np.ndarray, ...]:
-    """``cos`` and ``sin`` of ``k pi (x_axis - lo) / L`` per state and k: four ``[T+1, K+1]``."""
-    lo, hi = bounds
-    kpi = np.arange(K + 1) * (math.pi / (hi - lo))
-    ax = np.outer(x[:, 0] - lo, kpi)
-    ay = np.outer(x[:, 1] - lo, kpi)
-    return np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), kpi
+    """``cos`` and ``sin`` of ``k pi (x_axis - lo) / L`` per state and k: four ``[T+1, K+1]``,
+    then ``k pi / L`` of each axis."""
+    (x0, x1), (y0, y1) = _axes(bounds)
+    kpx = np.arange(K + 1) * (math.pi / (x1 - x0))
+    kpy = kpx if (x0, x1) == (y0, y1) else np.arange(K + 1) * (math.pi / (y1 - y0))
+    ax = np.outer(x[:, 0] - x0, kpx)
+    ay = np.outer(x[:, 1] - y0, kpy)
+    return np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), kpx, kpy
 
 
 def basis_values(x: np.ndarray, K: int = DEFAULT_K, bounds: Bounds = _UNIT) -> np.ndarray:
@@ -140,7 +161,7 @@ def basis_values(x: np.ndarray, K: int = DEFAULT_K, bounds: Bounds = _UNIT) -> n
     x = _check_states(x)
     K = _check_K(K)
     bounds = _check_bounds(bounds)
-    cx, _, cy, _, _ = _cos_sin(x, K, bounds)
+    cx, _, cy, _, _, _ = _cos_sin(x, K, bounds)
     return cx[:, :, None] * cy[:, None, :] / basis_norms(K, bounds)
 
 
@@ -151,11 +172,11 @@ def trajectory_coefficients(
     x = _check_states(x)
     K = _check_K(K)
     bounds = _check_bounds(bounds)
-    cx, _, cy, _, _ = _cos_sin(x, K, bounds)
+    cx, _, cy, _, _, _ = _cos_sin(x, K, bounds)
     return (cx.T @ cy) / (len(x) * basis_norms(K, bounds))
 
 
-def _cell_integrals(n: int, K: int, bounds: Bounds) -> np.ndarray:
+def _cell_integrals(n: int, K: int, bounds: tuple[float, float]) -> np.ndarray:
     """``A[k, i] = int over lattice cell i of cos(k pi (s - lo) / L) ds``, ``[K+1, n]``.
 
     Cell i is the set of points whose nearest lattice coordinate is ``lo + i L / (n-1)``.
@@ -184,7 +205,8 @@ def lattice_coefficients(phi: np.ndarray, K: int = DEFAULT_K, bounds: Bounds = _
         the posterior variances of the lattice. It is read as a piecewise-constant density on the
         nearest-point cells and normalised to integrate to 1.
     K, bounds
-        Largest wave number per axis and the square domain.
+        Largest wave number per axis and the domain (a square, or a rectangle: then the lattice
+        spans each axis).
     """
     K = _check_K(K)
     bounds = _check_bounds(bounds)
@@ -196,19 +218,22 @@ def lattice_coefficients(phi: np.ndarray, K: int = DEFAULT_K, bounds: Bounds = _
             "phi must be finite and >= 0 (a density up to scale); clip negative posterior "
             "variances at 0 before building the target."
         )
-    A = _cell_integrals(arr.shape[0], K, bounds)
-    mass = float(A[0] @ arr @ A[0])
+    bx, by = _axes(bounds)
+    A = _cell_integrals(arr.shape[0], K, bx)
+    B = A if by == bx else _cell_integrals(arr.shape[0], K, by)
+    mass = float(A[0] @ arr @ B[0])
     if not mass > 0:
         raise ProblemError("phi is zero everywhere; a target density needs some positive mass.")
-    return (A @ arr @ A.T) / (mass * basis_norms(K, bounds))
+    return (A @ arr @ B.T) / (mass * basis_norms(K, bounds))
 
 
 def uniform_coefficients(K: int = DEFAULT_K, bounds: Bounds = _UNIT) -> np.ndarray:
-    """Coefficients of the uniform density ``1/L^2``: ``1/L`` at k = (0, 0), zero elsewhere."""
+    """Coefficients of the uniform density ``1/L^2``: ``1/L`` at k = (0, 0), zero elsewhere
+    (``1 / sqrt(L_x L_y)`` on a rectangle)."""
     K = _check_K(K)
-    lo, hi = _check_bounds(bounds)
+    (x0, x1), (y0, y1) = _axes(_check_bounds(bounds))
     out = np.zeros((K + 1, K + 1))
-    out[0, 0] = 1.0 / (hi - lo)
+    out[0, 0] = 1.0 / (x1 - x0) if (x0, x1) == (y0, y1) else 1.0 / math.sqrt((x1 - x0) * (y1 - y0))
     return out
 
 
@@ -238,14 +263,14 @@ def ergodic_metric_and_gradient(
     bounds = _check_bounds(bounds)
     phi_k = _check_coefficients(phi_k, K)
     h = basis_norms(K, bounds)
-    cx, sx, cy, sy, kpi = _cos_sin(x, K, bounds)
+    cx, sx, cy, sy, kpx, kpy = _cos_sin(x, K, bounds)
     d = (cx.T @ cy) / (len(x) * h) - phi_k
     lam = basis_weights(K)
     value = float(np.sum(lam * d * d))
     W = (2.0 / len(x)) * lam * d / h  # [K+1, K+1]
     g = np.empty_like(x)
-    g[:, 0] = -np.einsum("ti,ij,tj->t", sx * kpi, W, cy)
-    g[:, 1] = -np.einsum("ti,ij,tj->t", cx, W, sy * kpi)
+    g[:, 0] = -np.einsum("ti,ij,tj->t", sx * kpx, W, cy)
+    g[:, 1] = -np.einsum("ti,ij,tj->t", cx, W, sy * kpy)
     return value, g
 
 
@@ -267,7 +292,7 @@ class ErgodicTerm(ObjectiveTerm):
     q
         Weight of the metric (finite, > 0; 1 as in ErgodicControl.jl).
     bounds
-        The square domain ``(lo, hi)``.
+        The square domain ``(lo, hi)``, or a rectangle ``((x_lo, x_hi), (y_lo, y_hi))``.
     dims
         The two state dimensions that hold the position (``(0, 1)``).
     name

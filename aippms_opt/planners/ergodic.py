@@ -309,7 +309,7 @@ class ErgodicPlanner(_ErgodicBase):
         if T < 1:
             return Plan((), info={"goal_reachable": False})
         drills = drill_indices(s.drill_fractions[:n_drills], T)
-        term = ErgodicTerm(K=s.K, bounds=f.square_bounds, q=f.scale**2)
+        term = ErgodicTerm(K=s.K, bounds=f.domain, q=f.scale**2)
         dyn = SingleIntegrator(h=1.0, max_speed=None)  # the original optimises unclamped
         u_init = self._initial_controls(x0, T)
         pto = PTOSettings(
@@ -396,7 +396,7 @@ class ErgodicGPPlanner(_ErgodicBase):
         var = belief.predict(f.lattice)[1].reshape(f.n, f.n)
         if s.pin_goal_cell:
             var[self._goal_cell] = belief.kernel.variance
-        box = f.square_bounds
+        box = f.domain
         term = ErgodicTerm(lattice_coefficients(var, s.K, box), K=s.K, bounds=box, q=f.scale**2)
         dyn = SingleIntegrator(h=1.0, max_speed=f.max_speed)
         gp = GPVarianceTerm(
