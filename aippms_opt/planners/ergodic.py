@@ -51,7 +51,12 @@ from aippms_opt.optim import (
 from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficients
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.gp_pto import gp_pto_horizon, straight_controls
-from aippms_opt.planners.grid_common import build_settings, check_int_range, check_positive
+from aippms_opt.planners.grid_common import (
+    build_settings,
+    check_descent,
+    check_int_range,
+    check_positive,
+)
 from aippms_opt.planners.obstacle_support import guarded, obstacle_term, route_controls
 from aippms_opt.problems import grid_indices
 from aippms_opt.sensing import propose_drill, snap_drills
@@ -142,6 +147,9 @@ class ErgodicGPSettings:
         Chance of a drill proposal per accepted iteration, in [0, 1] (0.1).
     pin_goal_cell : bool
         Set the target at the goal cell to the prior variance, as the original does (True).
+    descent : str
+        ``"unconstrained"`` (the default) or ``"constrained"``: the speed limit inside the descent
+        QP (``PTOSettings.descent``); needs a ``solver`` that takes a norm ball, e.g. "osqp".
     """
 
     K: int = DEFAULT_K
@@ -154,9 +162,11 @@ class ErgodicGPSettings:
     pin_goal_cell: bool = True
     goal_tolerance: float = 0.05
     solver: str = "riccati"
+    descent: str = "unconstrained"
 
     def __post_init__(self) -> None:
         _check_common(self)
+        check_descent(self.descent, self.solver)
         p = check_positive("drill_probability", self.drill_probability, allow_zero=True)
         if p > 1:
             raise PlannerError(f"drill_probability must lie in [0, 1], got {p!r}.")
@@ -428,6 +438,7 @@ class ErgodicGPPlanner(_ErgodicBase):
             max_iters=s.max_iters,
             solver=s.solver,
             stall_term=term.name,
+            descent=s.descent,
             Qn=1.0 / f.scale**2,
             Rn=1.0 / f.scale**2,
         )
