@@ -65,7 +65,13 @@ from aippms_opt.planners.grid_common import (
     check_int_range,
     check_positive,
 )
-from aippms_opt.planners.obstacle_support import guarded, obstacle_term, route, route_controls
+from aippms_opt.planners.obstacle_support import (
+    guarded,
+    obstacle_constraints,
+    obstacle_term,
+    route,
+    route_controls,
+)
 from aippms_opt.problems.obstacles import path_length
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
@@ -467,7 +473,10 @@ class GPPTOPlanner(Planner):
             + ControlTerm(R=s.R / area, h=1.0)
             + BoundaryTerm(lo, hi, c=s.boundary_c / area)
         )
-        obstacles = obstacle_term(facts, c=s.boundary_c / area)
+        # with the constrained descent the obstacles are constraints of the optimiser instead
+        obstacles = (
+            None if s.descent == "constrained" else obstacle_term(facts, c=s.boundary_c / area)
+        )
         if obstacles is not None:
             objective = objective + obstacles
         if self.extra_terms is not None:
@@ -528,7 +537,18 @@ class GPPTOPlanner(Planner):
             # on a domain L times the unit square the descent metric is 1 / L^2, so that the
             # iterates are the unit square's, scaled
             pto = dataclasses.replace(pto, Qn=pto.Qn / f.scale**2, Rn=pto.Rn / f.scale**2)
-        res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb)
+        if s.descent == "constrained" and f.obstacles:
+            res = optimize(
+                dyn,
+                objective,
+                x0,
+                u_init,
+                pto,
+                perturb=perturb,
+                constraints=obstacle_constraints(f),
+            )
+        else:
+            res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb)
         x, u, obj = res.x, res.u, res.objective
         drills = obj["variance"].drills
         refined = 0

@@ -1,7 +1,9 @@
 """What the continuous planners do about obstacles (docs/method.md §1 world, obstacles).
 
 * :func:`obstacle_term`: the :class:`~aippms_opt.optim.obstacle_terms.ObstacleTerm` of a world
-  (weight: the boundary weight, margin ``max_speed / 2``), or None without obstacles;
+  (weight: the boundary weight, margin ``max_speed / 2``), or None without obstacles; with the
+  constrained descent (``descent="constrained"``) :func:`obstacle_constraints` instead: one hard
+  constraint ``margin - d_o(x_t) <= 0`` per obstacle and state, linearised in the descent QP;
 * :func:`route_controls`: the straight-line start of GP-PTO and Ergodic bent round the obstacles
   (the shortest path round them grown by a quarter step, walked at constant speed);
 * :func:`guarded`: a plan whose steps cross an obstacle is replaced by the walk along that route
@@ -25,7 +27,14 @@ from aippms_opt.problems.obstacles import (
     shortest_path,
 )
 
-__all__ = ["obstacle_term", "route", "route_controls", "guarded", "crossing_index"]
+__all__ = [
+    "obstacle_term",
+    "obstacle_constraints",
+    "route",
+    "route_controls",
+    "guarded",
+    "crossing_index",
+]
 
 
 def obstacle_term(facts: Any, c: float) -> ObstacleTerm | None:
@@ -33,6 +42,27 @@ def obstacle_term(facts: Any, c: float) -> ObstacleTerm | None:
     if not facts.obstacles:
         return None
     return ObstacleTerm(facts.obstacles, c=c, margin=0.5 * facts.max_speed)
+
+
+def obstacle_constraints(facts: Any) -> tuple:
+    """The obstacles as one :class:`~aippms_opt.optim.ConstraintTerm` (``()`` without any):
+    ``margin - d_o(x_t) <= 0`` on the positions, margin a quarter step, exact Jacobian."""
+    if not facts.obstacles:
+        return ()
+    from aippms_opt.optim import ConstraintTerm
+
+    obstacles, margin = tuple(facts.obstacles), 0.25 * facts.max_speed
+
+    def g(S: np.ndarray) -> np.ndarray:
+        return np.column_stack([margin - ob.signed_distance(S[:, :2])[0] for ob in obstacles])
+
+    def jacobian(S: np.ndarray) -> np.ndarray:
+        J = np.zeros((len(S), len(obstacles), S.shape[1]))
+        for k, ob in enumerate(obstacles):
+            J[:, k, :2] = -ob.signed_distance(S[:, :2])[1]
+        return J
+
+    return (ConstraintTerm(g, jacobian=jacobian, on="state", name="obstacles"),)
 
 
 def route(x0: np.ndarray, goal: np.ndarray, facts: Any) -> np.ndarray:
