@@ -200,6 +200,7 @@ def test_simulator_refuses_a_crossing_step_and_keeps_the_readings():
         ("random", {}),
         ("ergodic", {"max_iters": 50}),
         ("ergodic-gp", {"max_iters": 10}),
+        ("ergodic-gp", {"max_iters": 5, "descent": "constrained", "solver": "osqp"}),
     ],
 )
 def test_no_method_ever_crosses_an_obstacle(method, settings):

@@ -57,7 +57,12 @@ from aippms_opt.planners.grid_common import (
     check_int_range,
     check_positive,
 )
-from aippms_opt.planners.obstacle_support import guarded, obstacle_term, route_controls
+from aippms_opt.planners.obstacle_support import (
+    guarded,
+    obstacle_constraints,
+    obstacle_term,
+    route_controls,
+)
 from aippms_opt.problems import grid_indices
 from aippms_opt.sensing import propose_drill, snap_drills
 
@@ -243,7 +248,9 @@ class _ErgodicBase(Planner):
             + ControlTerm(R=R / area)
             + BoundaryTerm(lo, hi, c=s.boundary_c / area)
         )
-        obstacles = obstacle_term(self._facts, c=s.boundary_c / area)
+        # with the constrained descent (Ergodic-GP) the obstacles are constraints instead
+        constrained = getattr(s, "descent", "unconstrained") == "constrained"
+        obstacles = None if constrained else obstacle_term(self._facts, c=s.boundary_c / area)
         return objective if obstacles is None else objective + obstacles
 
     def _initial_controls(self, x0: np.ndarray, T: int) -> np.ndarray:
@@ -442,7 +449,19 @@ class ErgodicGPPlanner(_ErgodicBase):
             Qn=1.0 / f.scale**2,
             Rn=1.0 / f.scale**2,
         )
-        res = optimize(dyn, self._objective(term, s.Q_f, s.R), x0, u_init, pto, perturb=perturb)
+        objective = self._objective(term, s.Q_f, s.R)
+        if s.descent == "constrained" and f.obstacles:
+            res = optimize(
+                dyn,
+                objective,
+                x0,
+                u_init,
+                pto,
+                perturb=perturb,
+                constraints=obstacle_constraints(f),
+            )
+        else:
+            res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb)
         drills = drills_by_T[len(res.u)]
         info = {"status": res.status, "iterations": res.iterations}
         x, plan = self._finish(res.x, drills, x0, term, open_loop=False, info=info)
