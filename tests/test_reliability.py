@@ -119,6 +119,11 @@ def test_a_real_record_passes_the_checks_and_each_damage_is_named(clean_sweep):
     assert "its path says seed = 1" in broken(lambda d: d["case"].update(seed=2))
     assert "status must be one of" in broken(lambda d: d.update(status="done"))
     assert "trajectory has" in broken(lambda d: d.update(trajectory=d["trajectory"][:-1]))
+    assert "goal_reached must be true, false or null, got 'no'" in broken(
+        lambda d: d.update(goal_reached="no")
+    )
+    assert "metrics.goal_reached must be" in broken(lambda d: d["metrics"].update(goal_reached=1))
+    assert "non-finite coordinate" in broken(lambda d: d["trajectory"][1].__setitem__(1, math.inf))
     assert "more than its budget" in broken(
         lambda d: d["observations"][-1].update(budget_spent=31.0)
     )
@@ -140,6 +145,9 @@ DAMAGE = {
     ),
     "string metric": lambda p: edit(p, lambda d: d["metrics"].update(final_rmse="0.1")),
     "impossible": lambda p: edit(p, lambda d: d["metrics"].update(variance_reduction=7.5)),
+    # a string goal flag ("no" is truthy) and a NaN position
+    "string goal": lambda p: edit(p, lambda d: d.update(goal_reached="no")),
+    "nan position": lambda p: edit(p, lambda d: d["trajectory"][2].__setitem__(0, math.nan)),
 }
 
 
@@ -161,6 +169,27 @@ def test_report_and_plot_refuse_a_corrupt_record_and_name_it(sweep, tmp_path, ca
     text = report.read_text()
     assert "Incomplete sweep: this report is based on 5 runs of the 6" in text
     assert "| b = 30, σ_s = 0.5 | 2-3 |" in text and "(n = 2)" in text
+
+
+def test_allow_partial_with_no_valid_run_writes_no_report(sweep, tmp_path, capsys):
+    for path in (sweep / "records").glob("*/*/*.json"):
+        path.unlink()
+    report = tmp_path / "empty.md"
+    assert main(["report", str(sweep), "--out", str(report), "--allow-partial"]) == 2
+    assert "has no valid runs to report on" in capsys.readouterr().err
+    assert not report.exists()  # not a report of empty, broken tables
+
+
+def test_a_folder_without_sweep_json_is_not_reported_as_complete(sweep, tmp_path, capsys):
+    (sweep / "sweep.json").unlink()
+    rec(sweep, seed=1).unlink()  # a missing run nobody could list without sweep.json
+    assert main(["report", str(sweep), "--out", str(tmp_path / "r.md")]) == 2
+    err = capsys.readouterr().err
+    assert "not a complete sweep (5 valid runs)" in err and "no sweep.json" in err
+    assert main(["plot", str(sweep), "--figures", str(tmp_path / "f"), "--dpi", "30"]) == 2
+    report = tmp_path / "partial.md"
+    assert main(["report", str(sweep), "--out", str(report), "--allow-partial"]) == 0
+    assert "no sweep.json" in report.read_text()
 
 
 def test_a_record_copied_over_another_seed_is_listed_as_duplicated(sweep, capsys):
@@ -240,6 +269,20 @@ def test_binary_bytes_in_sweep_json_are_a_clear_error(sweep, capsys, where):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "sweep.json is not text (binary bytes at offset 0)" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("where", ["bench", "plot", "report"])
+@pytest.mark.parametrize(
+    "field, value", [("trials", "x"), ("budgets", None), ("methods", "test-line"), ("world", [])]
+)
+def test_damaged_fields_of_sweep_json_are_a_clear_error(sweep, capsys, where, field, value):
+    data = json.loads((sweep / "sweep.json").read_text())
+    data["spec"][field] = value
+    (sweep / "sweep.json").write_text(json.dumps(data))
+    argv = bench_args(sweep, "test-line,test-fail") if where == "bench" else [where, str(sweep)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"sweep.json is damaged: spec.{field} should be" in err and "Traceback" not in err
 
 
 # ------------------------------------------------------------------------------------ bench

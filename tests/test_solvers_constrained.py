@@ -340,8 +340,11 @@ def test_infeasible_rows_give_an_infeasible_status_never_a_direction(name):
     sol = solve_lq(prob, solver=name, raise_on_failure=False)
     assert not sol.ok and sol.status in (LQStatus.INFEASIBLE, LQStatus.SOLVER_ERROR)
     assert np.isnan(sol.v).all() and np.isnan(sol.objective)
-    with pytest.raises(LQSolveError):
+    with pytest.raises(LQSolveError) as info:
         solve_lq(prob, solver=name)
+    if sol.status is LQStatus.INFEASIBLE:  # no advice to raise max_iter for a certificate
+        assert "the constraints admit no solution" in str(info.value)
+        assert "max_iter" not in str(info.value)
 
 
 def test_constraint_fields_are_checked_when_built():
@@ -360,6 +363,11 @@ def test_constraint_fields_are_checked_when_built():
         LQProblem(**base, ball_radius=np.ones(4))
     with pytest.raises(ProblemError, match="non-finite entry"):
         LQProblem(**base, E=np.zeros((4, 1, 2)), e=np.full((4, 1), np.inf))
+    # a string or a ragged list is named as a ProblemError, not numpy's bare ValueError
+    with pytest.raises(ProblemError, match="LQProblem.E must be a real array"):
+        LQProblem(**base, E="abc", e=np.zeros((4, 1)))
+    with pytest.raises(ProblemError, match="LQProblem.F must be a real array"):
+        LQProblem(**base, F=[[[1.0, 0.0]], [[1.0]]], f=np.zeros((5, 1)))
     full = _random(rng, T=4)
     assert full.constraint_kinds == {"box", "linear", "soc"} and full.has_constraints
     assert not p.has_constraints and p.constraint_kinds == frozenset()
