@@ -19,6 +19,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from aippms_opt.cli_options import (
+    add_field_args,
+    belief_options,
+    field_world,
     parse_formats,
     parse_options,
     register_planners,
@@ -49,8 +52,11 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="world seed: map, start, noise (0)")
     p.add_argument("--n", type=int, default=11, help="lattice size n (11)")
     p.add_argument(
-        "--map-family", default="paper", help="'paper' (docs/method.md §1) or 'gp' (smooth)"
+        "--map-family",
+        default="paper",
+        help="'paper' (docs/method.md §1), 'gp' (smooth) or 'jacksboro' (terrain)",
     )
+    add_field_args(p)
 
 
 def _add_register_arg(p: argparse.ArgumentParser) -> None:
@@ -138,7 +144,7 @@ def _run_conflicts(args: argparse.Namespace) -> list[str]:
 def _cmd_run(args: argparse.Namespace) -> int:
     from aippms_opt.planners import make_planner
     from aippms_opt.problems import RoverProblem
-    from aippms_opt.simulate import EpisodeInterrupted, run_episode
+    from aippms_opt.simulate import EpisodeInterrupted, HyperparameterSettings, run_episode
 
     conflicts = _run_conflicts(args)
     if conflicts:
@@ -151,10 +157,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         seed=args.seed,
         n=args.n,
         map_family=args.map_family,
+        **field_world(args),
     )
     settings = parse_options(args.option)
+    settings.update(belief_options(args))
     # fail on a bad method, setting or output folder before the episode, not after it
-    make_planner(args.method, **settings).reset(problem.make_facts(), problem.planner_rng())
+    _, planner_settings = HyperparameterSettings.split(settings)
+    make_planner(args.method, **planner_settings).reset(problem.make_facts(), problem.planner_rng())
     out = Path(args.out)
     writable_folder(out)
     if args.dry_run:

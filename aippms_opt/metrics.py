@@ -2,8 +2,9 @@
 
 Evaluation replays a method's observations, in order, into a fresh GP (squared-exponential kernel,
 length scale 0.1, signal variance 1, zero prior mean) and predicts on the 101 x 101 evaluation grid
-(spacing 0.01), comparing with the true map there (nearest lattice cell). Histories have one
-value per budget unit u = 0..floor(b): the value after every observation with
+(spacing 0.01), comparing with the true map there (nearest lattice cell). On another domain
+(``case["bounds"]``) the grid spans it and the length scale is 0.1 of its longer side. Histories
+have one value per budget unit u = 0..floor(b): the value after every observation with
 ``budget_spent <= u``; the last value is carried to b.
 
 All prefixes come from one Cholesky factorisation: with ``L L^T = K_oo + diag(noise)`` in the order
@@ -19,8 +20,9 @@ EI).
 * ``rmse``: root-mean-square error of the posterior mean against the true map on the grid;
 * ``ei``: mean over the grid of the expected improvement (minimisation form) with ``y_min`` the
   smallest value observed so far (the prior mean before any reading);
-* ``integrated_variance``: the posterior variance integrated over the unit square in closed form
-  (:mod:`aippms_opt.gp_integrated`; the limit of ``trace / 101^2`` as the grid is refined), with
+* ``integrated_variance``: the posterior variance integrated over the domain in closed form
+  (:mod:`aippms_opt.gp_integrated`; on the unit square the limit of ``trace / 101^2`` as the grid
+  is refined), with
   ``integrated_variance_reduction`` its (max - min) / max;
 * ``variance_reduction``: (max - min) / max of the trace history;
 * ``n_drills``, ``drill_positions``, plan-time statistics and ``goal_reached``.
@@ -28,7 +30,7 @@ EI).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -36,8 +38,9 @@ from scipy.linalg import solve_triangular
 
 from aippms_opt.errors import BeliefError, RecordError
 from aippms_opt.gp import SquaredExponential, cholesky_escalating, expected_improvement
-from aippms_opt.gp_integrated import box_product_integral, check_bounds
-from aippms_opt.problems import nearest_cells
+from aippms_opt.gp_integrated import box_product_integral
+from aippms_opt.gp_integrated import check_bounds as check_box
+from aippms_opt.problems import UNIT_BOUNDS, check_bounds, domain_points, domain_scale, grid_indices
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.record import EpisodeRecord
@@ -47,6 +50,8 @@ __all__ = [
     "DEFAULT_EVALUATION",
     "evaluation_grid",
     "lattice_value",
+    "record_bounds",
+    "domain_evaluation",
     "prefix_posteriors",
     "prefix_integrated_variance",
     "metric_histories",
@@ -78,22 +83,45 @@ class EvaluationSettings:
 DEFAULT_EVALUATION = EvaluationSettings()
 
 
-def evaluation_grid(size: int = 101) -> np.ndarray:
-    """The ``size`` x ``size`` grid over the unit square, [size*size, 2], row k = (i, j) with
-    k = i*size + j at (i/(size-1), j/(size-1))."""
+def record_bounds(record: EpisodeRecord) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The domain of a record's world: ``case["bounds"]``, else the unit square."""
+    bounds = record.case.get("bounds")
+    return UNIT_BOUNDS if bounds is None else check_bounds(bounds)
+
+
+def domain_evaluation(settings: EvaluationSettings, bounds: object) -> EvaluationSettings:
+    """``settings`` with the length scale and the goal region in the domain's units: times the
+    domain's longer side (unchanged on the unit square)."""
+    scale = domain_scale(check_bounds(bounds))
+    if scale == 1.0:
+        return settings
+    return replace(
+        settings,
+        length_scale=settings.length_scale * scale,
+        goal_tolerance=settings.goal_tolerance * scale,
+    )
+
+
+def evaluation_grid(size: int = 101, bounds: object = None) -> np.ndarray:
+    """The ``size`` x ``size`` grid over the unit square (or the domain ``bounds``),
+    [size*size, 2], row k = (i, j) with k = i*size + j at (i/(size-1), j/(size-1))."""
+    if bounds is not None and check_bounds(bounds) != UNIT_BOUNDS:
+        return domain_points((size, size), check_bounds(bounds))
     g = np.linspace(0.0, 1.0, size)
     gx, gy = np.meshgrid(g, g, indexing="ij")
     return np.column_stack([gx.ravel(), gy.ravel()])
 
 
-def lattice_value(true_map: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Value of the nearest lattice cell of ``true_map`` [n, n] at points ``X`` [k, 2].
+def lattice_value(true_map: np.ndarray, X: np.ndarray, bounds: object = None) -> np.ndarray:
+    """Value of the nearest grid point of ``true_map`` [nx, ny] (spanning ``bounds``, default the
+    unit square) at points ``X`` [k, 2].
 
     Ties (a point exactly half-way between two cells) go to the upper cell; coordinates are rounded
     to 9 decimals first so that 0.15 and 0.1 + 0.05 fall in the same cell.
     """
     true_map = np.asarray(true_map, dtype=float)
-    idx = nearest_cells(np.asarray(X, dtype=float).reshape(-1, 2), true_map.shape[0])
+    domain = UNIT_BOUNDS if bounds is None else check_bounds(bounds)
+    idx = grid_indices(np.asarray(X, dtype=float).reshape(-1, 2), true_map.shape, domain)
     return true_map[idx[:, 0], idx[:, 1]]
 
 
@@ -117,16 +145,17 @@ def prefix_integrated_variance(
     X: np.ndarray,
     noise_var: np.ndarray,
     settings: EvaluationSettings = DEFAULT_EVALUATION,
-    bounds: tuple[float, float] = (0.0, 1.0),
+    bounds: tuple[object, object] = (0.0, 1.0),
 ) -> np.ndarray:
-    """The posterior variance integrated over the square ``bounds^2`` after each prefix, ``[k+1]``.
+    """The posterior variance integrated over the box ``bounds = (lo, hi)`` (numbers for a square,
+    or one value per axis) after each prefix, ``[k+1]``.
 
     ``IV_j = s^2 |box| - tr(A_j^{-1} W_j)``; with ``Y = L^{-1} W L^{-T}`` the leading ``j x j``
     block of ``Y`` is ``L_j^{-1} W_j L_j^{-T}`` (``L^{-1}`` is lower triangular), so every prefix
     is a cumulative sum of ``diag(Y)``.
     """
     kernel = SquaredExponential(settings.length_scale, settings.signal_variance)
-    box = check_bounds(bounds, 2)
+    box = check_box(bounds, 2)
     full = settings.signal_variance * float(np.prod(box[1] - box[0]))
     out = np.full(len(X) + 1, full)
     if len(X) == 0:
@@ -190,8 +219,10 @@ def metric_histories(
         raise RecordError(
             f"the record spends {spent[-1]:.6g} energy units, more than its budget {budget:.6g}."
         )
-    grid = evaluation_grid(settings.grid)
-    truth = lattice_value(record.true_map, grid)
+    bounds = record_bounds(record)
+    settings = domain_evaluation(settings, bounds)
+    grid = evaluation_grid(settings.grid, bounds)
+    truth = lattice_value(record.true_map, grid, bounds)
     mean, var = prefix_posteriors(X, y, s, grid, settings)
     trace_p = var.sum(axis=1)
     rmse_p = np.sqrt(np.mean((mean - truth) ** 2, axis=1))
@@ -200,7 +231,8 @@ def metric_histories(
     ei_p = np.array(
         [expected_improvement(mean[j], var[j], y_min[j]).mean() for j in range(len(y_min))]
     )
-    iv_p = prefix_integrated_variance(X, s, settings)
+    (x0, x1), (y0, y1) = bounds
+    iv_p = prefix_integrated_variance(X, s, settings, ((x0, y0), (x1, y1)))
     units = np.arange(int(np.floor(budget + 1e-9)) + 1, dtype=float)
     # number of observations taken with budget_spent <= u (tolerate float round-off)
     counts = np.searchsorted(spent, units + 1e-9, side="right")
@@ -218,6 +250,7 @@ def episode_metrics(
 ) -> dict[str, Any]:
     """Every metric of docs/method.md §2 for one record, as plain JSON-ready values."""
     h = metric_histories(record, settings)
+    settings = domain_evaluation(settings, record_bounds(record))
     traj = record.trajectory
     goal = np.asarray(record.case.get("goal", (1.0, 1.0)), dtype=float)
     goal_reached = bool(len(traj) and np.linalg.norm(traj[-1] - goal) <= settings.goal_tolerance)

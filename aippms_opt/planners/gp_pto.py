@@ -36,6 +36,7 @@ cached ``threadpoolctl`` limit; docs/method.md §7).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -70,6 +71,14 @@ from aippms_opt.planners.grid_common import (
     check_int_range,
     check_positive,
 )
+from aippms_opt.planners.obstacle_support import (
+    guarded,
+    obstacle_constraints,
+    obstacle_term,
+    route,
+    route_controls,
+)
+from aippms_opt.problems.obstacles import path_length
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -436,15 +445,25 @@ class GPPTOPlanner(Planner):
             and len(self._u) >= 2
         )
         if not warm:
-            u, drills = initial_plan(
-                x0,
-                self._goal,
-                left,
-                s.drill_fractions,
-                step_cost=f.step_cost,
-                drill_cost=f.drill_cost,
-                max_speed=f.max_speed,
-            )
+            fractions = s.drill_fractions
+            while True:
+                u, drills = initial_plan(
+                    x0,
+                    self._goal,
+                    left,
+                    fractions,
+                    step_cost=f.step_cost,
+                    drill_cost=f.drill_cost,
+                    max_speed=f.max_speed,
+                )
+                if not f.obstacles or len(u) == 0:
+                    break
+                # round the obstacles: fewer drills until the detour fits, then bend the line
+                detour = path_length(route(x0, self._goal, f))
+                if not fractions or len(u) * f.max_speed >= detour - _TOL:
+                    u = route_controls(x0, self._goal, len(u), f)
+                    break
+                fractions = fractions[:-1]
             return u, drills, "initial"
         u = self._u[1:]  # type: ignore[index]
         drills = tuple(d - 1 for d in self._drills if d >= 2)  # a drill at 1 was just executed
@@ -471,6 +490,10 @@ class GPPTOPlanner(Planner):
         t0 = time.perf_counter()
         with single_threaded_blas():
             plan = self._plan(state, belief)
+        if self._facts.obstacles:
+            plan = guarded(state.position, plan, self._facts, state.budget_left)
+            if plan.info.get("fallback") == "obstacle_route":
+                self._u = None  # the next plan starts afresh from the route
         plan.info["plan_time"] = time.perf_counter() - t0
         return plan
 
@@ -484,14 +507,19 @@ class GPPTOPlanner(Planner):
         selection swaps its drills); every other term is free.
         """
         s = self.settings
-        lo, hi = facts.bounds
+        lo, hi = facts.box
+        # the weights are those of the unit square: on a domain L times larger the squared
+        # distances grow by L^2 and the weights shrink by it (exactly 1 on the unit square)
+        area = facts.scale**2
         variance: ObjectiveTerm
         if s.variance_objective == "integrated":
-            area = float(hi - lo) ** 2
+            # the integral grows with the box's area: divided by it, the term is the mean
+            # variance times INTEGRATED_WEIGHT whatever the domain (exactly 1 on the unit square)
+            box_area = float(np.prod(facts.upper - facts.lower))
             variance = GPIntegratedVarianceTerm(
                 belief,
-                (lo, hi),
-                q=s.q * INTEGRATED_WEIGHT / area,
+                (facts.lower, facts.upper),
+                q=s.q * INTEGRATED_WEIGHT / box_area,
                 noise_var=facts.spectrometer.noise_var,
                 drills=drills,
                 drill_var=facts.drill.noise_var,
@@ -507,10 +535,16 @@ class GPPTOPlanner(Planner):
             )
         objective = (
             variance
-            + GoalTerm(self._goal, Q_f=s.Q_f)
-            + ControlTerm(R=s.R, h=1.0)
-            + BoundaryTerm(lo, hi, c=s.boundary_c)
+            + GoalTerm(self._goal, Q_f=s.Q_f / area)
+            + ControlTerm(R=s.R / area, h=1.0)
+            + BoundaryTerm(lo, hi, c=s.boundary_c / area)
         )
+        # with the constrained descent the obstacles are constraints of the optimiser instead
+        obstacles = (
+            None if s.descent == "constrained" else obstacle_term(facts, c=s.boundary_c / area)
+        )
+        if obstacles is not None:
+            objective = objective + obstacles
         if self.extra_terms is not None:
             extra = self.extra_terms(facts, belief)
             for term in extra if isinstance(extra, (list, tuple)) else (extra,):
@@ -566,7 +600,23 @@ class GPPTOPlanner(Planner):
                 return x_new, u_new, obj_new
             return None
 
-        res = optimize(dyn, objective, x0, u_init, s.pto(), perturb=perturb)
+        pto = s.pto()
+        if f.scale != 1.0:
+            # on a domain L times the unit square the descent metric is 1 / L^2, so that the
+            # iterates are the unit square's, scaled
+            pto = dataclasses.replace(pto, Qn=pto.Qn / f.scale**2, Rn=pto.Rn / f.scale**2)
+        if s.descent == "constrained" and f.obstacles:
+            res = optimize(
+                dyn,
+                objective,
+                x0,
+                u_init,
+                pto,
+                perturb=perturb,
+                constraints=obstacle_constraints(f),
+            )
+        else:
+            res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb)
         x, u, obj = res.x, res.u, res.objective
         drills = obj["variance"].drills
         refined = 0
