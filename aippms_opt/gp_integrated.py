@@ -126,6 +126,12 @@ def _check_se(belief: object) -> SquaredExponential:
             "the integrated variance has a closed form for the squared-exponential kernel only; "
             f"got {type(kernel).__name__} (use the lattice trace objective for other kernels)."
         )
+    if isinstance(kernel.length_scale, tuple):
+        raise BeliefError(
+            "the integrated variance is implemented for one length scale shared by the axes; got "
+            f"per-axis length scales {kernel.length_scale} (use the lattice trace objective, "
+            'variance_objective="lattice", with an ARD kernel).'
+        )
     return kernel
 
 

@@ -141,3 +141,13 @@ def test_clear_errors():
         IntegratedVarianceObjective(object(), (0.0, 1.0))
     with pytest.raises(BeliefError, match="together"):
         integrated_variance(belief, (0.0, 1.0), np.zeros((1, 2)))
+
+
+def test_kernels_without_a_closed_form_here_are_refused_by_name():
+    from aippms_opt.kernels import Matern
+
+    ard = GPBelief(kernel=SquaredExponential(length_scale=(0.1, 0.2)))
+    with pytest.raises(BeliefError, match="per-axis length scales"):
+        IntegratedVarianceObjective(ard, (0.0, 1.0))
+    with pytest.raises(BeliefError, match="squared-exponential kernel only"):
+        IntegratedVarianceObjective(GPBelief(kernel=Matern(nu=1.5)), (0.0, 1.0))
