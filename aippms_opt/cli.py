@@ -24,7 +24,7 @@ from aippms_opt.cli_options import (
     register_planners,
     writable_folder,
 )
-from aippms_opt.errors import AippmsError
+from aippms_opt.errors import AippmsError, PlannerError, RecordError, UsageError
 
 __all__ = ["main", "build_parser", "parse_options", "version"]
 
@@ -43,10 +43,14 @@ def version() -> str:
 
 def _add_world_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=float, default=60.0, help="energy budget b (default 60)")
-    p.add_argument("--sigma", type=float, default=0.5, help="spectrometer noise sigma_s (0.5)")
+    p.add_argument(
+        "--sigma", type=float, default=0.5, help="spectrometer noise std deviation sigma_s (0.5)"
+    )
     p.add_argument("--seed", type=int, default=0, help="world seed: map, start, noise (0)")
     p.add_argument("--n", type=int, default=11, help="lattice size n (11)")
-    p.add_argument("--map-family", default="paper", help="'paper' (method §1) or 'gp' (smooth)")
+    p.add_argument(
+        "--map-family", default="paper", help="'paper' (docs/method.md §1) or 'gp' (smooth)"
+    )
 
 
 def _add_register_arg(p: argparse.ArgumentParser) -> None:
@@ -138,7 +142,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     conflicts = _run_conflicts(args)
     if conflicts:
-        raise AippmsError(" ".join(conflicts))
+        raise UsageError(" ".join(conflicts))
     formats = parse_formats(args.format)
     register_planners(args.register)
     problem = RoverProblem(
@@ -166,8 +170,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             problem,
             args.method,
             planner_settings=settings,
-            keep_plans=args.keep_plans,
             progress=sys.stderr.isatty(),
+            keep_plans=args.keep_plans,
         )
     except EpisodeInterrupted as stop:  # Ctrl-C: keep what was run, marked as partial
         stop.record.save(out / "episode.json")
@@ -220,10 +224,15 @@ def _cmd_methods(args: argparse.Namespace) -> int:
 
     try:
         make_planner(args.name)
-    except ImportError as exc:
-        raise AippmsError(
+    except (ImportError, AttributeError) as exc:
+        raise PlannerError(
             f"method {args.name!r} is registered as {PLANNERS[args.name]!r} but does not import "
             f"({exc})."
+        ) from None
+    except TypeError as exc:
+        raise PlannerError(
+            f"method {args.name!r} cannot be built without arguments ({exc}); its settings "
+            "cannot be listed."
         ) from None
     rows = planner_settings(args.name)
     print(f"{args.name} ({PLANNERS[args.name]})")
@@ -245,7 +254,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     folder = Path(args.dir)
     source = folder if folder.is_file() else folder / "episode.json"
     if not source.exists():
-        raise AippmsError(
+        raise RecordError(
             f"no episode record at {source}; run 'aippms run --out {args.dir}' first."
         )
     out = Path(args.out) if args.out else source.with_suffix(".gif")

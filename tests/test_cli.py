@@ -158,7 +158,7 @@ def test_attribute_docs_reads_numpy_attributes_and_borrows_as_in():
             Two weights (1 and 2). More text.
         c
             A flag
-            on two lines.
+            on two lines, e.g. True. Not this.
 
         Notes
         -----
@@ -175,7 +175,7 @@ def test_attribute_docs_reads_numpy_attributes_and_borrows_as_in():
 
     docs = attribute_docs(Base)
     assert docs == {"a": "Two weights (1 and 2).", "b": "Two weights (1 and 2).", "c": docs["c"]}
-    assert docs["c"] == "A flag on two lines."
+    assert docs["c"] == "A flag on two lines, e.g. True."
     import types
 
     module = types.ModuleType("fake_settings")
@@ -334,3 +334,38 @@ def test_planned_positions_are_the_plans_the_rover_followed(tmp_path):
     for a, b in zip(loaded.planned, kept.planned, strict=True):
         np.testing.assert_array_equal(a["trajectory"], b["trajectory"])
         assert a["drills"] == b["drills"]
+
+
+@pytest.mark.parametrize(
+    "method", ["gp-pto", "gp-pto-offline", "mcts-dpw", "ergodic", "ergodic-gp"]
+)
+def test_every_setting_of_a_built_in_planner_has_a_documentation_line(method):
+    rows = planner_settings(method)
+    assert rows, f"{method} shows no settings"
+    assert [r.name for r in rows if not r.doc] == [], "document it in the settings' Attributes"
+
+
+def test_every_sweep_figure_of_a_one_case_sweep_keeps_its_title_inside(sweep):
+    """One method, one budget, one sigma: the narrowest figures; no title may be cut off."""
+    import matplotlib.pyplot as plt
+
+    from aippms_opt.experiments import figures
+    from aippms_opt.experiments.table import load_tables
+
+    tables = load_tables(sweep)
+    drawn = [
+        figures.plot_metric_panels(tables, "trace"),
+        figures.plot_drill_fractions(tables),
+        figures.plot_drill_positions(tables),
+        figures.plot_examples(sweep, tables),
+    ]
+    for fig in drawn:
+        fig.canvas.draw()
+        box = fig._suptitle.get_window_extent(fig.canvas.get_renderer())
+        assert box.x0 >= -0.5 and box.x1 <= fig.bbox.width + 0.5, fig._suptitle.get_text()
+        for ax in fig.axes:
+            if ax.get_label() == "<colorbar>":
+                continue
+            if ax.get_subplotspec() is not None and ax.get_subplotspec().is_last_row():
+                assert ax.get_xlabel(), f"{fig._suptitle.get_text()}: an x axis without label"
+        plt.close(fig)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from aippms_opt.cli_options import parse_formats, parse_options, register_planners
-from aippms_opt.errors import AippmsError, PlannerError, ProblemError
+from aippms_opt.errors import AippmsError, PlannerError, ProblemError, UsageError
 
 __all__ = ["add_parsers", "parse_method_options", "parse_list", "parse_example"]
 
@@ -152,13 +152,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--reference", default=None, help="method the paired comparison is against (default gp-pto)"
     )
     plot.add_argument("--dpi", type=int, default=110, help="PNG resolution (110)")
-    plot.add_argument("--allow-partial", action="store_true", help=_PARTIAL_HELP)
     plot.add_argument(
         "--format",
         default=None,
         metavar="FMT[,FMT]",
         help="figure formats, comma-separated: png, svg, pdf (default png)",
     )
+    plot.add_argument("--allow-partial", action="store_true", help=_PARTIAL_HELP)
     plot.set_defaults(func=cmd_plot)
 
     report = sub.add_parser("report", help="only the Markdown report (links existing figures)")
@@ -224,7 +224,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         targets = spec.check_planners()
         conflicts = bench_conflicts(args, spec, targets)
         if conflicts:
-            raise AippmsError(
+            raise UsageError(
                 f"the sweep would refuse to run ({len(conflicts)} problem"
                 f"{'s' if len(conflicts) > 1 else ''}):\n  " + "\n  ".join(conflicts)
             )
@@ -343,10 +343,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from aippms_opt.experiments.figures import plot_sweep
     from aippms_opt.experiments.report import write_report
 
+    formats = parse_formats(args.format)
     folder = _sweep_dir(args.dir)
     fig_dir = Path(args.figures) if args.figures else folder / "figures"
     report_path = Path(args.report) if args.report else folder / "report.md"
-    formats = parse_formats(args.format)
     tables, audit = _audited_tables(folder, args.allow_partial, [fig_dir, report_path])
     paths = plot_sweep(
         folder,

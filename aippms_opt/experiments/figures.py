@@ -356,8 +356,8 @@ def plot_sweep(
     tables: SweepTables | None = None,
     example: tuple[float, float, int] | None = None,
     dpi: int = 110,
-    allow_partial: bool = False,
     formats: tuple[str, ...] = ("png",),
+    allow_partial: bool = False,
 ) -> dict[str, Path]:
     """Write every figure of the sweep in ``out`` to ``fig_dir`` (default ``out/figures``), once
     per format of ``formats`` (any of "png", "svg", "pdf").
