@@ -437,7 +437,7 @@ for world, left, belief, info in relaxed_calls:
     problem = DrillProblem(
         np.array(info["relaxed_points"]),
         facts.lattice,
-        spec_var=facts.spectrometer.noise_var,
+        noise_var=facts.spectrometer.noise_var,
         budget=left,
         belief=belief,
         shorten=True,

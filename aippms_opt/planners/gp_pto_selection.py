@@ -242,7 +242,7 @@ def _relaxed(ctx: SelectionContext, belief: Any) -> tuple[tuple[int, ...], dict[
     problem = DrillProblem(
         points=x_full[1:],
         query=ctx.lattice,
-        spec_var=ctx.spec_var,
+        noise_var=ctx.spec_var,
         budget=ctx.left,
         belief=belief,
         drill_var=ctx.drill_var,
