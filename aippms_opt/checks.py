@@ -94,9 +94,12 @@ def check_float(
 
 
 def check_point(
-    name: str, value: object, bounds: tuple[float, float] = (0.0, 1.0)
+    name: str,
+    value: object,
+    bounds: tuple[float, float] | tuple[tuple[float, float], tuple[float, float]] = (0.0, 1.0),
 ) -> tuple[float, float]:
-    """Return ``value`` as a tuple ``(x, y)`` of finite floats inside ``bounds`` on both axes."""
+    """Return ``value`` as a tuple ``(x, y)`` of finite floats inside ``bounds``: ``(lo, hi)`` for
+    the square ``[lo, hi]^2`` or ``((x_min, x_max), (y_min, y_max))`` for a rectangle."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -107,11 +110,17 @@ def check_point(
         )
     if not np.all(np.isfinite(arr)):
         raise ProblemError(f"{name} must have finite coordinates, got {value!r}.")
-    lo, hi = bounds
-    if np.any(arr < lo) or np.any(arr > hi):
+    if np.ndim(bounds) == 1:  # a square [lo, hi]^2
+        lo, hi = bounds
+        (x0, x1), (y0, y1) = (lo, hi), (lo, hi)
+    else:
+        (x0, x1), (y0, y1) = bounds
+    if not (x0 <= arr[0] <= x1 and y0 <= arr[1] <= y1):
+        square = (x0, x1) == (y0, y1)
+        where = f"[{x0:g}, {x1:g}]^2" if square else f"[{x0:g}, {x1:g}] x [{y0:g}, {y1:g}]"
         raise ProblemError(
-            f"{name} = ({arr[0]:g}, {arr[1]:g}) lies outside the domain [{lo:g}, {hi:g}]^2; "
-            "give a point inside the domain."
+            f"{name} = ({arr[0]:g}, {arr[1]:g}) lies outside the domain {where}; "
+            "give a point inside the domain (in the domain's units)."
         )
     return (float(arr[0]), float(arr[1]))
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from aippms_opt.errors import ProblemError
 
-from ._checks import check_float, check_int, frozen_array
+from ._checks import check_float, check_int, check_point, frozen_array
 from .fields import (
     UNIT_BOUNDS,
     Bounds,
@@ -80,31 +80,6 @@ def _lower_span(bounds: Bounds) -> tuple[np.ndarray, np.ndarray]:
     return np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
 
 
-def _check_domain_point(name: str, value: object, bounds: Bounds) -> tuple[float, float]:
-    """``value`` as a finite point ``(x, y)`` inside ``bounds``."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} must be a point (x, y) of two numbers, got {value!r}.") from exc
-    if arr.shape != (2,):
-        raise ProblemError(
-            f"{name} must be a point (x, y) of two numbers, got shape {arr.shape}: {value!r}."
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ProblemError(f"{name} must have finite coordinates, got {value!r}.")
-    (x0, x1), (y0, y1) = bounds
-    if not (x0 <= arr[0] <= x1 and y0 <= arr[1] <= y1):
-        if bounds == UNIT_BOUNDS:
-            where = "[0, 1]^2"
-        else:
-            where = f"[{x0:g}, {x1:g}] x [{y0:g}, {y1:g}]"
-        raise ProblemError(
-            f"{name} = ({arr[0]:g}, {arr[1]:g}) lies outside the domain {where}; "
-            "give a point inside the domain (in the domain's units)."
-        )
-    return (float(arr[0]), float(arr[1]))
-
-
 @dataclass(frozen=True, eq=False)
 class WorldFacts:
     """Everything a planner may know about a world (no true map).
@@ -155,7 +130,7 @@ class WorldFacts:
         object.__setattr__(self, "domain", bounds)
         object.__setattr__(self, "bounds", bounds[0] if bounds[0] == bounds[1] else bounds)
         for name in ("start", "goal"):
-            point = _check_domain_point(name, getattr(self, name), bounds)
+            point = check_point(name, getattr(self, name), bounds)
             object.__setattr__(self, name, frozen_array(point))
         object.__setattr__(self, "obstacles", check_obstacles(self.obstacles, bounds))
         for name in ("budget", "step_cost", "max_speed"):
@@ -371,9 +346,9 @@ class RoverProblem:
         if self.field is not None and self.field.bounds != bounds:
             put(self, "field", self.field.with_bounds(bounds))
         goal = self.goal if self.goal is not None else (bounds[0][1], bounds[1][1])
-        put(self, "goal", _check_domain_point("goal", goal, bounds))
+        put(self, "goal", check_point("goal", goal, bounds))
         if self.start is not None:
-            put(self, "start", _check_domain_point("start", self.start, bounds))
+            put(self, "start", check_point("start", self.start, bounds))
             put(self, "_start_point", self.start)
         else:
             put(self, "_start_point", tuple(float(v) for v in jittered_start(self.seed, bounds)))
@@ -558,7 +533,7 @@ class RoverWorld:
         object.__setattr__(self, "true_map", frozen_array(true_map))
         bounds = self.facts.domain
         for name in ("start", "goal"):
-            point = _check_domain_point(name, getattr(self, name), bounds)
+            point = check_point(name, getattr(self, name), bounds)
             object.__setattr__(self, name, frozen_array(point))
         if self.facts.n != n:
             raise ProblemError(f"facts.n = {self.facts.n} does not match problem.n = {n}.")

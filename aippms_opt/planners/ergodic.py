@@ -450,18 +450,9 @@ class ErgodicGPPlanner(_ErgodicBase):
             Rn=1.0 / f.scale**2,
         )
         objective = self._objective(term, s.Q_f, s.R)
-        if s.descent == "constrained" and f.obstacles:
-            res = optimize(
-                dyn,
-                objective,
-                x0,
-                u_init,
-                pto,
-                perturb=perturb,
-                constraints=obstacle_constraints(f),
-            )
-        else:
-            res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb)
+        # under the constrained descent the obstacles are hard constraints (else a penalty term)
+        hard = obstacle_constraints(f) if s.descent == "constrained" else ()
+        res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb, constraints=hard)
         drills = drills_by_T[len(res.u)]
         info = {"status": res.status, "iterations": res.iterations}
         x, plan = self._finish(res.x, drills, x0, term, open_loop=False, info=info)

@@ -605,18 +605,9 @@ class GPPTOPlanner(Planner):
             # on a domain L times the unit square the descent metric is 1 / L^2, so that the
             # iterates are the unit square's, scaled
             pto = dataclasses.replace(pto, Qn=pto.Qn / f.scale**2, Rn=pto.Rn / f.scale**2)
-        if s.descent == "constrained" and f.obstacles:
-            res = optimize(
-                dyn,
-                objective,
-                x0,
-                u_init,
-                pto,
-                perturb=perturb,
-                constraints=obstacle_constraints(f),
-            )
-        else:
-            res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb)
+        # under the constrained descent the obstacles are hard constraints (else a penalty term)
+        hard = obstacle_constraints(f) if s.descent == "constrained" else ()
+        res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb, constraints=hard)
         x, u, obj = res.x, res.u, res.objective
         drills = obj["variance"].drills
         refined = 0
