@@ -151,3 +151,67 @@ def test_kernels_without_a_closed_form_here_are_refused_by_name():
         IntegratedVarianceObjective(ard, (0.0, 1.0))
     with pytest.raises(BeliefError, match="squared-exponential kernel only"):
         IntegratedVarianceObjective(GPBelief(kernel=Matern(nu=1.5)), (0.0, 1.0))
+
+
+def _belief_with_readings(kernel, rng):
+    belief = GPBelief(kernel=kernel)
+    for x in rng.uniform(0.0, 1.0, (15, 2)):
+        belief.add(x, float(rng.normal()), 0.25)
+    return belief
+
+
+def test_quadrature_objective_converges_to_the_closed_form_for_se():
+    from aippms_opt.gp_integrated import QuadratureVarianceObjective
+
+    rng = np.random.default_rng(4)
+    belief = _belief_with_readings(SquaredExponential(), rng)
+    Xc, nc = rng.uniform(0.0, 1.0, (10, 2)), np.full(10, 0.25)
+    exact = IntegratedVarianceObjective(belief, (0.0, 1.0)).value(Xc, nc)
+    err = [
+        abs(QuadratureVarianceObjective(belief, (0.0, 1.0), n).value(Xc, nc) - exact) / exact
+        for n in (8, 16, 32)
+    ]
+    assert err[0] > err[1] > err[2] and err[1] < 1e-3 and err[2] < 1e-10
+
+
+@pytest.mark.parametrize("nu", [0.5, 1.5, 2.5])
+def test_quadrature_objective_for_matern_matches_dense_midpoint_sum_and_differences(nu):
+    from aippms_opt.gp_integrated import QuadratureVarianceObjective
+    from aippms_opt.kernels import Matern
+
+    rng = np.random.default_rng(5)
+    belief = _belief_with_readings(Matern(nu=nu, length_scale=0.2), rng)
+    box = ((0.0, -0.5), (2.0, 1.0))
+    Xc, nc = rng.uniform(0.0, 1.0, (6, 2)), np.full(6, 0.1)
+    obj = QuadratureVarianceObjective(belief, box, 64)
+    # independent reference: the midpoint rule on a 400 x 300 grid of the joint posterior
+    gx = (np.arange(400) + 0.5) * 2.0 / 400
+    gy = -0.5 + (np.arange(300) + 0.5) * 1.5 / 300
+    G = np.column_stack([a.ravel() for a in np.meshgrid(gx, gy, indexing="ij")])
+    joint = belief.copy()
+    for x, n in zip(Xc, nc, strict=True):
+        joint.add(x, 0.0, float(n))
+    midpoint = joint.predict(G)[1].sum() * (2.0 / 400) * (1.5 / 300)
+    assert obj.value(Xc, nc) == pytest.approx(midpoint, rel=2e-3)
+    res = obj.value_and_grad(Xc, nc)
+    h = 1e-6
+    for i, d in [(0, 0), (3, 1), (5, 0)]:
+        Xp, Xm = Xc.copy(), Xc.copy()
+        Xp[i, d] += h
+        Xm[i, d] -= h
+        fd = (obj.value(Xp, nc) - obj.value(Xm, nc)) / (2 * h)
+        assert res.d_x[i, d] == pytest.approx(fd, rel=1e-5, abs=1e-8)
+
+
+def test_integrated_term_takes_a_matern_belief_by_quadrature():
+    from aippms_opt.gp_integrated import QuadratureVarianceObjective
+    from aippms_opt.kernels import Matern
+
+    belief = GPBelief(kernel=Matern(nu=2.5))
+    term = GPIntegratedVarianceTerm(belief, (0.0, 1.0), noise_var=0.25, quadrature_nodes=24)
+    assert isinstance(term.integral, QuadratureVarianceObjective)
+    x = np.column_stack([np.linspace(0.05, 0.9, 8), np.linspace(0.1, 0.8, 8)])
+    value, d_x, _ = term.value_and_gradient(x, np.zeros((7, 2)))
+    assert 0.0 < value < 1.0 and np.all(np.isfinite(d_x))
+    with pytest.raises(BeliefError, match="nodes must be an integer"):
+        QuadratureVarianceObjective(belief, (0.0, 1.0), 1)

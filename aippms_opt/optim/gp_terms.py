@@ -24,7 +24,11 @@ from scipy.special import ndtr
 
 from aippms_opt.errors import BeliefError, ProblemError
 from aippms_opt.gp import GPBelief, check_points
-from aippms_opt.gp_integrated import IntegratedVarianceObjective
+from aippms_opt.gp_integrated import (
+    IntegratedVarianceObjective,
+    QuadratureVarianceObjective,
+    integrated_variance_objective,
+)
 from aippms_opt.gp_objective import TraceObjective
 from aippms_opt.optim.objectives import (
     ObjectiveTerm,
@@ -150,7 +154,7 @@ class _VarianceTerm(_CandidateTerm):
     name = "variance"
     lower_bound = 0.0  # a sum or an integral of variances
     cost = 100.0
-    _objective: TraceObjective | IntegratedVarianceObjective
+    _objective: TraceObjective | IntegratedVarianceObjective | QuadratureVarianceObjective
 
     def _setup_weight(self, belief: GPBelief, q: float) -> None:
         what = type(self).__name__
@@ -228,11 +232,14 @@ class GPVarianceTerm(_VarianceTerm):
 class GPIntegratedVarianceTerm(_VarianceTerm):
     """``q * integral over the box of the posterior variance`` after observing the trajectory.
 
-    The closed form of :mod:`aippms_opt.gp_integrated` (squared-exponential kernel) with exact
-    gradients; it matches an evaluation on a dense grid, where the lattice trace of
-    :class:`GPVarianceTerm` over-counts an exact reading on a lattice point. Parameters are those
-    of :class:`GPVarianceTerm` without ``query``, plus ``bounds``: the box ``(lo, hi)`` (numbers
-    or one per axis; the rover's domain is ``(0, 1)``). The value is the integral itself (not its
+    The closed form of :mod:`aippms_opt.gp_integrated` (squared-exponential kernel with one
+    length scale) with exact gradients; it matches an evaluation on a dense grid, where the
+    lattice trace of :class:`GPVarianceTerm` over-counts an exact reading on a lattice point.
+    Other kernels (Matern, per-axis length scales) integrate by Gauss-Legendre quadrature with
+    ``quadrature_nodes`` points per axis (:class:`~aippms_opt.gp_integrated.
+    QuadratureVarianceObjective`, its error documented there). Parameters are those of
+    :class:`GPVarianceTerm` without ``query``, plus ``bounds``: the box ``(lo, hi)`` (numbers or
+    one per axis; the rover's domain is ``(0, 1)``). The value is the integral itself (not its
     reduction); ``q`` scales it (a planner on the 121-point lattice uses ``q = 121 / |box|`` for
     the same weight as the trace).
     """
@@ -248,9 +255,10 @@ class GPIntegratedVarianceTerm(_VarianceTerm):
         drill_var: float = 1e-9,
         include_x0: bool = False,
         position_dims: Sequence[int] = (0, 1),
+        quadrature_nodes: int = 32,
     ) -> None:
         self._setup_weight(belief, q)
-        self.integral = IntegratedVarianceObjective(belief, bounds)
+        self.integral = integrated_variance_objective(belief, bounds, quadrature_nodes)
         self._objective = self.integral
         self.bounds = self.integral.bounds
         self._setup_candidates(noise_var, drills, drill_var, include_x0, position_dims, belief.dim)
