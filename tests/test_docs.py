@@ -34,8 +34,9 @@ def dangling_references(text: str, sections: set[int]) -> list[int]:
     return [int(n) for n in REFERENCE.findall(text) if int(n) not in sections]
 
 
-def test_method_document_has_sections_one_to_seven():
-    assert method_sections(METHOD.read_text()) == set(range(1, 8))
+def test_method_document_has_its_numbered_sections():
+    # 1-7: the paper's method and its calibration; 8: the toolkit's own methods
+    assert method_sections(METHOD.read_text()) == set(range(1, 9))
 
 
 def test_reference_check_notices_a_missing_section():
