@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import functools
 import math
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,6 +120,10 @@ def domain_points(shape: tuple[int, int], bounds: Bounds = UNIT_BOUNDS) -> np.nd
 
 def _check_values(values: object, source: str) -> np.ndarray:
     where = f" (from {source})" if source else ""
+    if isinstance(values, np.ndarray) and np.iscomplexobj(values):
+        raise ProblemError(
+            f"field values{where} are complex; give real values (e.g. the magnitude or real part)."
+        )
     try:
         arr = np.asarray(values, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -297,6 +302,17 @@ def _read_csv(path: Path) -> np.ndarray:
         ) from exc
 
 
+def _np_load(path: Path):  # noqa: ANN202 - an array or an NpzFile
+    """``np.load`` without pickles, its failures as one clear error."""
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise ProblemError(
+            f"cannot read {path.name} as a numpy array ({exc}); save the field with np.save or "
+            "np.savez as a plain numeric array (object arrays and pickles are not loaded)."
+        ) from exc
+
+
 def _geotiff_bounds(tif: object, shape: tuple[int, int]) -> Bounds | None:
     """Bounds from the GeoTIFF pixel-scale and tie-point tags, if both are present."""
     try:
@@ -348,9 +364,9 @@ def load_field(
     file_bounds: object | None = None
     default_orientation = "xy"
     if suffix == ".npy":
-        arr = np.load(path, allow_pickle=False)
+        arr = _np_load(path)
     elif suffix == ".npz":
-        with np.load(path, allow_pickle=False) as data:
+        with _np_load(path) as data:
             names = list(data.keys())
             if key is None:
                 key = "values" if "values" in names else (names[0] if len(names) == 1 else None)

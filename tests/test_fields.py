@@ -302,3 +302,30 @@ def test_cli_run_and_bench_on_a_field_file(tmp_path):
     assert len(recs) == 2
     assert EpisodeRecord.load(recs[0]).case["bounds"] == [[0.0, 600.0], [0.0, 500.0]]
     assert main([*argv, "--bounds", "0,1,0", "--out", str(out)]) == 2  # a clear one-line error
+
+
+def test_unreadable_or_pickled_npy_npz_get_clear_errors(tmp_path):
+    (tmp_path / "junk.npy").write_bytes(b"junk")
+    with pytest.raises(ProblemError, match=r"cannot read junk.npy as a numpy array"):
+        load_field(tmp_path / "junk.npy")
+    np.save(tmp_path / "obj.npy", np.array([[1.0, "a"]], dtype=object), allow_pickle=True)
+    with pytest.raises(ProblemError, match=r"cannot read obj.npy as a numpy array"):
+        load_field(tmp_path / "obj.npy")
+    (tmp_path / "junk.npz").write_bytes(b"junk")
+    with pytest.raises(ProblemError, match=r"cannot read junk.npz as a numpy array"):
+        load_field(tmp_path / "junk.npz")
+
+
+def test_complex_field_is_refused_not_silently_cast():
+    with pytest.raises(ProblemError, match="complex"):
+        field_from_array(np.ones((3, 3)) + 1j)
+
+
+def test_cli_unreadable_field_is_a_one_line_error(tmp_path, capsys):
+    from aippms_opt.cli import main
+
+    (tmp_path / "junk.npy").write_bytes(b"junk")
+    argv = ["run", "--method", "random", "--field", str(tmp_path / "junk.npy"), "--budget", "20"]
+    assert main([*argv, "--no-plot", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot read junk.npy" in err[0]
