@@ -228,3 +228,17 @@ def test_planners_take_descent_through_their_settings():
     rec = run_episode(RoverProblem(budget=20.0, seed=0), planner, evaluate=False)
     steps = np.diff(np.asarray(rec.trajectory), axis=0)
     assert np.linalg.norm(steps, axis=1).max() <= 0.1 + 1e-9
+
+
+def test_domain_constraint_on_a_rectangle_keeps_the_plan_in_it():
+    """A per-axis box (a field on [0, 3] x [0, 2]) as a constraint: a goal beyond the top edge is
+    met at the edge (closed form: the box's corner nearest it), not a crash."""
+    dyn = SingleIntegrator(h=1.0, max_speed=0.3)
+    obj = GoalTerm((2.5, 2.6), Q_f=100.0) + ControlTerm(0.01) + BoundaryTerm((0.0, 0.0), (3.0, 2.0))
+    s = PTOSettings(
+        max_iters=200, solver="clarabel", descent="constrained", domain="constraint",
+        stall_term=None,
+    )  # fmt: skip
+    res = optimize(dyn, obj, np.array([0.5, 0.5]), np.zeros((15, 2)), s)
+    assert res.x[:, 1].max() <= 2.0 + 1e-6 and res.active_constraints["domain"] >= 1
+    assert np.abs(res.x[-1] - [2.5, 2.0]).max() < 1e-2

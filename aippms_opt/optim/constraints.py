@@ -387,7 +387,8 @@ def report(
     if domain is not None:
         lo, hi, dims = domain
         P = X[:, list(dims)]
-        add("domain", np.concatenate((P - hi, lo - P), axis=1), max(abs(lo), abs(hi)))
+        scale = float(np.max(np.abs(np.concatenate((np.ravel(lo), np.ravel(hi))))))
+        add("domain", np.concatenate((P - hi, lo - P), axis=1), scale)
     for term in terms:
         add(term.name, term.residual(x, u), 0.0)
     return active, worst
