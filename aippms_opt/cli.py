@@ -14,6 +14,7 @@ back.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -272,9 +273,30 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
+_COORDINATE_FLAGS = ("--bounds", "--start", "--goal")
+_NEGATIVE_LIST = re.compile(r"^-\.?\d")
+
+
+def _join_negative_coordinates(argv: Sequence[str]) -> list[str]:
+    """``--bounds -3,0,-2,0`` as ``--bounds=-3,0,-2,0``: argparse takes a value starting with
+    ``-`` (other than a plain negative number) for an option and stops with "expected one
+    argument"."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _COORDINATE_FLAGS and i + 1 < len(argv) and _NEGATIVE_LIST.match(argv[i + 1]):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_coordinates(sys.argv[1:] if argv is None else argv))
     try:
         return int(args.func(args) or 0)
     except AippmsError as exc:

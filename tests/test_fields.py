@@ -329,3 +329,18 @@ def test_cli_unreadable_field_is_a_one_line_error(tmp_path, capsys):
     assert main([*argv, "--no-plot", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot read junk.npy" in err[0]
+
+
+def test_cli_takes_negative_coordinates_without_equals(tmp_path):
+    """A domain with negative coordinates (a projected map centred on 0): --bounds -3,0,-2,0 must
+    not be taken for an option (argparse's "expected one argument")."""
+    from aippms_opt.cli import main
+
+    np.save(tmp_path / "f.npy", generate_gp_map(15, 2))
+    out = tmp_path / "neg"
+    argv = ["run", "--method", "random", "--field", str(tmp_path / "f.npy"), "--budget", "40"]
+    coords = ["--bounds", "-3,0,-2,0", "--start", "-2.9,-1.9", "--goal", "-.1,-0.1"]
+    assert main([*argv, *coords, "--no-plot", "--out", str(out)]) == 0
+    r = EpisodeRecord.load(out / "episode.json")
+    assert r.case["bounds"] == [[-3.0, 0.0], [-2.0, 0.0]]
+    assert r.case["start"] == [-2.9, -1.9] and r.case["goal"] == [-0.1, -0.1]
