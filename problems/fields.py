@@ -375,7 +375,13 @@ def load_field(
                     f"{path} holds the arrays {names}; name the field's array with key=... "
                     "(--field-key on the command line)."
                 )
-            arr = data[key]
+            try:
+                arr = data[key]
+            except ValueError as exc:  # an object array (a pickle) inside the archive
+                raise ProblemError(
+                    f"cannot read the array {key!r} of {path.name} ({exc}); store the field as a "
+                    "plain numeric array."
+                ) from exc
             if key == "values" and "bounds" in names:
                 file_bounds = data["bounds"]
             if "source" in names and key == "values":

@@ -314,6 +314,9 @@ def test_unreadable_or_pickled_npy_npz_get_clear_errors(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"junk")
     with pytest.raises(ProblemError, match=r"cannot read junk.npz as a numpy array"):
         load_field(tmp_path / "junk.npz")
+    np.savez(tmp_path / "objs.npz", values=np.array([[1.0, "a"]], dtype=object))
+    with pytest.raises(ProblemError, match=r"cannot read the array 'values' of objs.npz"):
+        load_field(tmp_path / "objs.npz")
 
 
 def test_complex_field_is_refused_not_silently_cast():
