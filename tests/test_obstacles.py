@@ -196,6 +196,7 @@ def test_simulator_refuses_a_crossing_step_and_keeps_the_readings():
         # the obstacles as constraints of the constrained descent instead of a penalty
         ("gp-pto", {"max_iters": 10, "descent": "constrained", "solver": "osqp"}),
         ("gp-pto-offline", {"max_iters": 200}),
+        ("gp-pto-joint", {"max_iters": 15}),
         ("mcts-dpw", {"n_iterations": 50}),
         ("random", {}),
         ("ergodic", {"max_iters": 50}),
