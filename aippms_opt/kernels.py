@@ -122,6 +122,25 @@ def _check_length_scale(value: object) -> float | tuple[float, ...]:
     return check_scalar("length_scale", value, minimum=0.0, strict=True)
 
 
+def _row_gradients(
+    X: np.ndarray, blocks: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]
+) -> np.ndarray | None:
+    """``sum over blocks of (E Y)_i - (sum_j E_ij) x_i`` with each block's ``E`` (its first array,
+    already weighted by the kernel's derivative profile), ``[a, d]``; ``None`` without blocks."""
+    row: np.ndarray | None = None
+    d_x: np.ndarray | None = None
+    for E, _, Y in blocks:
+        if row is None:
+            row, d_x = E.sum(axis=1), E @ Y
+        else:
+            row += E.sum(axis=1)
+            d_x += E @ Y
+    if row is None or d_x is None:
+        return None
+    d_x -= row[:, None] * X
+    return d_x
+
+
 class StationaryKernel(Kernel):
     """A kernel of the scaled squared distance ``r^2`` (see the module docstring).
 
@@ -179,21 +198,12 @@ class StationaryKernel(Kernel):
     ) -> np.ndarray:
         # dk(x, y)/dx = -w(r^2) (x - y) / l^2: with E = G o W, row i is
         # ((E Y)_i - sum_j E_ij x_i) / l^2
-        row: np.ndarray | None = None
-        d_x: np.ndarray | None = None
         for G, _, Y in blocks:
-            W = self.profile(self.r2(X, Y))[1]
-            G *= W
-            if row is None:
-                row, d_x = G.sum(axis=1), G @ Y
-            else:
-                row += G.sum(axis=1)
-                d_x += G @ Y
-        if row is None or d_x is None:
-            return np.zeros_like(X)
-        d_x -= row[:, None] * X
-        d_x *= scale * self.variance * self._inv_l() ** 2
-        return d_x
+            G *= self.profile(self.r2(X, Y))[1]
+        d_x = _row_gradients(X, blocks)
+        if d_x is not None:
+            d_x *= scale * self.variance * self._inv_l() ** 2
+        return np.zeros_like(X) if d_x is None else d_x
 
     def parameter_gradients(self, X: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
         """``K = matrix(X, X)`` and ``dK / d log l_p`` for every length scale (``[k, k]`` each);
@@ -238,10 +248,6 @@ class SquaredExponential(StationaryKernel):
             return StationaryKernel.matrix(self, X1, X2, out=out)
         return se_kernel(X1, X2, self.length_scale, self.variance, out=out)
 
-    def diag(self, X: np.ndarray) -> np.ndarray:
-        """``k(x, x)`` for every row of ``X [a, d]``: the signal variance, ``[a]``."""
-        return np.full(check_points("X", X, None).shape[0], self.variance)
-
     def grad_first(
         self,
         X: np.ndarray,
@@ -255,20 +261,12 @@ class SquaredExponential(StationaryKernel):
             ls2 = self.length_scale * self.length_scale
         # dk(x, y)/dx = -k(x, y) (x - y) / l^2, so with E = G o K the gradient of row i is
         # ((E Y)_i - (sum_j E_ij) x_i) / l^2: elementwise and matrix products, no loop over points.
-        row: np.ndarray | None = None
-        d_x: np.ndarray | None = None
-        for G, K, Y in blocks:
+        for G, K, _ in blocks:
             G *= K
-            if row is None:
-                row, d_x = G.sum(axis=1), G @ Y
-            else:
-                row += G.sum(axis=1)
-                d_x += G @ Y
-        if row is None or d_x is None:
-            return np.zeros_like(X)
-        d_x -= row[:, None] * X
-        d_x *= scale / ls2
-        return d_x
+        d_x = _row_gradients(X, blocks)
+        if d_x is not None:
+            d_x *= scale / ls2
+        return np.zeros_like(X) if d_x is None else d_x
 
 
 _SQRT3, _SQRT5 = math.sqrt(3.0), math.sqrt(5.0)
