@@ -154,11 +154,73 @@ class TraceObjective:
             self._Mq_T = np.ascontiguousarray(tri_solve(L, self._Vq, trans=True).T)  # [q, k]
             self._Linv = tri_inverse(L)  # [k, k]
             self._Linv_T = np.ascontiguousarray(self._Linv.T)
+            self._L_diag = np.diagonal(L).copy()
             var -= np.einsum("kq,kq->q", self._Vq, self._Vq)
+        self._finish_init(var)
+
+    def _finish_init(self, var: np.ndarray) -> None:
         self._var0 = var.copy()  # prior variance per query point (unclipped), weighted mode
         self._var0.flags.writeable = False
         self.prior_trace = float(np.maximum(var, 0.0).sum())  # t_0: the trace with no candidates
         self._workspaces: dict[int, _Workspace] = {}
+
+    def extended(self, belief: GPBelief) -> TraceObjective:
+        """This objective for ``belief``, which holds this objective's observations plus new ones
+        at the end (the online loop's next step), by a bordered update.
+
+        With ``L_new = [[L, 0], [L21, L22]]`` (the belief's factor grows by rows; ``j`` new
+        observations): ``L_new^{-1} = [[L^{-1}, 0], [R, L22^{-1}]]`` with
+        ``R = -L22^{-1} L21 L^{-1}``, ``V_q`` gains the rows ``V_n = L22^{-1} (K_nq - L21 V_q)``
+        and ``M_q`` becomes ``[M_q + R^T V_n; L22^{-T} V_n]``: ``O(j k^2 + j k q)`` instead of
+        the ``O(k^3 + k^2 q)`` of a rebuild, equal to it to round-off
+        (tests/test_gp_pto_horizon.py). A belief that is not such an extension (another kernel
+        or jitter, other first observations) gets a fresh :class:`TraceObjective`.
+        """
+        _check_belief(belief)
+        k, kn, q = self.n_obs, belief.n_obs, self.Xq.shape[0]
+        same = (
+            belief.kernel == self.kernel
+            and belief.jitter == self.jitter
+            and belief.dim == self.dim
+            and kn >= k
+            and np.array_equal(np.asarray(belief.X)[:k], self._Z[q:])
+            and (k == 0 or np.array_equal(np.diagonal(belief.cholesky)[:k], self._L_diag))
+        )
+        if not same:
+            return TraceObjective(belief, self.Xq)
+        if kn == k:
+            return self
+        out = object.__new__(TraceObjective)
+        out.kernel, out.Xq, out.dim = self.kernel, self.Xq, self.dim
+        out.length_scale, out.variance, out.jitter = self.length_scale, self.variance, self.jitter
+        out.n_obs = kn
+        X = np.asarray(belief.X)
+        out._Z = np.ascontiguousarray(np.vstack([self.Xq, X]))
+        L = np.asarray(belief.cholesky)
+        out._L_diag = np.diagonal(L).copy()
+        L21, L22inv = L[k:, :k], tri_inverse(np.array(L[k:, k:]))
+        Knq = self.kernel.matrix(X[k:], self.Xq)  # [j, q]
+        if k:
+            Vn = L22inv @ (Knq - L21 @ self._Vq)  # [j, q]
+            R = -(L22inv @ (L21 @ self._Linv))  # [j, k]
+            Linv = np.zeros((kn, kn))
+            Linv[:k, :k] = self._Linv
+            Linv[k:, :k] = R
+            Linv[k:, k:] = L22inv
+            Mq_T = np.empty((q, kn))
+            Mq_T[:, :k] = self._Mq_T + Vn.T @ R
+            Mq_T[:, k:] = Vn.T @ L22inv
+            out._Vq = np.ascontiguousarray(np.vstack([self._Vq, Vn]))
+        else:
+            Linv = L22inv
+            out._Vq = np.ascontiguousarray(L22inv @ Knq)
+            Mq_T = out._Vq.T @ L22inv
+        out._Mq_T = np.ascontiguousarray(Mq_T)
+        out._Linv = Linv
+        out._Linv_T = np.ascontiguousarray(Linv.T)
+        var = np.full(q, self.variance) - np.einsum("kq,kq->q", out._Vq, out._Vq)
+        out._finish_init(var)
+        return out
 
     @property
     def n_query(self) -> int:

@@ -172,6 +172,15 @@ class _VarianceTerm(_CandidateTerm):
         out._noise_cache = {}
         return out
 
+    def with_noise(self: _V, noise_var: float | np.ndarray, drills: Iterable[int] = ()) -> _V:
+        """The same term with other spectrometer noises (scalar or one per observed state) and
+        drills (shares the precomputed objective; the receding horizon's tail readings)."""
+        out = copy.copy(self)
+        out._setup_candidates(
+            noise_var, drills, self.drill_var, self.include_x0, self.position_dims, len(self._idx)
+        )
+        return out
+
     def value(self, x: np.ndarray, u: np.ndarray) -> float:
         return self.q * self._objective.value(*self._candidates(x))
 

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aippms_opt.errors import PlannerError
+from aippms_opt.gp_objective import TraceObjective
 from aippms_opt.optim import (
     BoundaryTerm,
     ControlTerm,
@@ -60,6 +61,7 @@ from aippms_opt.optim import (
 )
 from aippms_opt.optim.pto import LINE_SEARCHES, single_threaded_blas
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
+from aippms_opt.planners.gp_pto_horizon import check_horizon, plan_receding
 from aippms_opt.planners.gp_pto_selection import (
     SENSOR_SELECTIONS,
     SelectionContext,
@@ -99,11 +101,13 @@ __all__ = [
     "DRILL_PAYMENTS",
     "SENSOR_SELECTIONS",
     "VARIANCE_OBJECTIVES",
+    "TRACE_UPDATES",
 ]
 
 _TOL = 1e-9
 DRILL_PAYMENTS = ("end", "slack")
 VARIANCE_OBJECTIVES = ("lattice", "integrated")
+TRACE_UPDATES = ("rebuild", "incremental")
 
 
 @dataclass(frozen=True)
@@ -173,6 +177,21 @@ class GPPTOSettings:
         Re-optimisation iterations of a proposed drill set before it is judged (5).
     max_subsets : int
         ``"exact"``: enumerate when a round has at most this many drill sets (2000), else greedy.
+    horizon : int or None
+        Receding horizon (docs/method.md §3, "Receding horizon"): plan the next ``horizon`` steps
+        in detail and the rest of the affordable steps as ``tail_points`` macro-steps to the goal
+        (:mod:`aippms_opt.planners.gp_pto_horizon`); the budget rule is unchanged and with at most
+        ``horizon`` steps left the planner is the full-horizon one. None (the default): always the
+        full horizon. Needs ``sensor_selection="perturbation"``, ``descent="unconstrained"`` and
+        ``drill_payment="end"``.
+    tail_points : int
+        Macro-steps of the tail with ``horizon`` (4).
+    trace_update : str
+        How the lattice-variance objective's precomputation follows the belief from one plan to
+        the next: ``"rebuild"`` (the default: from scratch, ``O(k^3 + k^2 q)`` with ``k`` past
+        readings) or ``"incremental"`` (a bordered update by the new readings,
+        :meth:`~aippms_opt.gp_objective.TraceObjective.extended`, ``O(k^2 + k q)`` per reading;
+        the same numbers to round-off). Lattice objective only.
     """
 
     max_iters: int = 50
@@ -201,6 +220,9 @@ class GPPTOSettings:
     selection_every: int = 25
     selection_iters: int = 5
     max_subsets: int = 2000
+    horizon: int | None = None
+    tail_points: int = 4
+    trace_update: str = "rebuild"
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -253,6 +275,17 @@ class GPPTOSettings:
         if self.time_limit is not None:
             put(self, "time_limit", check_positive("time_limit", self.time_limit))
         check_descent(self.descent, self.solver, self.domain)
+        check_horizon(self)
+        if self.trace_update not in TRACE_UPDATES:
+            raise PlannerError(
+                f"trace_update must be one of {TRACE_UPDATES}, got {self.trace_update!r}."
+            )
+        if self.trace_update == "incremental" and self.variance_objective != "lattice":
+            raise PlannerError(
+                "trace_update='incremental' updates the lattice objective only; use "
+                f"variance_objective='lattice' (got {self.variance_objective!r}) or "
+                "trace_update='rebuild'."
+            )
 
     def pto(self, max_iters: int | None = None) -> PTOSettings:
         """The optimiser settings these imply (``max_iters`` overrides the plan's)."""
@@ -431,6 +464,7 @@ class GPPTOPlanner(Planner):
         self._drills: tuple[int, ...] = ()
         self._last_step = -1
         self._done = False
+        self._trace = None  # the lattice objective of the last plan (trace_update)
 
     # -- the two starting points --------------------------------------------------------------
 
@@ -532,6 +566,7 @@ class GPPTOPlanner(Planner):
                 noise_var=facts.spectrometer.noise_var,
                 drills=drills,
                 drill_var=facts.drill.noise_var,
+                _trace=self._trace_for(belief, facts.lattice),
             )
         objective = (
             variance
@@ -569,6 +604,8 @@ class GPPTOPlanner(Planner):
         if len(u_init) == 0:
             self._u = None
             return Plan((), open_loop=self.open_loop, info={"reason": "no affordable step"})
+        if s.horizon is not None and len(u_init) > s.horizon:
+            return plan_receding(self, state, belief, x0, left, u_init, drills, start)
         objective = self.build_objective(f, belief, drills)
         dyn = self._dyn
         proposals = {"proposed": 0, "accepted": 0}
@@ -600,11 +637,7 @@ class GPPTOPlanner(Planner):
                 return x_new, u_new, obj_new
             return None
 
-        pto = s.pto()
-        if f.scale != 1.0:
-            # on a domain L times the unit square the descent metric is 1 / L^2, so that the
-            # iterates are the unit square's, scaled
-            pto = dataclasses.replace(pto, Qn=pto.Qn / f.scale**2, Rn=pto.Rn / f.scale**2)
+        pto = self._pto_settings()
         # under the constrained descent the obstacles are hard constraints (else a penalty term)
         hard = obstacle_constraints(f) if s.descent == "constrained" else ()
         res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb, constraints=hard)
@@ -633,6 +666,29 @@ class GPPTOPlanner(Planner):
             "refine_evaluations": refined,
         }
         return self._finish(state, x, u, drills, left, info)
+
+    def _trace_for(self, belief: GPBelief, lattice: np.ndarray) -> TraceObjective | None:
+        """The lattice objective updated from the last plan's (``trace_update="incremental"``),
+        or None (the term builds its own)."""
+        if self.settings.trace_update != "incremental":
+            return None
+        last = getattr(self, "_trace", None)
+        if last is None or not np.array_equal(last.Xq, lattice):
+            trace = TraceObjective(belief, lattice)
+        else:
+            trace = last.extended(belief)
+        self._trace: TraceObjective | None = trace
+        return trace
+
+    def _pto_settings(self) -> PTOSettings:
+        """The optimiser settings of one plan on this world."""
+        f, pto = self._facts, self.settings.pto()
+        assert f is not None
+        if f.scale != 1.0:
+            # on a domain L times the unit square the descent metric is 1 / L^2, so that the
+            # iterates are the unit square's, scaled
+            pto = dataclasses.replace(pto, Qn=pto.Qn / f.scale**2, Rn=pto.Rn / f.scale**2)
+        return pto
 
     def _finish(
         self,

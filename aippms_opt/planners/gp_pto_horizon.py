@@ -1,0 +1,383 @@
+"""Receding-horizon GP-PTO (``GPPTOSettings.horizon``; docs/method.md §3, "Receding horizon").
+
+The full-horizon planner optimises every one of the ``T`` affordable steps to the goal, and each
+planned state is a candidate reading of the variance objective, so a plan's cost grows with the
+energy left (cubic in ``T``). With ``horizon = H`` the plan keeps ``T`` *unit* steps (the budget
+rule is unchanged) but the optimiser sees them coarsened:
+
+* the first ``H`` steps (the *window*) are unit steps, as in the full planner;
+* the remaining ``T - H`` steps (the *tail*) are grouped into ``tail_points`` macro-steps of
+  ``n_j`` consecutive unit steps (``sum n_j = T - H`` exactly, sizes as equal as possible; a
+  drill planned in the tail closes its macro-step, so drills stay on unit states). A macro-step
+  is one step of duration ``h_j = n_j`` of the single integrator ``x_{t+1} = x_t + h_t u_t`` with
+  the same speed limit ``|u_t| <= max_speed`` per unit time, so a macro-step covers exactly what its
+  ``n_j`` unit steps at the constant control ``u_t`` cover, and the goal is reachable in the coarse
+  model exactly when it is in the full one. The control cost is ``1/2 sum h_t u_t^T R u_t``: that
+  of the ``n_j`` repeated unit controls;
+* each tail macro-state is one reading of noise ``sigma^2 / n_j`` (``n`` readings at one point are
+  one reading of ``1/n`` the variance; the ``n_j`` readings of a macro-step lie on a segment ending
+  at that point, so the tail's variance reduction is approximated, the window's is exact). A
+  drilled macro-state is a drill reading.
+
+After optimisation the plan is expanded back to unit steps (each macro-step's control repeated
+``n_j`` times), so the executed plan and its cost are those of a full-horizon plan of ``T``
+steps: ``T step_cost + k drill_cost <= energy left``. The next plan warm-starts from the rest of
+the expanded plan and coarsens it again (the window moves one step on; the first macro-step gives
+up its first unit step; macro-controls are the means of their unit controls, which keeps every
+displacement). When ``T <= H`` nothing is coarsened: the planner is then exactly the
+full-horizon planner (same arithmetic, same random draws).
+
+Drills: as in the full planner the initial plan's drills sit at fractions of ``T`` (in the tail
+they are drill readings of their macro-states); proposals (probability ``drill_probability`` per
+optimiser iteration, drawn after the optimisation since a proposal changes the tail's durations,
+hence the dynamics of the optimiser) are placed in the window only and paid for by the last unit
+steps of the tail (``drill_payment="end"``); the refinement moves window drills only.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from aippms_opt.errors import PlannerError, ProblemError
+from aippms_opt.optim import ControlTerm, Objective, SingleIntegrator, optimize
+from aippms_opt.optim.dynamics import Dynamics, norm_clamp
+from aippms_opt.optim.objectives import ObjectiveTerm
+from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.gp import GPBelief
+    from aippms_opt.planners.base import Plan, RoverState
+    from aippms_opt.planners.gp_pto import GPPTOPlanner
+
+__all__ = [
+    "StepwiseIntegrator",
+    "StepwiseControlTerm",
+    "Coarse",
+    "coarsen",
+    "expand",
+    "tail_sizes",
+    "plan_receding",
+]
+
+
+class StepwiseIntegrator(Dynamics):
+    """``x_{t+1} = x_t + h_t clamp(u_t)`` with a duration ``h_t`` per step, ``|u_t| <= max_speed``.
+
+    The rover's single integrator with one duration per step (``h_t = 1`` is a unit step; a tail
+    macro-step of ``n`` unit steps has ``h_t = n``). Planar (``n = m = 2``); the controls must have
+    exactly ``len(h)`` rows.
+
+    Parameters
+    ----------
+    h : array [T]
+        Durations, each > 0.
+    max_speed : float
+        Norm bound on the velocity (> 0).
+    """
+
+    n = m = 2
+
+    def __init__(self, h: np.ndarray, max_speed: float) -> None:
+        try:
+            hh = np.array(h, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(f"StepwiseIntegrator: h must be durations, got {h!r}.") from exc
+        if hh.ndim != 1 or not np.all(np.isfinite(hh)) or np.any(hh <= 0):
+            raise ProblemError(
+                f"StepwiseIntegrator: h must be a 1-d array of durations > 0, got {h!r}."
+            )
+        hh.flags.writeable = False
+        self.h = hh  # type: ignore[assignment]
+        if not (isinstance(max_speed, (int, float)) and math.isfinite(max_speed) and max_speed > 0):
+            raise ProblemError(
+                f"StepwiseIntegrator: max_speed must be a number > 0, got {max_speed!r}."
+            )
+        self.max_speed = float(max_speed)
+        self._H = hh[:, None]
+
+    def __repr__(self) -> str:
+        return f"StepwiseIntegrator(T={len(self.h)}, max_speed={self.max_speed})"
+
+    def _check_length(self, T: int) -> None:
+        if T != len(self.h):
+            raise ProblemError(
+                f"StepwiseIntegrator: controls have {T} rows but the model has {len(self.h)} "
+                "durations; build the model for this horizon."
+            )
+
+    def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Batched over the horizon: ``x [T, 2]``, ``u [T, 2]`` (row ``t`` uses ``h_t``)."""
+        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+        self._check_length(u.shape[0] if u.ndim == 2 else -1)
+        return x + self._H * u
+
+    def clamp_control(self, u: np.ndarray) -> np.ndarray:
+        return norm_clamp(u, self.max_speed)
+
+    def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x, u = self._check_batch(x, u)
+        self._check_length(u.shape[0])
+        A = np.broadcast_to(np.eye(2), (len(self.h), 2, 2)).copy()
+        return A, A * self.h[:, None, None]
+
+    def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+        x0 = self._check_state(x0)
+        u = self._check_controls(u)
+        self._check_length(u.shape[0])
+        steps = self._H * self.clamp_control(u)
+        return np.vstack([x0, x0 + np.cumsum(steps, axis=0)])
+
+    def project(
+        self, x0: np.ndarray, alpha: np.ndarray, mu: np.ndarray, K: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        T = mu.shape[0]
+        self._check_length(T)
+        # Python floats: numpy calls on length-2 vectors cost more in overhead than the work
+        cap = self.max_speed
+        al, mul, Kl, hl = alpha.tolist(), mu.tolist(), K.reshape(T, 4).tolist(), self.h.tolist()
+        px, py = float(x0[0]), float(x0[1])
+        xs, us = [px, py], []
+        for t in range(T):
+            ex, ey = px - al[t][0], py - al[t][1]
+            k, m_ = Kl[t], mul[t]
+            ux = m_[0] + k[0] * ex + k[1] * ey
+            uy = m_[1] + k[2] * ex + k[3] * ey
+            norm = math.sqrt(ux * ux + uy * uy)
+            if norm > cap:
+                ux, uy = ux * (cap / norm), uy * (cap / norm)
+            px += hl[t] * ux
+            py += hl[t] * uy
+            xs += (px, py)
+            us += (ux, uy)
+        return np.array(xs).reshape(T + 1, 2), np.array(us).reshape(T, 2)
+
+
+class StepwiseControlTerm(ObjectiveTerm):
+    """Control effort ``1/2 sum_t h_t u_t^T R u_t`` with a duration ``h_t`` per step.
+
+    Equal to :class:`~aippms_opt.optim.ControlTerm` (``h = 1``) on the unit controls a macro-step
+    stands for (its control repeated ``h_t`` times). ``R`` is a scalar weight (times I).
+    """
+
+    name = "control"
+    lower_bound = 0.0
+
+    def __init__(self, R: float, h: np.ndarray) -> None:
+        self.R = float(ControlTerm(R=R).R(1)[0, 0])  # the same validation as ControlTerm
+        self.h = np.array(h, dtype=float)
+
+    def value(self, x: np.ndarray, u: np.ndarray) -> float:
+        return float(0.5 * self.R * np.einsum("t,ti,ti->", self.h, u, u))
+
+    def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros_like(x), self.R * self.h[:, None] * u
+
+
+def tail_sizes(n_tail: int, points: int, cuts: tuple[int, ...] = ()) -> np.ndarray:
+    """Durations of the tail's macro-steps: ``n_tail`` unit steps in ``points`` near-equal groups
+    (the longer ones first), each group also split after every tail-relative index in ``cuts``
+    (``1..n_tail``: a drilled unit state ends its macro-step). Sums to ``n_tail`` exactly."""
+    if n_tail <= 0:
+        return np.zeros(0, dtype=int)
+    p = min(points, n_tail)
+    base, extra = divmod(n_tail, p)
+    ends = set(np.cumsum([base + 1] * extra + [base] * (p - extra)).tolist())
+    ends.update(int(c) for c in cuts if 1 <= c <= n_tail)
+    return np.diff([0, *sorted(ends)]).astype(int)
+
+
+class Coarse:
+    """A unit-step plan coarsened to window + tail (see the module docstring).
+
+    Attributes
+    ----------
+    u : array [H + P, 2]
+        Window controls, then the macro-steps' mean controls.
+    h : array [H + P]
+        Durations (1 in the window, ``n_j`` in the tail); ``h.sum()`` is the unit plan's length.
+    drills : tuple of int
+        Drilled coarse states (1-based).
+    window : int
+        ``H``: the number of unit steps at the front.
+    """
+
+    def __init__(self, u: np.ndarray, h: np.ndarray, drills: tuple[int, ...], window: int) -> None:
+        self.u, self.h, self.drills, self.window = u, h, drills, window
+
+    @property
+    def ends(self) -> np.ndarray:
+        """The unit-step index of every coarse state (``ends[i]`` for coarse state ``i + 1``)."""
+        return np.cumsum(self.h).astype(int)
+
+    def noise(self, spec_var: float) -> np.ndarray:
+        """Spectrometer noise per coarse state: ``sigma^2 / h_t`` (``sigma^2`` in the window)."""
+        return spec_var / self.h
+
+    def with_tail(self, h_tail: np.ndarray, u_tail: np.ndarray) -> Coarse:
+        return Coarse(
+            np.vstack([self.u[: self.window], u_tail]),
+            np.concatenate([self.h[: self.window], h_tail]),
+            self.drills,
+            self.window,
+        )
+
+
+def coarsen(u: np.ndarray, drills: tuple[int, ...], window: int, points: int) -> Coarse:
+    """Coarsen unit controls ``u [T, 2]`` with drilled unit states ``drills`` (1..T): the first
+    ``window`` steps stay, the rest become at most ``points`` macro-steps (plus one per tail
+    drill), each with the mean of its unit controls (the same displacement)."""
+    T = len(u)
+    H = min(window, T)
+    sizes = tail_sizes(T - H, points, tuple(d - H for d in drills if d > H))
+    h = np.concatenate([np.ones(H), sizes.astype(float)])
+    bounds = np.concatenate([[0], np.cumsum(sizes)]) + H
+    tail = [u[a:b].mean(axis=0) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    uc = np.vstack([u[:H], *tail]) if tail else np.array(u[:H], dtype=float)
+    ends = np.cumsum(h).astype(int)
+    where = {int(e): i + 1 for i, e in enumerate(ends)}
+    return Coarse(uc, h, tuple(where[d] for d in drills), H)
+
+
+def expand(c: Coarse) -> tuple[np.ndarray, tuple[int, ...]]:
+    """Unit controls ``[sum h, 2]`` (every coarse control repeated ``h_t`` times) and the drills
+    as unit states (a drilled coarse state's last unit state)."""
+    reps = c.h.astype(int)
+    ends = c.ends
+    return np.repeat(c.u, reps, axis=0), tuple(int(ends[d - 1]) for d in c.drills)
+
+
+def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
+    """``c`` with its last ``n_pay`` unit steps removed from the tail (None if the tail is too
+    short or a drilled macro-step would go); macro-controls keep their values."""
+    h = c.h[c.window :].astype(int).copy()
+    u = c.u[c.window :]
+    k = len(h)
+    while n_pay > 0 and k > 0:
+        if c.window + k in c.drills:
+            return None
+        take = min(n_pay, h[k - 1])
+        h[k - 1] -= take
+        n_pay -= take
+        if h[k - 1] == 0:
+            k -= 1
+    if n_pay > 0:
+        return None
+    return c.with_tail(h[:k].astype(float), u[:k])
+
+
+def _objective(planner: GPPTOPlanner, base: Objective, c: Coarse, spec_var: float) -> Objective:
+    """``base`` (the full planner's objective) with the tail's noises and durations."""
+    s = planner.settings
+    area = planner._facts.scale**2  # type: ignore[union-attr]
+    obj = base.replace("variance", base["variance"].with_noise(c.noise(spec_var), c.drills))
+    return obj.replace("control", StepwiseControlTerm(R=s.R / area, h=c.h))
+
+
+def plan_receding(
+    planner: GPPTOPlanner,
+    state: RoverState,
+    belief: GPBelief,
+    x0: np.ndarray,
+    left: float,
+    u_unit: np.ndarray,
+    drills: tuple[int, ...],
+    start: str,
+) -> Plan:
+    """One receding-horizon plan from the unit-step start ``(u_unit, drills)`` of ``T > H`` steps
+    (the planner's :meth:`~GPPTOPlanner._start`); returns the expanded unit-step plan."""
+    # local import: gp_pto imports this module
+    from aippms_opt.planners.gp_pto import gp_pto_horizon
+
+    f, s, rng = planner._facts, planner.settings, planner._rng
+    assert f is not None and rng is not None and s.horizon is not None
+    spec_var = float(f.spectrometer.noise_var)
+    c = coarsen(u_unit, drills, s.horizon, s.tail_points)
+    base = planner.build_objective(f, belief, c.drills)
+    objective = _objective(planner, base, c, spec_var)
+    pto = planner._pto_settings()
+    res = optimize(StepwiseIntegrator(c.h, f.max_speed), objective, x0, c.u, pto)
+    c = Coarse(res.u, c.h, c.drills, c.window)
+    x, obj, value = res.x, res.objective, res.value
+    window = range(1, c.window + 1)
+    proposed = accepted = 0
+    if s.drill_probability > 0.0:
+        # as many proposals as the full planner draws (one chance per iteration)
+        for _ in range(max(res.iterations, 1)):
+            if rng.random() >= s.drill_probability:
+                continue
+            T_new = gp_pto_horizon(left, len(c.drills) + 1, f.step_cost, f.drill_cost)
+            n_pay = int(c.h.sum()) - T_new
+            trial_c = _pay_tail(c, n_pay) if T_new >= c.window else None
+            if trial_c is None:
+                continue
+            proposed += 1
+            trial = snap_drills((*c.drills, propose_drill(window, rng)), range(1, len(c.h) + 1))
+            if len(trial) != len(c.drills) + 1:
+                continue
+            trial_c = Coarse(trial_c.u, trial_c.h, trial, c.window)
+            trial_obj = _objective(planner, base, trial_c, spec_var)
+            x_new = StepwiseIntegrator(trial_c.h, f.max_speed).rollout(x0, trial_c.u)
+            v_new = trial_obj.value(x_new, trial_c.u)
+            if v_new < value:
+                c, x, obj, value = trial_c, x_new, trial_obj, v_new
+                accepted += 1
+    refined = 0
+    if s.refine_evals and c.drills:
+        term = obj["variance"]
+        d, _, refined = refine_drills(
+            c.drills,
+            term.value(x, c.u),
+            window,
+            lambda dd: term.with_drills(dd).value(x, c.u),
+            max_evals=s.refine_evals,
+        )
+        c = Coarse(c.u, c.h, d, c.window)
+    u_out, drills_out = expand(c)
+    x_out = SingleIntegrator(h=1.0, max_speed=f.max_speed).rollout(x0, u_out)
+    info: dict[str, Any] = {
+        "history": [r.value for r in res.history],
+        "variance": [r.terms.get("variance", math.nan) for r in res.history],
+        "status": res.status,
+        "iterations": res.iterations,
+        "best_iteration": res.best_iteration,
+        "terms": obj.term_values(x, c.u),
+        "start": start,
+        "drill_proposals": proposed,
+        "drills_accepted": accepted,
+        "refine_evaluations": refined,
+        "horizon": c.window,
+        "tail": c.h[c.window :].astype(int).tolist(),
+        "coarse_trajectory": x.tolist(),
+    }
+    return planner._finish(state, x_out, u_out, drills_out, left, info)
+
+
+def check_horizon(settings: Any) -> None:
+    """Validate ``horizon`` / ``tail_points`` of :class:`GPPTOSettings` (PlannerError)."""
+    H, P = settings.horizon, settings.tail_points
+    if H is not None and (isinstance(H, bool) or not isinstance(H, (int, np.integer)) or H < 1):
+        raise PlannerError(
+            f"horizon must be None (the full horizon) or a whole number of steps >= 1, got {H!r}."
+        )
+    if isinstance(P, bool) or not isinstance(P, (int, np.integer)) or P < 1:
+        raise PlannerError(f"tail_points must be a whole number >= 1, got {P!r}.")
+    if H is None:
+        return
+    if settings.sensor_selection != "perturbation":
+        raise PlannerError(
+            f"horizon={H} needs sensor_selection='perturbation' (got "
+            f"{settings.sensor_selection!r}); the selection rounds plan the full horizon only."
+        )
+    if settings.descent != "unconstrained":
+        raise PlannerError(
+            f"horizon={H} needs descent='unconstrained' (got {settings.descent!r}); the "
+            "constrained descent knows the unit-step integrator only."
+        )
+    if settings.drill_payment != "end":
+        raise PlannerError(
+            f"horizon={H} pays drills from the tail's end: use drill_payment='end' (got "
+            f"{settings.drill_payment!r})."
+        )

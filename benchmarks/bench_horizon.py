@@ -1,0 +1,160 @@
+"""Scaling of GP-PTO with the budget: full horizon against the receding horizon (``horizon``).
+
+Runs GP-PTO episodes (sigma_s = 0.5) and appends one JSON line per episode to ``--out`` as soon as
+it ends (nothing is lost when a long run is stopped): budget, seed, settings, every plan time,
+episode time, steps, status, and the final ``variance_reduction``. ``--max-steps`` stops an
+episode early (the full horizon at b = 1000 takes hours: its per-step times are measured on the
+first steps only, and such rows have no variance reduction). ``--report`` turns the JSON lines of
+one or more files into the Markdown scaling table (``benchmarks/results/performance_horizon.md``).
+
+Usage::
+
+    nice -n 10 .venv/bin/python benchmarks/bench_horizon.py --out runs.jsonl \\
+        --budgets 60 100 --seeds 1 2 3 [--horizon 20 --tail-points 4] [--max-steps 15]
+    .venv/bin/python benchmarks/bench_horizon.py --report runs.jsonl [more.jsonl ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from aippms_opt.problems import RoverProblem
+from aippms_opt.simulate import run_episode
+
+
+def run(args: argparse.Namespace) -> None:
+    settings: dict = {}
+    if args.horizon is not None:
+        settings = {"horizon": args.horizon, "tail_points": args.tail_points}
+    if args.trace_update != "rebuild":
+        settings["trace_update"] = args.trace_update
+    out = Path(args.out)
+    for budget in args.budgets:
+        for seed in args.seeds:
+            problem = RoverProblem(budget=float(budget), sigma_s=args.sigma, seed=seed)
+            t0 = time.perf_counter()
+            record = run_episode(
+                problem,
+                "gp-pto",
+                planner_settings=dict(settings),
+                max_steps=args.max_steps,
+                evaluate=args.max_steps is None,
+            )
+            wall = time.perf_counter() - t0
+            row = {
+                "budget": budget,
+                "seed": seed,
+                "sigma_s": args.sigma,
+                "horizon": args.horizon,
+                "tail_points": args.tail_points if args.horizon is not None else None,
+                "max_steps": args.max_steps,
+                "trace_update": args.trace_update,
+                "plan_times": [float(t) for t in record.plan_times],
+                "episode_time": wall,
+                "status": record.status,
+                "goal_reached": bool(record.goal_reached),
+                "variance_reduction": (
+                    float(record.metrics["variance_reduction"]) if args.max_steps is None else None
+                ),
+            }
+            with out.open("a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            vr = row["variance_reduction"]
+            print(
+                f"b={budget} seed={seed} H={args.horizon} steps={len(row['plan_times'])} "
+                f"time={wall:.1f}s vr={vr} status={record.status}",
+                flush=True,
+            )
+
+
+def _label(r: dict) -> str:
+    upd = ", incremental trace" if r.get("trace_update", "rebuild") == "incremental" else ""
+    if r["horizon"] is None:
+        return "full horizon" + upd
+    return f"H = {r['horizon']}, {r['tail_points']} tail points{upd}"
+
+
+def report(paths: list[str]) -> str:
+    rows = [json.loads(line) for p in paths for line in Path(p).read_text().splitlines() if line]
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["budget"], r["horizon"] or 0, _label(r), r["max_steps"])].append(r)
+    lines = [
+        "| budget | planner | seeds | steps timed | per-step median | per-step mean | "
+        "episode time | variance reduction | goal reached |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for key in sorted(groups, key=lambda k: (k[0], k[1], k[3] or 0)):
+        rs = groups[key]
+        times = np.concatenate([r["plan_times"] for r in rs])
+        vr = [r["variance_reduction"] for r in rs if r["variance_reduction"] is not None]
+        partial = key[3] is not None
+        ep = (
+            f"(first {key[3]} steps only)"
+            if partial
+            else f"{np.mean([r['episode_time'] for r in rs]):.1f} s"
+        )
+        vr_s = f"{np.mean(vr):.4f}" if vr else "-"
+        goal = "-" if partial else f"{sum(r['goal_reached'] for r in rs)}/{len(rs)}"
+        lines.append(
+            f"| {key[0]} | {key[2]} | {len(rs)} | {len(times)} | "
+            f"{1e3 * np.median(times):.0f} ms | {1e3 * np.mean(times):.0f} ms | {ep} | {vr_s} | "
+            f"{goal} |"
+        )
+    # paired comparison at equal (budget, seed): full horizon against each receding horizon
+    full = {
+        (r["budget"], r["seed"]): r
+        for r in rows
+        if r["horizon"] is None and r["variance_reduction"] is not None
+    }
+    pairs: dict[tuple, list[float]] = defaultdict(list)
+    for r in rows:
+        f = full.get((r["budget"], r["seed"]))
+        if r["horizon"] is not None and f is not None and r["variance_reduction"] is not None:
+            pairs[(r["budget"], _label(r))].append(
+                100 * (r["variance_reduction"] - f["variance_reduction"])
+            )
+    if pairs:
+        lines += [
+            "",
+            "Paired difference in variance reduction (receding minus full horizon, same worlds, "
+            "percentage points):",
+            "",
+            "| budget | planner | pairs | mean | min | max |",
+            "|---:|---|---:|---:|---:|---:|",
+        ]
+        for (b, label), d in sorted(pairs.items()):
+            lines.append(
+                f"| {b} | {label} | {len(d)} | {np.mean(d):+.2f} | {min(d):+.2f} | {max(d):+.2f} |"
+            )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", help="JSON-lines file the episodes are appended to")
+    ap.add_argument("--budgets", type=int, nargs="+", default=[60, 100])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--sigma", type=float, default=0.5)
+    ap.add_argument("--horizon", type=int, default=None)
+    ap.add_argument("--tail-points", type=int, default=4)
+    ap.add_argument("--max-steps", type=int, default=None)
+    ap.add_argument("--trace-update", default="rebuild", choices=["rebuild", "incremental"])
+    ap.add_argument("--report", nargs="+", help="JSON-lines files to tabulate")
+    args = ap.parse_args()
+    if args.report:
+        print(report(args.report))
+    elif args.out:
+        run(args)
+    else:
+        ap.error("give --out (run episodes) or --report (tabulate)")
+
+
+if __name__ == "__main__":
+    main()
