@@ -1,0 +1,270 @@
+"""Receding-horizon GP-PTO (``horizon``, ``tail_points``) and the incremental trace objective
+(``trace_update``): budget exactness, equivalence with the full horizon, the tail's accounting
+against the unit-step plan it stands for, the bordered update against a rebuild and scikit-learn.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aippms_opt.cli_options import parse_options
+from aippms_opt.errors import PlannerError, ProblemError
+from aippms_opt.gp import GPBelief, TraceObjective
+from aippms_opt.kernels import SquaredExponential
+from aippms_opt.optim import ControlTerm, SingleIntegrator
+from aippms_opt.planners.gp_pto import GPPTOPlanner, GPPTOSettings
+from aippms_opt.planners.gp_pto_horizon import (
+    StepwiseControlTerm,
+    StepwiseIntegrator,
+    coarsen,
+    expand,
+    tail_sizes,
+)
+from aippms_opt.problems import RoverProblem, lattice_points
+from aippms_opt.simulate import run_episode
+
+# -- the tail's accounting ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("n", "p", "cuts"), [(10, 3, ()), (7, 4, (2,)), (3, 5, ()), (25, 4, (1, 25, 13)), (0, 4, ())]
+)
+def test_tail_sizes_sum_and_cuts(n, p, cuts):
+    sizes = tail_sizes(n, p, cuts)
+    assert sizes.sum() == n and np.all(sizes >= 1)
+    ends = set(np.cumsum(sizes).tolist())
+    assert all(c in ends for c in cuts)  # a drilled unit state closes its macro-step
+    assert len(sizes) <= min(p, n) + len(cuts)
+
+
+def _unit_plan(rng, T):
+    u = rng.normal(size=(T, 2))
+    return u * (0.1 * rng.uniform(0.2, 1.0, (T, 1)) / np.linalg.norm(u, axis=1, keepdims=True))
+
+
+@pytest.mark.parametrize(("T", "H", "P", "drills"), [(40, 8, 4, (3, 20, 33)), (12, 8, 3, (9,))])
+def test_coarse_plan_is_the_unit_plan(T, H, P, drills):
+    rng = np.random.default_rng(T)
+    u = _unit_plan(rng, T)
+    x0 = np.array([0.1, 0.2])
+    c = coarsen(u, drills, H, P)
+    assert c.h.sum() == T and np.all(c.h[:H] == 1) and len(c.h) <= H + P + len(drills)
+    xc = StepwiseIntegrator(c.h, 0.1).rollout(x0, c.u)
+    xu = SingleIntegrator(1.0, 0.1).rollout(x0, u)
+    # every coarse state is the unit plan's state at the end of its macro-step
+    np.testing.assert_allclose(xc[1:], xu[c.ends], atol=1e-13)
+    assert all(c.ends[d - 1] == du for d, du in zip(c.drills, drills, strict=True))
+    # the macro-controls respect the speed limit; expanding moves no state
+    assert np.all(np.linalg.norm(c.u, axis=1) <= 0.1 + 1e-15)
+    u2, d2 = expand(c)
+    assert d2 == drills and len(u2) == T
+    np.testing.assert_allclose(SingleIntegrator(1.0, 0.1).rollout(x0, u2)[c.ends], xc[1:])
+    # noise: one reading of sigma^2 / n per macro-step, sigma^2 in the window
+    np.testing.assert_allclose(c.noise(0.25), 0.25 / c.h)
+    np.testing.assert_array_equal(c.noise(0.25)[:H], 0.25)
+
+
+def test_n_readings_at_a_point_are_one_reading_of_a_nth_the_variance():
+    # the tail model's premise, against scikit-learn-free closed form: the trace objective
+    rng = np.random.default_rng(1)
+    belief = GPBelief()
+    belief.add_many(rng.uniform(0, 1, (6, 2)), rng.normal(size=6), np.full(6, 0.25))
+    obj = TraceObjective(belief, lattice_points(11))
+    p = np.array([[0.4, 0.6]])
+    assert obj.value(np.repeat(p, 5, axis=0), np.full(5, 0.25)) == pytest.approx(
+        obj.value(p, [0.05]), rel=1e-9
+    )
+
+
+def test_stepwise_integrator_against_single_integrator_and_a_loop():
+    rng = np.random.default_rng(2)
+    T = 9
+    x0, mu = rng.uniform(0, 1, 2), rng.normal(scale=0.2, size=(T, 2))
+    alpha = np.cumsum(rng.normal(scale=0.05, size=(T + 1, 2)), axis=0)
+    K = rng.normal(scale=0.3, size=(T, 2, 2))
+    ones = StepwiseIntegrator(np.ones(T), 0.1)
+    a = ones.project(x0, alpha, mu, K)
+    b = SingleIntegrator(1.0, 0.1).project(x0, alpha, mu, K)
+    np.testing.assert_allclose(a[0], b[0], atol=1e-14)
+    np.testing.assert_allclose(a[1], b[1], atol=1e-14)
+    h = rng.integers(1, 6, T).astype(float)
+    dyn = StepwiseIntegrator(h, 0.1)
+    x, u = dyn.project(x0, alpha, mu, K)
+    xr = [x0]
+    for t in range(T):  # the projection written out
+        v = mu[t] + K[t] @ (xr[-1] - alpha[t])
+        v = v * min(1.0, 0.1 / np.linalg.norm(v))
+        np.testing.assert_allclose(u[t], v, atol=1e-14)
+        xr.append(xr[-1] + h[t] * v)
+    np.testing.assert_allclose(x, np.array(xr), atol=1e-14)
+    np.testing.assert_allclose(dyn.rollout(x0, u), x, atol=1e-14)
+    A, B = dyn.jacobians(x[:-1], u)
+    np.testing.assert_array_equal(A, np.broadcast_to(np.eye(2), (T, 2, 2)))
+    np.testing.assert_array_equal(B, h[:, None, None] * np.eye(2))
+    with pytest.raises(ProblemError, match="durations"):
+        dyn.rollout(x0, u[:-1])
+    with pytest.raises(ProblemError, match="durations > 0"):
+        StepwiseIntegrator([1.0, 0.0], 0.1)
+
+
+def test_stepwise_control_cost_is_the_unit_plans():
+    rng = np.random.default_rng(3)
+    h = np.array([1.0, 1.0, 4.0, 3.0])
+    u = rng.normal(size=(4, 2))
+    x = np.zeros((5, 2))
+    term = StepwiseControlTerm(R=0.1, h=h)
+    unit = np.repeat(u, h.astype(int), axis=0)
+    assert term.value(x, u) == pytest.approx(ControlTerm(R=0.1).value(np.zeros((12, 2)), unit))
+    _, gu = term.gradient(x, u)
+    eps = 1e-6
+    for t in range(4):
+        for i in range(2):
+            d = np.zeros_like(u)
+            d[t, i] = eps
+            fd = (term.value(x, u + d) - term.value(x, u - d)) / (2 * eps)
+            assert gu[t, i] == pytest.approx(fd, rel=1e-6)
+
+
+# -- the planner -----------------------------------------------------------------------------
+
+
+class _Checked(GPPTOPlanner):
+    """GP-PTO that checks every plan's budget and the goal's reachability."""
+
+    def plan(self, state, belief):
+        plan = super().plan(state, belief)
+        info = plan.info
+        if "planned_cost" in info:
+            assert info["planned_cost"] <= state.budget_left + 1e-9
+            steps = len(info["trajectory"]) - 1
+            x = np.asarray(info["trajectory"])
+            assert np.all(np.linalg.norm(np.diff(x, axis=0), axis=1) <= 0.1 + 1e-12)
+            if "tail" in info:
+                # the goal is reachable in the steps the coarse plan stands for
+                assert steps * 0.1 >= np.linalg.norm(x[0] - self._goal) - 1e-9
+                assert sum(info["tail"]) + info["horizon"] == steps
+                self.coarse_plans += 1
+        return plan
+
+    coarse_plans = 0
+
+
+@pytest.mark.parametrize(("budget", "seed"), [(45.0, 1), (60.0, 2), (45.0, 3)])
+def test_receding_horizon_keeps_the_budget_and_reaches_the_goal(budget, seed):
+    planner = _Checked(horizon=8, tail_points=3, max_iters=15)
+    record = run_episode(RoverProblem(budget=budget, sigma_s=0.5, seed=seed), planner)
+    assert record.status == "completed" and record.goal_reached
+    assert planner.coarse_plans > 10
+
+
+def test_horizon_at_least_the_steps_left_is_the_full_planner():
+    problem = RoverProblem(budget=30.0, sigma_s=0.5, seed=1)
+    full = run_episode(problem, "gp-pto")
+    long = run_episode(problem, "gp-pto", planner_settings={"horizon": 30})
+    assert long.drills == full.drills
+    np.testing.assert_array_equal(long.trajectory, full.trajectory)
+    assert long.metrics["variance_reduction"] == full.metrics["variance_reduction"]
+
+
+def test_options_from_the_command_line_and_bad_settings():
+    opts = parse_options(["horizon=30", "tail_points=3", "trace_update=incremental"])
+    s = GPPTOPlanner(**opts).settings
+    assert (s.horizon, s.tail_points, s.trace_update) == (30, 3, "incremental")
+    assert GPPTOSettings().horizon is None  # the default is the full horizon
+    assert GPPTOPlanner(**parse_options(["horizon=none"])).settings.horizon is None
+    for bad in (0, -3, 2.5, True, "20"):
+        with pytest.raises(PlannerError, match="horizon must be"):
+            GPPTOSettings(horizon=bad)
+    for bad in (0, 1.5, False):
+        with pytest.raises(PlannerError, match="tail_points must be"):
+            GPPTOSettings(tail_points=bad)
+    with pytest.raises(PlannerError, match="sensor_selection='perturbation'"):
+        GPPTOSettings(horizon=20, sensor_selection="greedy")
+    with pytest.raises(PlannerError, match="drill_payment='end'"):
+        GPPTOSettings(horizon=20, drill_payment="slack")
+    with pytest.raises(PlannerError, match="trace_update must be one of"):
+        GPPTOSettings(trace_update="rank-one")
+    with pytest.raises(PlannerError, match="lattice objective only"):
+        GPPTOSettings(trace_update="incremental", variance_objective="integrated")
+
+
+# -- the incremental trace objective ---------------------------------------------------------
+
+
+def _belief(rng, k, kernel=None):
+    belief = GPBelief() if kernel is None else GPBelief(kernel)
+    if k:
+        noise = np.where(rng.uniform(size=k) < 0.2, 1e-9, 0.25)
+        belief.add_many(rng.uniform(0, 1, (k, 2)), rng.normal(size=k), noise)
+    return belief
+
+
+@pytest.mark.parametrize(("k", "j"), [(0, 1), (0, 4), (1, 1), (30, 1), (30, 3), (120, 2)])
+def test_extended_trace_objective_equals_a_rebuild(k, j):
+    rng = np.random.default_rng(k + 7 * j)
+    belief = _belief(rng, k)
+    Xq = lattice_points(11)
+    old = TraceObjective(belief, Xq)
+    noise = np.r_[1e-9, np.full(j - 1, 0.25)]
+    belief.add_many(rng.uniform(0, 1, (j, 2)), rng.normal(size=j), noise)
+    new, ref = old.extended(belief), TraceObjective(belief, Xq)
+    assert new.n_obs == k + j
+    Xc = rng.uniform(0, 1, (15, 2))
+    noise = np.full(15, 0.25)
+    noise[4] = 1e-9
+    a, b = new.value_and_grad(Xc, noise), ref.value_and_grad(Xc, noise)
+    assert a.value == pytest.approx(b.value, rel=1e-10, abs=1e-10)
+    np.testing.assert_allclose(a.d_x, b.d_x, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(a.d_noise, b.d_noise, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(new.variances(Xc, noise), ref.variances(Xc, noise), atol=1e-10)
+    assert new.prior_trace == pytest.approx(ref.prior_trace, rel=1e-12, abs=1e-12)
+
+
+def test_extended_trace_objective_against_scikit_learn():
+    sk = pytest.importorskip("sklearn.gaussian_process")
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    rng = np.random.default_rng(11)
+    belief = _belief(rng, 0)
+    X = rng.uniform(0, 1, (25, 2))
+    belief.add_many(X[:20], np.zeros(20), np.full(20, 0.25))
+    obj = TraceObjective(belief, lattice_points(11))
+    belief.add_many(X[20:], np.zeros(5), np.full(5, 0.25))
+    obj = obj.extended(belief)
+    Xc = rng.uniform(0, 1, (6, 2))
+    allX = np.vstack([X, Xc])
+    gp = sk.GaussianProcessRegressor(
+        ConstantKernel(1.0, "fixed") * RBF(0.1, "fixed") + WhiteKernel(0.25, "fixed"),
+        optimizer=None,
+        alpha=1e-10,
+    ).fit(allX, np.zeros(len(allX)))
+    Xq = lattice_points(11)
+    # scikit-learn's predictive std includes the white noise: take it out
+    _, std = gp.predict(Xq, return_std=True)
+    assert obj.value(Xc, np.full(6, 0.25)) == pytest.approx(float(np.sum(std**2 - 0.25)), rel=1e-8)
+
+
+def test_extended_falls_back_to_a_rebuild_for_another_belief():
+    rng = np.random.default_rng(5)
+    belief = _belief(rng, 10)
+    obj = TraceObjective(belief, lattice_points(5))
+    assert obj.extended(belief) is obj
+    other = _belief(np.random.default_rng(6), 12)  # other first observations
+    Xc = rng.uniform(0, 1, (4, 2))
+    ref = TraceObjective(other, lattice_points(5)).value(Xc, 0.25)
+    assert obj.extended(other).value(Xc, 0.25) == ref
+    wider = _belief(np.random.default_rng(5), 10, SquaredExponential(0.2, 1.0))
+    ref = TraceObjective(wider, lattice_points(5)).value(Xc, 0.25)
+    assert obj.extended(wider).value(Xc, 0.25) == ref
+
+
+def test_incremental_trace_update_gives_the_same_episode():
+    problem = RoverProblem(budget=30.0, sigma_s=0.5, seed=2)
+    a = run_episode(problem, "gp-pto")
+    b = run_episode(problem, "gp-pto", planner_settings={"trace_update": "incremental"})
+    assert a.drills == b.drills
+    np.testing.assert_allclose(a.trajectory, b.trajectory, atol=1e-8)
+    assert b.metrics["variance_reduction"] == pytest.approx(
+        a.metrics["variance_reduction"], rel=1e-8
+    )
