@@ -10,7 +10,8 @@ one or more files into the Markdown scaling table (``benchmarks/results/performa
 Usage::
 
     nice -n 10 .venv/bin/python benchmarks/bench_horizon.py --out runs.jsonl \\
-        --budgets 60 100 --seeds 1 2 3 [--horizon 20 --tail-points 4] [--max-steps 15]
+        --budgets 60 100 --seeds 1 2 3 [--horizon 20 --tail-points 8] \\
+        [--trace-update incremental] [--max-steps 15]
     .venv/bin/python benchmarks/bench_horizon.py --report runs.jsonl [more.jsonl ...]
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -71,6 +73,52 @@ def run(args: argparse.Namespace) -> None:
                 f"time={wall:.1f}s vr={vr} status={record.status}",
                 flush=True,
             )
+
+
+def micro(ks: list[int], m: int, repeats: int = 20) -> str:
+    """Time of the trace objective's pieces against the belief's size ``k`` (``m`` candidates):
+    a rebuild, the bordered update by one reading, one value, one value with gradient."""
+    from threadpoolctl import threadpool_limits
+
+    from aippms_opt.gp_objective import TraceObjective
+    from aippms_opt.problems import lattice_points
+    from aippms_opt.simulate import make_belief
+
+    rng = np.random.default_rng(0)
+    Xq = lattice_points(11)
+    lines = [
+        f"| k | rebuild | bordered update (+1 reading) | ratio | value (m = {m}) | "
+        f"value and gradient (m = {m}) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+
+    def best(fn) -> float:
+        out = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            out = min(out, time.perf_counter() - t0)
+        return out
+
+    with threadpool_limits(1):
+        for k in ks:
+            belief = make_belief()
+            belief.add_many(rng.uniform(0, 1, (k, 2)), rng.normal(size=k), np.full(k, 0.25))
+            old = TraceObjective(belief, Xq)
+            belief.add(rng.uniform(0, 1, 2), 0.0, 0.25)
+            t_build = best(lambda b=belief: TraceObjective(b, Xq))
+            t_upd = best(lambda b=belief, o=old: o.extended(b))
+            obj = old.extended(belief)
+            Xc = rng.uniform(0, 1, (m, 2))
+            noise = np.full(m, 0.25)
+            shift = iter(np.arange(1, 10**6) * 1e-12)  # new inputs: no reused forward pass
+            t_val = best(lambda o=obj, X=Xc, n=noise, s=shift: o.value(X + next(s), n))
+            t_grad = best(lambda o=obj, X=Xc, n=noise, s=shift: o.value_and_grad(X + next(s), n))
+            lines.append(
+                f"| {k} | {1e3 * t_build:.1f} ms | {1e3 * t_upd:.2f} ms | "
+                f"{t_build / t_upd:.0f}x | {1e3 * t_val:.2f} ms | {1e3 * t_grad:.2f} ms |"
+            )
+    return "\n".join(lines)
 
 
 def _label(r: dict) -> str:
@@ -143,12 +191,18 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--sigma", type=float, default=0.5)
     ap.add_argument("--horizon", type=int, default=None)
-    ap.add_argument("--tail-points", type=int, default=4)
+    ap.add_argument("--tail-points", type=int, default=8)
     ap.add_argument("--max-steps", type=int, default=None)
     ap.add_argument("--trace-update", default="rebuild", choices=["rebuild", "incremental"])
     ap.add_argument("--report", nargs="+", help="JSON-lines files to tabulate")
+    ap.add_argument(
+        "--micro", type=int, nargs="+", help="time the trace objective's pieces at these k"
+    )
+    ap.add_argument("--candidates", type=int, default=28, help="m of --micro")
     args = ap.parse_args()
-    if args.report:
+    if args.micro:
+        print(micro(args.micro, args.candidates))
+    elif args.report:
         print(report(args.report))
     elif args.out:
         run(args)

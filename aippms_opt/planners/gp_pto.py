@@ -185,7 +185,7 @@ class GPPTOSettings:
         full horizon. Needs ``sensor_selection="perturbation"``, ``descent="unconstrained"`` and
         ``drill_payment="end"``.
     tail_points : int
-        Macro-steps of the tail with ``horizon`` (4).
+        Macro-steps of the tail with ``horizon`` (8).
     trace_update : str
         How the lattice-variance objective's precomputation follows the belief from one plan to
         the next: ``"rebuild"`` (the default: from scratch, ``O(k^3 + k^2 q)`` with ``k`` past
@@ -221,7 +221,7 @@ class GPPTOSettings:
     selection_iters: int = 5
     max_subsets: int = 2000
     horizon: int | None = None
-    tail_points: int = 4
+    tail_points: int = 8
     trace_update: str = "rebuild"
 
     def __post_init__(self) -> None:
