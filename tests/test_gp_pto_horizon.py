@@ -13,7 +13,7 @@ from aippms_opt.errors import PlannerError, ProblemError
 from aippms_opt.gp import GPBelief, TraceObjective
 from aippms_opt.kernels import SquaredExponential
 from aippms_opt.optim import ControlTerm, SingleIntegrator
-from aippms_opt.planners.gp_pto import GPPTOPlanner, GPPTOSettings
+from aippms_opt.planners.gp_pto import GPPTOJointPlanner, GPPTOPlanner, GPPTOSettings
 from aippms_opt.planners.gp_pto_horizon import (
     StepwiseControlTerm,
     StepwiseIntegrator,
@@ -165,6 +165,23 @@ def test_horizon_at_least_the_steps_left_is_the_full_planner():
     assert long.drills == full.drills
     np.testing.assert_array_equal(long.trajectory, full.trajectory)
     assert long.metrics["variance_reduction"] == full.metrics["variance_reduction"]
+
+
+class _CheckedJoint(_Checked, GPPTOJointPlanner):
+    """gp-pto-joint (integrated objective) with the same checks."""
+
+
+def test_joint_and_offline_planners_take_the_receding_horizon():
+    problem = RoverProblem(budget=35.0, sigma_s=0.5, seed=4)
+    joint = _CheckedJoint(sensor_selection="perturbation", horizon=8, max_iters=5)
+    record = run_episode(problem, joint)
+    assert record.status in ("completed", "goal_missed") and joint.coarse_plans > 10
+    offline = run_episode(
+        problem, "gp-pto-offline", planner_settings={"horizon": 8, "max_iters": 30}
+    )
+    assert offline.goal_reached
+    with pytest.raises(PlannerError, match="sensor_selection=perturbation"):
+        run_episode(problem, "gp-pto-joint", planner_settings={"horizon": 8})
 
 
 def test_options_from_the_command_line_and_bad_settings():

@@ -369,7 +369,9 @@ def check_horizon(settings: Any) -> None:
     if settings.sensor_selection != "perturbation":
         raise PlannerError(
             f"horizon={H} needs sensor_selection='perturbation' (got "
-            f"{settings.sensor_selection!r}); the selection rounds plan the full horizon only."
+            f"{settings.sensor_selection!r}): the selection rounds plan the full horizon only. "
+            "Set sensor_selection='perturbation' (gp-pto-joint: -O sensor_selection=perturbation) "
+            "or leave horizon unset."
         )
     if settings.descent != "unconstrained":
         raise PlannerError(
