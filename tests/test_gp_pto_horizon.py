@@ -15,7 +15,6 @@ from aippms_opt.kernels import SquaredExponential
 from aippms_opt.optim import ControlTerm, SingleIntegrator
 from aippms_opt.planners.gp_pto import GPPTOJointPlanner, GPPTOPlanner, GPPTOSettings
 from aippms_opt.planners.gp_pto_horizon import (
-    StepwiseControlTerm,
     StepwiseIntegrator,
     coarsen,
     expand,
@@ -50,7 +49,8 @@ def test_coarse_plan_is_the_unit_plan(T, H, P, drills):
     x0 = np.array([0.1, 0.2])
     c = coarsen(u, drills, H, P)
     assert c.h.sum() == T and np.all(c.h[:H] == 1) and len(c.h) <= H + P + len(drills)
-    xc = StepwiseIntegrator(c.h, 0.1).rollout(x0, c.u)
+    dyn = StepwiseIntegrator(c.h, 0.1)
+    xc = dyn.rollout(x0, dyn.controls(c.u))
     xu = SingleIntegrator(1.0, 0.1).rollout(x0, u)
     # every coarse state is the unit plan's state at the end of its macro-step
     np.testing.assert_allclose(xc[1:], xu[c.ends], atol=1e-13)
@@ -90,40 +90,40 @@ def test_stepwise_integrator_against_single_integrator_and_a_loop():
     np.testing.assert_allclose(a[1], b[1], atol=1e-14)
     h = rng.integers(1, 6, T).astype(float)
     dyn = StepwiseIntegrator(h, 0.1)
-    x, u = dyn.project(x0, alpha, mu, K)
+    x, w = dyn.project(x0, alpha, mu, K)
     xr = [x0]
-    for t in range(T):  # the projection written out
-        v = mu[t] + K[t] @ (xr[-1] - alpha[t])
+    for t in range(T):  # the projection written out, in velocities: |u_t| <= 0.1
+        v = (mu[t] + K[t] @ (xr[-1] - alpha[t])) / np.sqrt(h[t])
         v = v * min(1.0, 0.1 / np.linalg.norm(v))
-        np.testing.assert_allclose(u[t], v, atol=1e-14)
+        np.testing.assert_allclose(dyn.velocities(w)[t], v, atol=1e-14)
         xr.append(xr[-1] + h[t] * v)
     np.testing.assert_allclose(x, np.array(xr), atol=1e-14)
-    np.testing.assert_allclose(dyn.rollout(x0, u), x, atol=1e-14)
-    A, B = dyn.jacobians(x[:-1], u)
+    np.testing.assert_allclose(dyn.rollout(x0, w), x, atol=1e-14)
+    np.testing.assert_allclose(dyn.clamp_control(w), w, atol=1e-15)
+    A, B = dyn.jacobians(x[:-1], w)
     np.testing.assert_array_equal(A, np.broadcast_to(np.eye(2), (T, 2, 2)))
-    np.testing.assert_array_equal(B, h[:, None, None] * np.eye(2))
+    np.testing.assert_allclose(B, np.sqrt(h)[:, None, None] * np.eye(2))
     with pytest.raises(ProblemError, match="durations"):
-        dyn.rollout(x0, u[:-1])
+        dyn.rollout(x0, w[:-1])
     with pytest.raises(ProblemError, match="durations > 0"):
         StepwiseIntegrator([1.0, 0.0], 0.1)
 
 
-def test_stepwise_control_cost_is_the_unit_plans():
+def test_scaled_controls_carry_the_unit_steps_control_cost_and_metric():
     rng = np.random.default_rng(3)
     h = np.array([1.0, 1.0, 4.0, 3.0])
     u = rng.normal(size=(4, 2))
-    x = np.zeros((5, 2))
-    term = StepwiseControlTerm(R=0.1, h=h)
+    dyn = StepwiseIntegrator(h, 0.1)
+    w = dyn.controls(u)
     unit = np.repeat(u, h.astype(int), axis=0)
-    assert term.value(x, u) == pytest.approx(ControlTerm(R=0.1).value(np.zeros((12, 2)), unit))
-    _, gu = term.gradient(x, u)
-    eps = 1e-6
-    for t in range(4):
-        for i in range(2):
-            d = np.zeros_like(u)
-            d[t, i] = eps
-            fd = (term.value(x, u + d) - term.value(x, u - d)) / (2 * eps)
-            assert gu[t, i] == pytest.approx(fd, rel=1e-6)
+    term = ControlTerm(R=0.1)
+    # 1/2 sum h_t u_t^T R u_t of the macro-steps is the unit plan's control cost
+    assert term.value(None, w) == pytest.approx(term.value(None, unit), rel=1e-14)
+    # a change dw moves the states as the repeated change du = dw / sqrt(h) of the unit plan, and
+    # |dw|^2 is the unit plan's |du|^2
+    dw = rng.normal(size=(4, 2))
+    du = np.repeat(dyn.velocities(dw), h.astype(int), axis=0)
+    assert np.sum(dw**2) == pytest.approx(np.sum(du**2), rel=1e-14)
 
 
 # -- the planner -----------------------------------------------------------------------------

@@ -13,7 +13,9 @@ rule is unchanged) but the optimiser sees them coarsened:
   the same speed limit ``|u_t| <= max_speed`` per unit time, so a macro-step covers exactly what its
   ``n_j`` unit steps at the constant control ``u_t`` cover, and the goal is reachable in the coarse
   model exactly when it is in the full one. The control cost is ``1/2 sum h_t u_t^T R u_t``: that
-  of the ``n_j`` repeated unit controls;
+  of the ``n_j`` repeated unit controls. The optimiser works on ``w_t = sqrt(h_t) u_t``
+  (:class:`StepwiseIntegrator`), in which that cost is the usual control term and the descent
+  metric is that of the repeated unit controls;
 * each tail macro-state is one reading of noise ``sigma^2 / n_j`` (``n`` readings at one point are
   one reading of ``1/n`` the variance; the ``n_j`` readings of a macro-step lie on a segment ending
   at that point, so the tail's variance reduction is approximated, the window's is exact). A
@@ -42,9 +44,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aippms_opt.errors import PlannerError, ProblemError
-from aippms_opt.optim import ControlTerm, Objective, SingleIntegrator, optimize
+from aippms_opt.optim import Objective, SingleIntegrator, optimize
 from aippms_opt.optim.dynamics import Dynamics, norm_clamp
-from aippms_opt.optim.objectives import ObjectiveTerm
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -54,7 +55,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "StepwiseIntegrator",
-    "StepwiseControlTerm",
     "Coarse",
     "coarsen",
     "expand",
@@ -64,11 +64,16 @@ __all__ = [
 
 
 class StepwiseIntegrator(Dynamics):
-    """``x_{t+1} = x_t + h_t clamp(u_t)`` with a duration ``h_t`` per step, ``|u_t| <= max_speed``.
+    """The rover's single integrator with a duration ``h_t`` per step, in scaled controls.
 
-    The rover's single integrator with one duration per step (``h_t = 1`` is a unit step; a tail
-    macro-step of ``n`` unit steps has ``h_t = n``). Planar (``n = m = 2``); the controls must have
-    exactly ``len(h)`` rows.
+    The control of step ``t`` is ``w_t = sqrt(h_t) u_t`` with ``u_t`` the velocity:
+    ``x_{t+1} = x_t + sqrt(h_t) w_t`` and ``|w_t| <= sqrt(h_t) max_speed`` (the speed limit per unit
+    time). In these controls the control cost ``1/2 sum_t h_t u_t^T R u_t`` of the unit steps a
+    macro-step stands for (its velocity repeated ``h_t`` times) is the plain ``1/2 sum_t w_t^T R
+    w_t`` of :class:`~aippms_opt.optim.ControlTerm`, and the optimiser's metric ``|dw_t|^2 = h_t
+    |du_t|^2`` is that of the repeated unit controls, so a descent step moves a long macro-step as
+    much as its unit steps would move. ``h_t = 1`` is a unit step (``w_t = u_t``). Planar
+    (``n = m = 2``); controls must have exactly ``len(h)`` rows.
 
     Parameters
     ----------
@@ -96,7 +101,8 @@ class StepwiseIntegrator(Dynamics):
                 f"StepwiseIntegrator: max_speed must be a number > 0, got {max_speed!r}."
             )
         self.max_speed = float(max_speed)
-        self._H = hh[:, None]
+        self.scale = np.sqrt(hh)  # w_t = scale_t u_t
+        self._S = self.scale[:, None]
 
     def __repr__(self) -> str:
         return f"StepwiseIntegrator(T={len(self.h)}, max_speed={self.max_speed})"
@@ -108,26 +114,36 @@ class StepwiseIntegrator(Dynamics):
                 "durations; build the model for this horizon."
             )
 
+    def controls(self, velocity: np.ndarray) -> np.ndarray:
+        """Scaled controls ``w = sqrt(h) u`` of velocities ``u [T, 2]``."""
+        return self._S * np.asarray(velocity, dtype=float)
+
+    def velocities(self, w: np.ndarray) -> np.ndarray:
+        """Velocities ``u = w / sqrt(h)`` of scaled controls ``w [T, 2]``."""
+        return np.asarray(w, dtype=float) / self._S
+
     def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Batched over the horizon: ``x [T, 2]``, ``u [T, 2]`` (row ``t`` uses ``h_t``)."""
+        """Batched over the horizon: ``x [T, 2]``, ``w [T, 2]`` (row ``t`` uses ``h_t``)."""
         x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
         self._check_length(u.shape[0] if u.ndim == 2 else -1)
-        return x + self._H * u
+        return x + self._S * u
 
     def clamp_control(self, u: np.ndarray) -> np.ndarray:
-        return norm_clamp(u, self.max_speed)
+        """Row ``t`` onto the ball of radius ``sqrt(h_t) max_speed`` (``[T, 2]``)."""
+        u = np.asarray(u, dtype=float)
+        self._check_length(u.shape[0] if u.ndim == 2 else -1)
+        return self._S * norm_clamp(u / self._S, self.max_speed)
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x, u = self._check_batch(x, u)
         self._check_length(u.shape[0])
         A = np.broadcast_to(np.eye(2), (len(self.h), 2, 2)).copy()
-        return A, A * self.h[:, None, None]
+        return A, A * self.scale[:, None, None]
 
     def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         x0 = self._check_state(x0)
         u = self._check_controls(u)
-        self._check_length(u.shape[0])
-        steps = self._H * self.clamp_control(u)
+        steps = self._S * self.clamp_control(u)
         return np.vstack([x0, x0 + np.cumsum(steps, axis=0)])
 
     def project(
@@ -136,8 +152,8 @@ class StepwiseIntegrator(Dynamics):
         T = mu.shape[0]
         self._check_length(T)
         # Python floats: numpy calls on length-2 vectors cost more in overhead than the work
-        cap = self.max_speed
-        al, mul, Kl, hl = alpha.tolist(), mu.tolist(), K.reshape(T, 4).tolist(), self.h.tolist()
+        al, mul, Kl = alpha.tolist(), mu.tolist(), K.reshape(T, 4).tolist()
+        sl = self.scale.tolist()
         px, py = float(x0[0]), float(x0[1])
         xs, us = [px, py], []
         for t in range(T):
@@ -145,35 +161,16 @@ class StepwiseIntegrator(Dynamics):
             k, m_ = Kl[t], mul[t]
             ux = m_[0] + k[0] * ex + k[1] * ey
             uy = m_[1] + k[2] * ex + k[3] * ey
+            st = sl[t]
+            cap = st * self.max_speed
             norm = math.sqrt(ux * ux + uy * uy)
             if norm > cap:
                 ux, uy = ux * (cap / norm), uy * (cap / norm)
-            px += hl[t] * ux
-            py += hl[t] * uy
+            px += st * ux
+            py += st * uy
             xs += (px, py)
             us += (ux, uy)
         return np.array(xs).reshape(T + 1, 2), np.array(us).reshape(T, 2)
-
-
-class StepwiseControlTerm(ObjectiveTerm):
-    """Control effort ``1/2 sum_t h_t u_t^T R u_t`` with a duration ``h_t`` per step.
-
-    Equal to :class:`~aippms_opt.optim.ControlTerm` (``h = 1``) on the unit controls a macro-step
-    stands for (its control repeated ``h_t`` times). ``R`` is a scalar weight (times I).
-    """
-
-    name = "control"
-    lower_bound = 0.0
-
-    def __init__(self, R: float, h: np.ndarray) -> None:
-        self.R = float(ControlTerm(R=R).R(1)[0, 0])  # the same validation as ControlTerm
-        self.h = np.array(h, dtype=float)
-
-    def value(self, x: np.ndarray, u: np.ndarray) -> float:
-        return float(0.5 * self.R * np.einsum("t,ti,ti->", self.h, u, u))
-
-    def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.zeros_like(x), self.R * self.h[:, None] * u
 
 
 def tail_sizes(n_tail: int, points: int, cuts: tuple[int, ...] = ()) -> np.ndarray:
@@ -268,12 +265,10 @@ def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
     return c.with_tail(h[:k].astype(float), u[:k])
 
 
-def _objective(planner: GPPTOPlanner, base: Objective, c: Coarse, spec_var: float) -> Objective:
-    """``base`` (the full planner's objective) with the tail's noises and durations."""
-    s = planner.settings
-    area = planner._facts.scale**2  # type: ignore[union-attr]
-    obj = base.replace("variance", base["variance"].with_noise(c.noise(spec_var), c.drills))
-    return obj.replace("control", StepwiseControlTerm(R=s.R / area, h=c.h))
+def _objective(base: Objective, c: Coarse, spec_var: float) -> Objective:
+    """``base`` (the full planner's objective) with the tail's noises (its control term, on the
+    scaled controls of :class:`StepwiseIntegrator`, is already the unit steps' control cost)."""
+    return base.replace("variance", base["variance"].with_noise(c.noise(spec_var), c.drills))
 
 
 def plan_receding(
@@ -296,11 +291,12 @@ def plan_receding(
     spec_var = float(f.spectrometer.noise_var)
     c = coarsen(u_unit, drills, s.horizon, s.tail_points)
     base = planner.build_objective(f, belief, c.drills)
-    objective = _objective(planner, base, c, spec_var)
+    objective = _objective(base, c, spec_var)
     pto = planner._pto_settings()
-    res = optimize(StepwiseIntegrator(c.h, f.max_speed), objective, x0, c.u, pto)
-    c = Coarse(res.u, c.h, c.drills, c.window)
-    x, obj, value = res.x, res.objective, res.value
+    dyn = StepwiseIntegrator(c.h, f.max_speed)
+    res = optimize(dyn, objective, x0, dyn.controls(c.u), pto)
+    c = Coarse(dyn.velocities(res.u), c.h, c.drills, c.window)
+    x, w, obj, value = res.x, res.u, res.objective, res.value
     window = range(1, c.window + 1)
     proposed = accepted = 0
     if s.drill_probability > 0.0:
@@ -318,20 +314,22 @@ def plan_receding(
             if len(trial) != len(c.drills) + 1:
                 continue
             trial_c = Coarse(trial_c.u, trial_c.h, trial, c.window)
-            trial_obj = _objective(planner, base, trial_c, spec_var)
-            x_new = StepwiseIntegrator(trial_c.h, f.max_speed).rollout(x0, trial_c.u)
-            v_new = trial_obj.value(x_new, trial_c.u)
+            trial_obj = _objective(base, trial_c, spec_var)
+            trial_dyn = StepwiseIntegrator(trial_c.h, f.max_speed)
+            w_new = trial_dyn.controls(trial_c.u)
+            x_new = trial_dyn.rollout(x0, w_new)
+            v_new = trial_obj.value(x_new, w_new)
             if v_new < value:
-                c, x, obj, value = trial_c, x_new, trial_obj, v_new
+                c, x, w, obj, value = trial_c, x_new, w_new, trial_obj, v_new
                 accepted += 1
     refined = 0
     if s.refine_evals and c.drills:
         term = obj["variance"]
         d, _, refined = refine_drills(
             c.drills,
-            term.value(x, c.u),
+            term.value(x, w),
             window,
-            lambda dd: term.with_drills(dd).value(x, c.u),
+            lambda dd: term.with_drills(dd).value(x, w),
             max_evals=s.refine_evals,
         )
         c = Coarse(c.u, c.h, d, c.window)
@@ -343,7 +341,7 @@ def plan_receding(
         "status": res.status,
         "iterations": res.iterations,
         "best_iteration": res.best_iteration,
-        "terms": obj.term_values(x, c.u),
+        "terms": obj.term_values(x, w),
         "start": start,
         "drill_proposals": proposed,
         "drills_accepted": accepted,
