@@ -100,6 +100,19 @@ def test_stepwise_integrator_against_single_integrator_and_a_loop():
     np.testing.assert_allclose(x, np.array(xr), atol=1e-14)
     np.testing.assert_allclose(dyn.rollout(x0, w), x, atol=1e-14)
     np.testing.assert_allclose(dyn.clamp_control(w), w, atol=1e-15)
+    # a candidate feasible up to a clamped step: the vectorised prefix, then the loop
+    mu2 = rng.normal(scale=0.03, size=(T, 2)) * np.sqrt(h)[:, None]
+    mu2[5] *= 20.0  # clamped
+    alpha2 = StepwiseIntegrator(h, 1e9).rollout(x0, mu2)
+    x2, w2 = dyn.project(x0, alpha2, mu2, K)
+    xr = [x0]
+    for t in range(T):
+        v = (mu2[t] + K[t] @ (xr[-1] - alpha2[t])) / np.sqrt(h[t])
+        v = v * min(1.0, 0.1 / np.linalg.norm(v))
+        xr.append(xr[-1] + h[t] * v)
+    np.testing.assert_allclose(x2, np.array(xr), atol=1e-12)
+    np.testing.assert_allclose(dyn.rollout(x0, w2), x2, atol=1e-14)
+    np.testing.assert_allclose(x2[:6], alpha2[:6], atol=1e-15)  # the free prefix
     A, B = dyn.jacobians(x[:-1], w)
     np.testing.assert_array_equal(A, np.broadcast_to(np.eye(2), (T, 2, 2)))
     np.testing.assert_allclose(B, np.sqrt(h)[:, None, None] * np.eye(2))

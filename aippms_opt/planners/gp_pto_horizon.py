@@ -151,12 +151,25 @@ class StepwiseIntegrator(Dynamics):
     ) -> tuple[np.ndarray, np.ndarray]:
         T = mu.shape[0]
         self._check_length(T)
-        # Python floats: numpy calls on length-2 vectors cost more in overhead than the work
+        # As SingleIntegrator's projection: on the prefix where the candidate is already feasible
+        # (x_t == alpha_t to round-off) and unclamped the feedback vanishes and the projection is
+        # the open-loop rollout (vectorised); from the first other step on, a loop on Python
+        # floats (numpy calls on length-2 vectors cost more in overhead than the work).
+        free = np.empty((T + 1, 2))
+        free[0] = x0
+        np.cumsum(self._S * mu, axis=0, out=free[1:])
+        free[1:] += x0
+        tol = 1e-12 * (1.0 + float(np.abs(alpha).max(initial=0.0)))
+        bad = np.abs(free[:-1] - alpha[:-1]).max(axis=1) > tol
+        bad |= np.einsum("ti,ti->t", mu, mu) > self.h * self.max_speed**2
+        t0 = int(np.argmax(bad)) if bad.any() else T
+        if t0 == T:
+            return free, np.array(mu, dtype=float)
         al, mul, Kl = alpha.tolist(), mu.tolist(), K.reshape(T, 4).tolist()
         sl = self.scale.tolist()
-        px, py = float(x0[0]), float(x0[1])
-        xs, us = [px, py], []
-        for t in range(T):
+        px, py = float(free[t0, 0]), float(free[t0, 1])
+        xs, us = free[: t0 + 1].ravel().tolist(), mu[:t0].ravel().tolist()
+        for t in range(t0, T):
             ex, ey = px - al[t][0], py - al[t][1]
             k, m_ = Kl[t], mul[t]
             ux = m_[0] + k[0] * ex + k[1] * ey
