@@ -34,6 +34,17 @@ Choices, each the authors' (Dressel's ErgodicControl.jl) unless said otherwise:
 The gradient (``dE/dx_t = 2/(T+1) sum_k Lambda_k (c_k - phi_k) grad F_k(x_t)``) is exact; every
 function here is pure and vectorised over states and wave numbers (O(T K^2)).
 
+Speed (issue 15): :class:`ErgodicTerm` is valued thousands of times per plan (every line-search
+trial), where the checks and constants of the module functions cost more than the arithmetic. The
+term therefore checks its settings once, keeps ``Lambda_k``, ``h_k`` and ``k pi / L`` from its
+construction, and evaluates the same expressions as :func:`ergodic_metric` and
+:func:`ergodic_metric_and_gradient` in the same order (bit-identical values and gradients,
+tests/test_ergodic_metric.py); only non-finite states take the checked path, which raises. Its
+``lower_bound`` is 0 (``q > 0`` times a sum of non-negative squares), which lets the line search
+reject a candidate after the ergodic value alone and the planar trial evaluator reject rollouts that
+leave the domain early, without changing any accepted step (docs of
+:mod:`aippms_opt.optim.linesearch`).
+
 A rectangle ``((x_lo, x_hi), (y_lo, y_hi))`` may stand for the square ``(lo, hi)`` in every
 ``bounds``: each axis then has its own side (``L_x``, ``L_y`` in the basis, ``h_k`` the product of
 the per-axis normalisers, the uniform coefficient ``1 / sqrt(L_x L_y)``).
@@ -299,6 +310,9 @@ class ErgodicTerm(ObjectiveTerm):
         The term's name in an :class:`~aippms_opt.optim.Objective` ("ergodic").
     """
 
+    #: ``q E >= 0``: a sum of non-negative squares times ``q > 0`` (checked when built).
+    lower_bound = 0.0
+
     def __init__(
         self,
         target: np.ndarray | None = None,
@@ -324,6 +338,16 @@ class ErgodicTerm(ObjectiveTerm):
             raise ProblemError(f"ErgodicTerm: dims must be two distinct state indices, got {dims}.")
         self.dims = dims
         self.name = str(name)
+        # constants of every evaluation (the expressions of the module functions, computed once)
+        (x0, x1), (y0, y1) = _axes(self.bounds)
+        self._lo = (x0, y0)
+        self._kpx = np.arange(self.K + 1) * (math.pi / (x1 - x0))
+        self._kpy = (
+            self._kpx if (x0, x1) == (y0, y1) else np.arange(self.K + 1) * (math.pi / (y1 - y0))
+        )
+        self._h = basis_norms(self.K, self.bounds)
+        self._lam = basis_weights(self.K)
+        self._plain = dims == (0, 1)
 
     @classmethod
     def from_lattice(cls, phi: np.ndarray, **kwargs: object) -> ErgodicTerm:
@@ -340,14 +364,50 @@ class ErgodicTerm(ObjectiveTerm):
             )
         return x[:, list(self.dims)]
 
+    def _planar(self, x: np.ndarray) -> np.ndarray:
+        """The positions ``[T+1, 2]``: ``x`` itself when it holds only them, else a checked copy."""
+        if (
+            self._plain
+            and type(x) is np.ndarray
+            and x.dtype == np.float64
+            and x.ndim == 2
+            and x.shape[1] == 2
+            and x.shape[0] >= 1
+        ):
+            return x
+        return _check_states(self._positions(x))
+
+    def _cos(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``k pi (p_axis - lo) / L`` per state and k of both axes, and their cosines."""
+        ax = (p[:, 0] - self._lo[0])[:, None] * self._kpx[None, :]  # = np.outer, as _cos_sin
+        ay = (p[:, 1] - self._lo[1])[:, None] * self._kpy[None, :]
+        return ax, ay, np.cos(ax), np.cos(ay)
+
     def value(self, x: np.ndarray, u: np.ndarray) -> float:
-        return self.q * ergodic_metric(self._positions(x), self.target, self.K, self.bounds)
+        p = self._planar(x)
+        _, _, cx, cy = self._cos(p)
+        d = (cx.T @ cy) / (len(p) * self._h) - self.target
+        v = float(np.sum(self._lam * d * d))
+        if not math.isfinite(v):  # NaN or inf states: the checked path says so
+            return self.q * ergodic_metric(self._positions(x), self.target, self.K, self.bounds)
+        return self.q * v
 
     def value_and_gradient(
         self, x: np.ndarray, u: np.ndarray
     ) -> tuple[float, np.ndarray, np.ndarray]:
-        p = self._positions(x)
-        v, g = ergodic_metric_and_gradient(p, self.target, self.K, self.bounds)
+        p = self._planar(x)
+        ax, ay, cx, cy = self._cos(p)
+        h, n = self._h, len(p)
+        d = (cx.T @ cy) / (n * h) - self.target
+        lam = self._lam
+        v = float(np.sum(lam * d * d))
+        if not math.isfinite(v):  # NaN or inf states: the checked path says so
+            v, g = ergodic_metric_and_gradient(self._positions(x), self.target, self.K, self.bounds)
+        else:  # the expressions of ergodic_metric_and_gradient
+            W = (2.0 / n) * lam * d / h
+            g = np.empty_like(p)
+            g[:, 0] = -np.einsum("ti,ij,tj->t", np.sin(ax) * self._kpx, W, cy)
+            g[:, 1] = -np.einsum("ti,ij,tj->t", cx, W, np.sin(ay) * self._kpy)
         gx = np.zeros(np.shape(x))
         gx[:, list(self.dims)] = self.q * g
         return self.q * v, gx, np.zeros(np.shape(u))
