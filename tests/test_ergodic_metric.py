@@ -170,3 +170,60 @@ def test_ergodic_term_in_an_objective():
 def test_errors_name_the_bad_value(call, match):
     with pytest.raises(ProblemError, match=match):
         call()
+
+
+# ----------------------------------------------------------------------------------------------
+# the term's fast evaluation (issue 15): the module functions' numbers, bit for bit
+
+
+@pytest.mark.parametrize(
+    ("bounds", "Kk"),
+    [((0.0, 1.0), 5), ((-1.0, 2.0), 3), (((0.0, 2.0), (-1.0, 0.5)), 4)],
+)
+def test_term_fast_path_is_bit_identical_to_the_module_functions(bounds, Kk):
+    rng = np.random.default_rng(11)
+    (x0, x1), (y0, y1) = (bounds, bounds) if np.ndim(bounds) == 1 else bounds
+    target = lattice_coefficients(rng.uniform(0, 1, (9, 9)), Kk, bounds)
+    term = ErgodicTerm(target, K=Kk, q=1.7, bounds=bounds)
+    for T in (0, 1, 30, 101):
+        x = np.column_stack([rng.uniform(x0 - 0.1, x1 + 0.1, T + 1), rng.uniform(y0, y1, T + 1)])
+        u = np.zeros((T, 2))
+        assert term.value(x, u) == 1.7 * ergodic_metric(x, target, Kk, bounds)
+        v, gx, gu = term.value_and_gradient(x, u)
+        ref_v, ref_g = ergodic_metric_and_gradient(x, target, Kk, bounds)
+        assert v == 1.7 * ref_v
+        assert np.array_equal(gx, 1.7 * ref_g) and np.array_equal(gu, u)
+        # a Fortran-ordered or integer-valued input takes the checked copy: the same numbers
+        assert term.value(np.asfortranarray(x), u) == term.value(x, u)
+    xi = np.array([[0, 1], [1, 0], [1, 1]])
+    assert term.value(xi, np.zeros((2, 2))) == term.value(xi.astype(float), np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_term_rejects_non_finite_states(bad):
+    x = np.array([[0.1, 0.2], [bad, 0.3]])
+    with pytest.raises(ProblemError, match="finite"):
+        ErgodicTerm().value(x, np.zeros((1, 2)))
+    with pytest.raises(ProblemError, match="finite"):
+        ErgodicTerm().value_and_gradient(x, np.zeros((1, 2)))
+
+
+def test_term_lower_bound_holds_and_keeps_the_line_search_decisions():
+    from aippms_opt.optim import BoundaryTerm, PTOSettings, SingleIntegrator, optimize
+
+    term = ErgodicTerm(q=2.0)
+    assert term.lower_bound == 0.0
+    rng = np.random.default_rng(3)
+    for _ in range(20):  # even a trajectory that matches the target leaves E >= 0
+        assert term.value(rng.uniform(-1, 2, (rng.integers(1, 40), 2)), None) >= 0.0
+    # the planar trial evaluator's early rejections (enabled by the bound) change no iterate:
+    # the reference evaluator on the same problem gives the same result bit for bit
+    J = term + GoalTerm((0.9, 0.9), Q_f=1.0) + ControlTerm(R=0.1) + BoundaryTerm(0.0, 1.0, c=1e3)
+    dyn = SingleIntegrator(h=1.0, max_speed=0.15)
+    u0 = np.full((25, 2), 0.9 / 25)
+    out = [
+        optimize(dyn, J, np.zeros(2), u0, PTOSettings(max_iters=60, fast_line_search=fast))
+        for fast in (True, False)
+    ]
+    assert np.array_equal(out[0].u, out[1].u) and out[0].value == out[1].value
+    assert out[0].iterations == out[1].iterations and out[0].iterations > 10

@@ -39,10 +39,11 @@ trial), where the checks and constants of the module functions cost more than th
 term therefore checks its settings once, keeps ``Lambda_k``, ``h_k`` and ``k pi / L`` from its
 construction, and evaluates the same expressions as :func:`ergodic_metric` and
 :func:`ergodic_metric_and_gradient` in the same order (bit-identical values and gradients,
-tests/test_ergodic_metric.py); only non-finite states take the checked path, which raises. Its
+tests/test_ergodic_metric.py); states that are not a finite float ``[T+1, 2]`` array (or
+other ``dims``) take the checked module functions, which copy the positions or raise. Its
 ``lower_bound`` is 0 (``q > 0`` times a sum of non-negative squares), which lets the line search
-reject a candidate after the ergodic value alone and the planar trial evaluator reject rollouts that
-leave the domain early, without changing any accepted step (docs of
+reject a candidate after the ergodic value alone and the planar trial evaluator reject rollouts
+that leave the domain early, without changing any accepted step (docs of
 :mod:`aippms_opt.optim.linesearch`).
 
 A rectangle ``((x_lo, x_hi), (y_lo, y_hi))`` may stand for the square ``(lo, hi)`` in every
@@ -364,8 +365,9 @@ class ErgodicTerm(ObjectiveTerm):
             )
         return x[:, list(self.dims)]
 
-    def _planar(self, x: np.ndarray) -> np.ndarray:
-        """The positions ``[T+1, 2]``: ``x`` itself when it holds only them, else a checked copy."""
+    def _planar(self, x: np.ndarray) -> np.ndarray | None:
+        """The positions ``[T+1, 2]`` when ``x`` holds only them and is finite, else None (then
+        the checked module functions evaluate, or say what is wrong)."""
         if (
             self._plain
             and type(x) is np.ndarray
@@ -373,9 +375,10 @@ class ErgodicTerm(ObjectiveTerm):
             and x.ndim == 2
             and x.shape[1] == 2
             and x.shape[0] >= 1
+            and math.isfinite(x.sum())  # NaN or inf (or a sum that overflows): the checked path
         ):
             return x
-        return _check_states(self._positions(x))
+        return None
 
     def _cos(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``k pi (p_axis - lo) / L`` per state and k of both axes, and their cosines."""
@@ -385,25 +388,23 @@ class ErgodicTerm(ObjectiveTerm):
 
     def value(self, x: np.ndarray, u: np.ndarray) -> float:
         p = self._planar(x)
+        if p is None:
+            return self.q * ergodic_metric(self._positions(x), self.target, self.K, self.bounds)
         _, _, cx, cy = self._cos(p)
         d = (cx.T @ cy) / (len(p) * self._h) - self.target
-        v = float(np.sum(self._lam * d * d))
-        if not math.isfinite(v):  # NaN or inf states: the checked path says so
-            return self.q * ergodic_metric(self._positions(x), self.target, self.K, self.bounds)
-        return self.q * v
+        return self.q * float(np.sum(self._lam * d * d))
 
     def value_and_gradient(
         self, x: np.ndarray, u: np.ndarray
     ) -> tuple[float, np.ndarray, np.ndarray]:
         p = self._planar(x)
-        ax, ay, cx, cy = self._cos(p)
-        h, n = self._h, len(p)
-        d = (cx.T @ cy) / (n * h) - self.target
-        lam = self._lam
-        v = float(np.sum(lam * d * d))
-        if not math.isfinite(v):  # NaN or inf states: the checked path says so
+        if p is None:
             v, g = ergodic_metric_and_gradient(self._positions(x), self.target, self.K, self.bounds)
         else:  # the expressions of ergodic_metric_and_gradient
+            ax, ay, cx, cy = self._cos(p)
+            h, n, lam = self._h, len(p), self._lam
+            d = (cx.T @ cy) / (n * h) - self.target
+            v = float(np.sum(lam * d * d))
             W = (2.0 / n) * lam * d / h
             g = np.empty_like(p)
             g[:, 0] = -np.einsum("ti,ij,tj->t", np.sin(ax) * self._kpx, W, cy)
