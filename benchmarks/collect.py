@@ -22,6 +22,7 @@ ORDER = [
     "problems",
     "experiments",
     "reliability",
+    "performance_ergodic",
 ]
 
 HEADER = """# Benchmarks
