@@ -201,8 +201,12 @@ class IntegratedVarianceObjective:
 
     def _ensure_forward(self, Xc: np.ndarray, nc: np.ndarray) -> float:
         key = self._key
-        if key is not None and np.array_equal(key[0], Xc) and np.array_equal(key[1], nc):
-            return self._value
+        if key is not None and np.array_equal(key[0], Xc):
+            if np.array_equal(key[1], nc):
+                return self._value
+            # the same points with other noises (e.g. the drill selection trying drill sets on
+            # one route): the kernel integrals and covariances are kept, only C changes
+            return self._factor(Xc, nc, self._state)
         self._key = None
         kern, st = self.kernel, {}
         m, k = Xc.shape[0], self.n_obs
@@ -241,14 +245,24 @@ class IntegratedVarianceObjective:
             Omega -= T1 + T1.T
             Omega += Vc_T @ self._Y @ Vc_T.T
             st.update(Kcx=Kcx, Mc_T=Mc_T)
+        st.update(Kcc=Kcc, C0=C, Omega=Omega, W=W, Z=Z, e=e, brs=brs, axes=axes, scale=scale)
+        return self._factor(Xc, nc, st)
+
+    def _factor(self, Xc: np.ndarray, nc: np.ndarray, st: dict) -> float:
+        """The noise-dependent rest of the forward pass from the state ``_ensure_forward`` built:
+        ``C = Sigma_cc + diag(nc + jitter)``, ``C^{-1}`` and ``J``."""
+        self._key = None
+        m = Xc.shape[0]
+        C = st["C0"].copy()
         C.flat[:: m + 1] += nc + self.jitter
+        s2 = self.kernel.variance
         Lc, _ = cholesky_escalating(C, self.jitter, s2, what="the candidates' posterior covariance")
         Lci, info = lapack.dtrtri(Lc.T, lower=0)  # upper factor of C^{-1} = Lc^{-T} Lc^{-1}
         if info != 0:  # pragma: no cover - potrf never returns a singular factor
             raise BeliefError(f"triangular inverse failed (LAPACK info {info}).")
         Ci = Lci @ Lci.T  # Lci is (Lc^{-1})^T
-        value = self.base_value - float(np.einsum("ij,ij->", Ci, Omega))
-        st.update(Kcc=Kcc, Ci=Ci, Omega=Omega, W=W, Z=Z, e=e, brs=brs, axes=axes, scale=scale)
+        value = self.base_value - float(np.einsum("ij,ij->", Ci, st["Omega"]))
+        st["Ci"] = Ci
         self._state, self._value = st, value
         self._key = (Xc.copy(), nc.copy())
         return value

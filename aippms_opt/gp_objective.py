@@ -270,8 +270,13 @@ class TraceObjective:
         return self._var0 - np.einsum("ij,ij->j", ws.V, ws.V)
 
     def _ensure_forward(self, Xc: np.ndarray, nc: np.ndarray, ws: _Workspace) -> float:
-        if ws.key_X is not None and np.array_equal(ws.key_X, Xc) and np.array_equal(ws.key_n, nc):
-            return ws.value
+        if ws.key_X is not None and np.array_equal(ws.key_X, Xc):
+            if np.array_equal(ws.key_n, nc):
+                return ws.value
+            if ws.has_B:
+                # the same points with other noises (a drill moved, e.g. the drill refinement):
+                # the kernel rows and the posterior covariances are still in the scratch arrays
+                return self._factor(Xc, nc, ws)
         return self._forward(Xc, nc, ws)
 
     def _workspace(self, m: int) -> _Workspace:
@@ -295,9 +300,8 @@ class TraceObjective:
 
     def _forward(self, Xc: np.ndarray, nc: np.ndarray, ws: _Workspace) -> float:
         """Kernels, the candidates' posterior covariance, its inverse factor and ``J``."""
-        m, q = Xc.shape[0], self.Xq.shape[0]
-        s2 = self.variance
-        Kz, Kcc, B, C, Lc, V = ws.Kz, ws.Kcc, ws.B, ws.C, ws.Lc, ws.V
+        q = self.Xq.shape[0]
+        Kz, Kcc, B, C = ws.Kz, ws.Kcc, ws.B, ws.C
         ws.key_X = None  # the scratch arrays are about to change
         self.kernel.matrix(Xc, self._Z, out=Kz)  # [m, q + k] = [K_cq | K_cX]
         self.kernel.matrix(Xc, Xc, out=Kcc)
@@ -308,13 +312,23 @@ class TraceObjective:
         else:
             np.copyto(B, Kz)
             np.copyto(C, Kcc)
-        C.flat[:: m + 1] += nc + self.jitter
+        np.copyto(ws.C_diag, C.diagonal())  # Sigma_cc's diagonal, for _factor with other noises
+        ws.has_B = True
+        return self._factor(Xc, nc, ws)
+
+    def _factor(self, Xc: np.ndarray, nc: np.ndarray, ws: _Workspace) -> float:
+        """The noise-dependent rest of the forward pass: ``C = Sigma_cc + diag(nc + jitter)``, its
+        inverse factor, ``V`` and ``J``, from the covariances ``_forward`` left in ``ws``."""
+        m = Xc.shape[0]
+        C, Lc, V, B = ws.C, ws.Lc, ws.V, ws.B
+        ws.key_X = None  # the scratch arrays are about to change
+        C.flat[:: m + 1] = ws.C_diag + (nc + self.jitter)
         # In-place Cholesky and triangular inverse on the transposed (Fortran-order) buffer.
         np.copyto(Lc, C)
         _, info = lapack.dpotrf(Lc.T, lower=0, clean=1, overwrite_a=1)
         if info != 0:  # coincident candidates with tiny noise: escalate the jitter
             what = "the candidates' posterior covariance"
-            np.copyto(Lc, cholesky_escalating(C, self.jitter, s2, what=what)[0])
+            np.copyto(Lc, cholesky_escalating(C, self.jitter, self.variance, what=what)[0])
         lapack.dtrtri(Lc.T, lower=0, overwrite_c=1)  # Lc now holds L_c^{-1}
         np.matmul(Lc, B, out=V)  # L_c^{-1} B
         value = self.prior_trace - float(np.einsum("ij,ij->", V, V))
@@ -329,7 +343,9 @@ class TraceObjective:
         q = self.Xq.shape[0]
         Kz, Kcc, Lc, V = ws.Kz, ws.Kcc, ws.Lc, ws.V
         W = np.matmul(Lc.T, V, out=ws.W)  # C^{-1} B, [m, q]
-        Ww = W if weights is None else np.multiply(W, weights, out=ws.B)  # B is free now
+        if weights is not None:
+            ws.has_B = False  # B is free now: it takes the weighted W
+        Ww = W if weights is None else np.multiply(W, weights, out=ws.B)
         P = np.matmul(Ww, W.T, out=ws.P)  # [m, m]
         # Half the block gradients: E = [-Ww | Ww M_q^T - P M_c^T] o [K_cq | K_cX], E_c = P o K_cc.
         E, Ec = ws.E, ws.Ec
@@ -352,6 +368,8 @@ class _Workspace:
         self.B, self.V, self.W = np.empty((m, q)), np.empty((m, q)), np.empty((m, q))
         self.Kcc, self.C, self.Lc = np.empty((m, m)), np.empty((m, m)), np.empty((m, m))
         self.P, self.Ec = np.empty((m, m)), np.empty((m, m))
+        self.C_diag = np.empty(m)
+        self.has_B = False  # B holds Sigma_cq of key_X (a weighted gradient overwrites it)
         self.Vc_T, self.Mc_T, self.PMc_T = np.empty((m, k)), np.empty((m, k)), np.empty((m, k))
         # inputs of the forward pass the arrays hold (None: nothing reusable)
         self.key_X: np.ndarray | None = None

@@ -59,3 +59,37 @@ def test_inputs_changed_in_place_are_not_mistaken_for_the_cached_ones(setting):
     X[5] += 0.01  # the caller mutates its array after the call
     _same(obj.value_and_grad(X, noise), _fresh(belief, Xq, X, noise))
     assert obj.value(X, noise) == _fresh(belief, Xq, X, noise).value
+
+
+def test_same_points_other_noises_reuse_the_kernels_bit_for_bit(setting):
+    """Only the noise changed (a drill moved): the cached kernel rows and posterior covariances
+    give exactly the numbers of a fresh objective, also after a weighted gradient (which takes
+    over a scratch array) and back to the first noise."""
+    belief, Xq, X1, _, noise = setting
+    obj = TraceObjective(belief, Xq)
+    moved = noise.copy()
+    moved[[3, 9]] = 0.25
+    moved[[4, 15]] = 1e-9
+    obj.value(X1, noise)
+    assert obj.value(X1, moved) == _fresh(belief, Xq, X1, moved).value
+    _same(obj.value_and_grad(X1, moved), _fresh(belief, Xq, X1, moved))
+    w = np.linspace(0.5, 2.0, len(Xq))
+    weighted = obj.value_and_grad(X1, moved, weights=w)
+    ref = TraceObjective(belief, Xq).value_and_grad(X1, moved, weights=w)
+    _same(weighted, ref)
+    _same(obj.value_and_grad(X1, noise), _fresh(belief, Xq, X1, noise))
+
+
+def test_integrated_objective_same_points_other_noises_bit_for_bit(setting):
+    from aippms_opt.gp_integrated import IntegratedVarianceObjective
+
+    belief, _, X1, X2, noise = setting
+    box = ((0.0, 0.0), (1.0, 1.0))
+    obj = IntegratedVarianceObjective(belief, box)
+    moved = noise.copy()
+    moved[[3, 9]] = 0.25
+    moved[[0, 7]] = 1e-9
+    for X, n in ((X1, noise), (X1, moved), (X2, moved), (X1, noise), (X1, moved)):
+        got = obj.value_and_grad(X, n)
+        _same(got, IntegratedVarianceObjective(belief, box).value_and_grad(X, n))
+        assert obj.value(X, n) == got.value

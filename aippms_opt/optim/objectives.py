@@ -217,6 +217,10 @@ class Objective:
             raise ProblemError("Objective: needs at least one term.")
         self.terms: tuple[ObjectiveTerm, ...] = terms
         self._order = sorted(range(len(terms)), key=lambda i: terms[i].cost)
+        # lower bound of the terms not yet evaluated, after each evaluation in that order (-inf if
+        # one is unbounded), for term_values_below
+        order = self._order
+        self._rest = [sum(terms[j].lower_bound for j in order[k + 1 :]) for k in range(len(order))]
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -279,10 +283,7 @@ class Objective:
         the remaining terms' :attr:`~ObjectiveTerm.lower_bound` exceed ``limit`` the candidate is
         rejected. The decision is the same as ``value(x, u) <= limit``; only the work differs.
         """
-        terms = self.terms
-        order = self._order
-        # bound on the terms not yet evaluated, after each evaluation (-inf if any is unbounded)
-        rest = [sum(terms[j].lower_bound for j in order[k + 1 :]) for k in range(len(order))]
+        terms, order, rest = self.terms, self._order, self._rest
         total = 0.0
         vals: dict[str, float] = {}
         for k, i in enumerate(order):
