@@ -1,12 +1,14 @@
-"""Planning time per call at b = 100: GP-PTO variants against MCTS-DPW in one run (issue 15).
+"""Planning time per call at b = 100: GP-PTO variants against MCTS-DPW in one run.
 
-Every method (or GP-PTO variant, given as ``name`` or ``name:key=value,key=value``) plays the same
+Every method (or variant, given as ``name`` or ``name:key=value,key=value``; separate methods by
+``;`` when a variant has several settings) plays the same
 worlds (seeds), the methods interleaved seed by seed so that machine noise falls on all of them
 alike. For every call that returned steps the planner's own ``plan_time`` is kept; the table gives
 the median, mean and 90th percentile over all calls, the mean as a ratio to MCTS-DPW's mean in the
 same run, and each variant's mean variance reduction and goal rate over the seeds. ``--profile``
 adds, for the GP-PTO variants, where an optimiser iteration's time goes (gradient, descent
-direction, projection trials, objective values) and how the searches end.
+direction, projection trials, objective values), how the searches end, the forward passes of the
+variance objective per call by where they are asked for, and how far accepted steps move the plan.
 
 Usage::
 
@@ -59,6 +61,7 @@ class Spy:
     def __init__(self) -> None:
         self.results: list = []
         self.forwards: Counter = Counter()
+        self.moves: Counter = Counter()
         self._where = ["other"]
         self._saved: list = []
 
@@ -90,6 +93,19 @@ class Spy:
 
         return wrapper
 
+    def _moves(self, orig):
+        """Counts accepted steps by how far they move the plan (max over states)."""
+
+        def wrapped(trial, *args, **kwargs):
+            res = orig(trial, *args, **kwargs)
+            if res.k is not None:
+                move = float(np.abs(res.x - trial.x).max())
+                bucket = next((b for b in (1e-9, 1e-6, 1e-3) if move < b), None)
+                self.moves[f"< {bucket:g}" if bucket else ">= 0.001"] += 1
+            return res
+
+        return wrapped
+
     def __enter__(self):
         def keep(orig):
             def wrapped(*args, **kwargs):
@@ -101,6 +117,7 @@ class Spy:
 
         self._patch(pto_module, "_optimize", keep)
         self._patch(pto_module, "armijo_search", self._context("search"))
+        self._patch(pto_module, "armijo_search", self._moves)
         self._patch(gp_pto_module, "refine_drills", self._context("refine"))
         self._patch(Objective, "term_values_and_gradient", self._context("gradient"))
         for cls in (TraceObjective, IntegratedVarianceObjective):
@@ -162,10 +179,8 @@ def main() -> None:
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     methods = [parse_method(m) for m in args.methods.split(";" if ";" in args.methods else ",")]
-    data = {
-        m[0]: {"t": [], "vr": [], "goal": [], "wall": [], "res": [], "fw": Counter()}
-        for m in methods
-    }
+    keys = ("t", "vr", "goal", "wall", "res")
+    data = {m[0]: {**{k: [] for k in keys}, "fw": Counter(), "moves": Counter()} for m in methods}
     for _ in range(args.repeats):
         for seed in seeds:
             for label, name, settings in methods:
@@ -179,6 +194,7 @@ def main() -> None:
                 d["wall"].append(wall)
                 d["res"] += res.results
                 d["fw"].update(res.forwards)
+                d["moves"].update(res.moves)
     ref = next((np.mean(d["t"]) for k, d in data.items() if k.startswith("mcts-dpw")), None)
     print(
         f"b = {args.budget:g}, sigma_s = {args.sigma:g}, seeds {args.seeds}, "
@@ -203,6 +219,8 @@ def main() -> None:
                 calls = len(d["t"])
                 print("  variance forward passes per call: " + ", ".join(
                     f"{k} {v / calls:.1f}" for k, v in sorted(d["fw"].items())))  # fmt: skip
+                print("  accepted steps by how far they move the plan: " + ", ".join(
+                    f"{k}: {v}" for k, v in sorted(d["moves"].items())))  # fmt: skip
 
 
 if __name__ == "__main__":
