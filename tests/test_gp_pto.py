@@ -95,6 +95,7 @@ def test_settings_and_overrides():
         ("line_search", "bisect"),
         ("armijo_c", 1.0),
         ("time_limit", 0.0),
+        ("min_move", -1e-6),
     ],
 )
 def test_settings_validation(name, value):

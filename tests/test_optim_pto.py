@@ -261,6 +261,39 @@ def test_line_search_fails_on_an_ascent_gradient():
     assert res.best_iteration == 0
 
 
+def test_min_move_tries_only_the_steps_that_move_the_plan():
+    # every step fails (ascent gradient), so a search tries exactly the grid steps g with
+    # g * max(|z|, |v|) >= min_move: all 51 without min_move, fewer as it grows, none at last
+    wrong = CallableTerm(
+        lambda x, u: float(np.sum(x**2)), lambda x, u: (-2 * x, np.zeros_like(u)), name="bad"
+    )
+    dyn, x0, u = SingleIntegrator(), np.array([0.5, 0.5]), np.full((5, 2), 0.05)
+    x = dyn.rollout(x0, u)
+    gx, gu = wrong.gradient(x, u)
+    sol = descent_direction(dyn, x, u, gx, gu, PTOSettings())
+    reach = max(np.abs(sol.z).max(), np.abs(sol.v).max())
+    grid = [100.0 * 0.5**k for k in range(51)]
+    tried = []
+    for m in (0.0, 1e-6, 1e-2, 1.0, 1e3 * reach):
+        res = optimize(dyn, wrong, x0, u, PTOSettings(min_move=m))
+        assert res.status == "line_search_failed" and res.best_iteration == 0
+        assert res.history[1].n_evals == sum(g * reach >= m for g in grid)
+        tried.append(res.history[1].n_evals)
+    assert tried[0] == 51 and tried[-1] == 0 and tried == sorted(tried, reverse=True)
+    assert len(set(tried)) == len(tried)  # each threshold cuts more steps
+
+
+def test_min_move_keeps_the_iterates_whose_steps_move_the_plan():
+    dyn, J, x0, u0 = _gp_problem(T=21, n_obs=3)
+    a = optimize(dyn, J, x0, u0, PTOSettings(max_iters=20))
+    b = optimize(dyn, J, x0, u0, PTOSettings(max_iters=20, min_move=1e-9))
+    moved = [r for r in a.history[1:] if r.accepted]
+    assert len(moved) == 20  # no search failed, so the cut steps were never reached
+    assert [r.step for r in a.history] == [r.step for r in b.history]
+    np.testing.assert_array_equal(a.u, b.u)
+    assert sum(r.n_evals for r in b.history) <= sum(r.n_evals for r in a.history)
+
+
 def test_time_limit_returns_the_best_plan_so_far():
     dyn, J, x0, u0 = _gp_problem(T=15)
 
@@ -318,6 +351,8 @@ def test_best_iterate_survives_a_worse_perturbation():
         ("step0", -1.0),
         ("armijo_c", 1.0),
         ("dd_tol", -1.0),
+        ("min_move", -1e-6),
+        ("min_move", np.nan),
         ("stall_tol", np.inf),
         ("stall_iters", -2),
         ("time_limit", 0.0),

@@ -158,6 +158,13 @@ class PTOSettings:
         Sufficient-decrease constant in [0, 1) (1e-6).
     max_halvings : int
         Halvings of the step before the line search fails (>= 0; 50).
+    min_move : float
+        Smallest move worth a trial (>= 0; 0, docs/method.md §3: the whole step grid). A search
+        tries only the steps ``g`` with ``g max(max|z|, max|v|) >= min_move``, i.e. whose
+        candidate ``(x + g z, u + g v)`` moves some state or control by at least ``min_move``;
+        when none of them is acceptable the search fails. Steps below that do not change a plan
+        (``1e-6`` on the unit square is far below the evaluation grid's 0.01), yet a failing
+        search tries all of them, each with a full objective evaluation.
     dd_tol : float
         Stop when ``-D < dd_tol`` (>= 0; 1e-6).
     stall_tol, stall_iters : float, int
@@ -207,6 +214,7 @@ class PTOSettings:
     step0: float = 100.0
     armijo_c: float = 1e-6
     max_halvings: int = 50
+    min_move: float = 0.0
     dd_tol: float = 1e-6
     stall_tol: float = 1e-7
     stall_iters: int = 50
@@ -231,7 +239,7 @@ class PTOSettings:
                 raise bad(name, "a finite number > 0")
         if not (0.0 <= self.armijo_c < 1.0):
             raise bad("armijo_c", "in [0, 1)")
-        for name in ("dd_tol", "stall_tol"):
+        for name in ("dd_tol", "stall_tol", "min_move"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise bad(name, "a finite number >= 0")
         if self.time_limit is not None and not (self.time_limit > 0):
@@ -669,9 +677,11 @@ def _optimize(
             k0 = max(k0, k_ref)
         trial = make_trial(dynamics, ls_objective, x0, x, u, z, v, K, fast=s.fast_line_search)
         expand = s.line_search == "expand"
-        ls = armijo_search(
-            trial, ls_objective, J_ls, dd_ls, s.armijo_c, steps, k0, expand, deadline
-        )
+        grid = steps
+        if s.min_move > 0.0:  # only the steps that move the plan by min_move at least
+            reach = max(float(np.abs(z).max(initial=0.0)), float(np.abs(v).max(initial=0.0)))
+            grid = [g for g in steps if g * reach >= s.min_move]
+        ls = armijo_search(trial, ls_objective, J_ls, dd_ls, s.armijo_c, grid, k0, expand, deadline)
         accepted = ls.k is not None
         step = steps[ls.k] if accepted else 0.0
         n_evals, t_ls, t_proj, timed_out = ls.n_evals, ls.t_value, ls.t_projection, ls.timed_out

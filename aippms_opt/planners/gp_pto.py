@@ -146,6 +146,10 @@ class GPPTOSettings:
         (start near the last accepted step; fewer evaluations, see ``PTOSettings``).
     step0, armijo_c, max_halvings : float, float, int
         Armijo search: initial step (100), sufficient decrease (1e-6), halvings (50).
+    min_move : float
+        Steps that move no planned state or control by this much (domain units) are not tried
+        (0: every step of the grid, as the paper; ``PTOSettings.min_move``). A failing search
+        then stops early instead of valuing every tiny step.
     dd_tol, stall_tol, stall_iters : float, float, int
         Stop rules: directional derivative below 1e-6; variance unchanged by 1e-7 for 50
         iterations.
@@ -210,6 +214,7 @@ class GPPTOSettings:
     step0: float = 100.0
     armijo_c: float = 1e-6
     max_halvings: int = 50
+    min_move: float = 0.0
     dd_tol: float = 1e-6
     stall_tol: float = 1e-7
     stall_iters: int = 50
@@ -247,7 +252,7 @@ class GPPTOSettings:
             put(self, name, check_int_range(name, getattr(self, name), 0))
         for name in ("q", "Q_f", "R", "step0"):
             put(self, name, check_positive(name, getattr(self, name)))
-        for name in ("boundary_c", "dd_tol", "stall_tol", "armijo_c"):
+        for name in ("boundary_c", "dd_tol", "stall_tol", "armijo_c", "min_move"):
             put(self, name, check_positive(name, getattr(self, name), allow_zero=True))
         if self.armijo_c >= 1:
             raise PlannerError(f"armijo_c must lie in [0, 1), got {self.armijo_c!r}.")
@@ -295,6 +300,7 @@ class GPPTOSettings:
             step0=self.step0,
             armijo_c=self.armijo_c,
             max_halvings=self.max_halvings,
+            min_move=self.min_move,
             dd_tol=self.dd_tol,
             stall_tol=self.stall_tol,
             stall_iters=self.stall_iters,
@@ -856,11 +862,18 @@ class GPPTOJointPlanner(GPPTOPlanner):
     inside the loop, changes judged after re-optimisation), ``variance_objective="integrated"``
     (the closed-form integral of the posterior variance, the quantity the evaluation grid
     approximates) and ``line_search="expand"`` (each Armijo search starts near the last accepted
-    step: fewer evaluations of the costlier integrated objective). Drills are paid by resampling
-    the route (``drill_payment`` is not used). Every setting can be overridden (``-O``).
+    step: fewer evaluations of the costlier integrated objective) and ``min_move=1e-6`` (a search
+    does not try steps that move no planned state or control by 1e-6: a failing search otherwise
+    values all its tiny steps, and a fifth of the accepted steps moved the plan by less than
+    1e-9; same variance reduction, 1.2-1.5x less plan time, BENCHMARKS.md "Performance"). Drills
+    are paid by resampling the route (``drill_payment`` is not used). Every setting can be
+    overridden (``-O``).
     """
 
     name = "gp-pto-joint"
     default_settings = GPPTOSettings(
-        sensor_selection="greedy", variance_objective="integrated", line_search="expand"
+        sensor_selection="greedy",
+        variance_objective="integrated",
+        line_search="expand",
+        min_move=1e-6,
     )
