@@ -23,6 +23,7 @@ ORDER = [
     "experiments",
     "reliability",
     "performance_horizon",
+    "performance_ergodic",
 ]
 
 HEADER = """# Benchmarks
