@@ -227,6 +227,20 @@ class LQProblem:
                     "lies in the ball; radii must be >= 0"
                 )
 
+    @classmethod
+    def _trusted(cls, **fields: np.ndarray | None) -> LQProblem:
+        """A problem from arrays its caller has already made what ``__post_init__`` makes them
+        (read-only float64 of the right shapes, finite, ``Q``/``R`` symmetric and definite):
+        no copy, no check. Private fast path of the optimiser's descent step
+        (:func:`aippms_opt.optim.pto.descent_direction`), which builds the same arrays every
+        iteration; anything built from user input goes through ``LQProblem(...)``."""
+        unknown = fields.keys() - _FIELDS.keys()
+        if unknown:
+            raise TypeError(f"LQProblem._trusted: unknown fields {sorted(unknown)}")
+        problem = object.__new__(cls)
+        vars(problem).update(_FIELDS, **fields)  # frozen: the instance dict, not __setattr__
+        return problem
+
     # --- sizes -------------------------------------------------------------------------------
     @property
     def T(self) -> int:
@@ -325,6 +339,10 @@ class LQProblem:
         quad_z = np.einsum("ti,tij,tj->", z, self.Q, z)
         quad_v = np.einsum("ti,tij,tj->", v, self.R, v)
         return float(0.5 * (quad_z + quad_v) + np.vdot(self.q, z) + np.vdot(self.r, v))
+
+
+#: Every field of LQProblem, None (the starting values of :meth:`LQProblem._trusted`).
+_FIELDS = dict.fromkeys(f.name for f in dataclasses.fields(LQProblem))
 
 
 def descent_problem(

@@ -46,6 +46,11 @@ class Gains(NamedTuple):
     M: np.ndarray  # [T, n, n] closed loop A_t + B_t K_t
     S: np.ndarray  # [T, m, n] H_t^{-1} B_t'
     Hinv: np.ndarray  # [T, m, m]
+    #: LAPACK band storage of the two linear recursions of :func:`solve_riccati` (``p`` backward
+    #: with ``M_t'``, ``z`` forward with ``M_t``); they depend on the gains alone, so they are
+    #: built once with them (None: built per solve)
+    band_p: np.ndarray | None = None
+    band_z: np.ndarray | None = None
 
 
 def _sweep_2x2(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
@@ -150,7 +155,10 @@ def _compute_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -
     S = Hinv @ np.swapaxes(B, 1, 2)
     for arr in (K, P, M, S, Hinv):
         arr.flags.writeable = False
-    return Gains(K=K, P=P, M=M, S=S, Hinv=Hinv)
+    band_p = band_matrix(np.swapaxes(M, 1, 2)[::-1])
+    band_z = band_matrix(M)
+    band_p.flags.writeable = band_z.flags.writeable = False
+    return Gains(K=K, P=P, M=M, S=S, Hinv=Hinv, band_p=band_p, band_z=band_z)
 
 
 def riccati_gains(
@@ -206,7 +214,19 @@ def _band_index(T: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     return (rows - cols).ravel(), cols.ravel()
 
 
-def linear_recursion(M: np.ndarray, c: np.ndarray, x0: np.ndarray) -> np.ndarray:
+def band_matrix(M: np.ndarray) -> np.ndarray:
+    """LAPACK lower band storage ``[2n, (T+1)n]`` of the unit block-bidiagonal matrix of the
+    recursion ``x_{t+1} = M_t x_t + c_t`` (``M [T, n, n]``), for :func:`linear_recursion`."""
+    T, n, _ = M.shape
+    rows, cols = _band_index(T, n)
+    ab = np.zeros((2 * n, (T + 1) * n), order="F")
+    ab[rows, cols] = -M.ravel()
+    return ab
+
+
+def linear_recursion(
+    M: np.ndarray, c: np.ndarray, x0: np.ndarray, band: np.ndarray | None = None
+) -> np.ndarray:
     """Solve ``x_{t+1} = M_t x_t + c_t`` from ``x_0`` in one banded triangular solve.
 
     Parameters
@@ -214,15 +234,15 @@ def linear_recursion(M: np.ndarray, c: np.ndarray, x0: np.ndarray) -> np.ndarray
     M : array ``[T, n, n]``
     c : array ``[T, n]``
     x0 : array ``[n]``
+    band : array, optional
+        ``band_matrix(M)`` when the caller has it already (the same solve, without rebuilding).
 
     Returns
     -------
     array ``[T+1, n]``
     """
     T, n, _ = M.shape
-    rows, cols = _band_index(T, n)
-    ab = np.zeros((2 * n, (T + 1) * n), order="F")
-    ab[rows, cols] = -M.ravel()
+    ab = band_matrix(M) if band is None else band
     rhs = np.concatenate((x0, c.ravel()))[:, None]
     x, info = dtbtrs(ab, rhs, uplo="L", diag="U")
     if info != 0:  # pragma: no cover - a unit triangular system cannot be singular
@@ -236,10 +256,10 @@ def solve_riccati(problem: LQProblem, gains: Gains | None = None) -> tuple[np.nd
     q, r = problem.q, problem.r
     # p_t = c_t + M_t' p_{t+1}, run forward in reversed time.
     c = q[:-1] + np.einsum("tji,tj->ti", g.K, r)
-    p_rev = linear_recursion(np.swapaxes(g.M, 1, 2)[::-1], c[::-1], q[-1])
+    p_rev = linear_recursion(np.swapaxes(g.M, 1, 2)[::-1], c[::-1], q[-1], g.band_p)
     p_next = p_rev[-2::-1]  # p_{t+1} for t = 0 .. T-1
     k = -np.einsum("tij,tj->ti", g.Hinv, r) - np.einsum("tij,tj->ti", g.S, p_next)
-    z = linear_recursion(g.M, np.einsum("tij,tj->ti", problem.B, k), problem.z0)
+    z = linear_recursion(g.M, np.einsum("tij,tj->ti", problem.B, k), problem.z0, g.band_z)
     v = np.einsum("tij,tj->ti", g.K, z[:-1]) + k
     return z, v, k
 

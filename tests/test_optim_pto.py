@@ -373,3 +373,64 @@ def test_history_arrays_for_plots():
     np.testing.assert_array_equal(var, [r.terms["variance"] for r in res.history])
     assert res.history_array("value").shape == (6,) and res.status == "max_iterations"
     assert np.all(res.history_array("t_gradient") >= 0)
+
+
+def _checked_direction(dyn, x, u, gx, gu, s):
+    """The descent direction through the public, fully checked path (LQProblem, solve_lq)."""
+    from aippms_opt.solvers import LQProblem, solve_lq
+
+    A, B = dyn.jacobians(x[:-1], u)
+    T, n, m = B.shape
+    problem = LQProblem(
+        A=A,
+        B=B,
+        Q=np.broadcast_to(s.Qn * np.eye(n), (T + 1, n, n)),
+        q=gx,
+        R=np.broadcast_to(s.Rn * np.eye(m), (T, m, m)),
+        r=gu,
+    )
+    return solve_lq(problem, solver="riccati")
+
+
+@pytest.mark.parametrize(
+    "dyn, x0",
+    [
+        (SingleIntegrator(h=1.0, max_speed=0.1), np.array([0.5, 0.5])),
+        (SingleIntegrator(h=0.5, max_speed=None, dim=3), np.zeros(3)),
+        (DoubleIntegrator(h=0.5), np.zeros(4)),
+        (Unicycle(h=0.5), np.array([0.1, 0.2, 0.3])),
+    ],
+)
+def test_fast_descent_step_is_bit_identical_to_the_checked_path(dyn, x0):
+    from aippms_opt.optim import pto
+
+    rng = np.random.default_rng(3)
+    s = PTOSettings(Qn=0.7, Rn=1.3)
+    for T in (5, 17, 5):  # a horizon seen again comes from the per-horizon arrays
+        u = 0.05 * rng.standard_normal((T, dyn.m))
+        x = dyn.rollout(x0, u)
+        gx, gu = rng.standard_normal((T + 1, dyn.n)), rng.standard_normal((T, dyn.m))
+        assert pto._riccati_descent(dyn, x, u, gx, gu, s) is not None  # the fast path is taken
+        ref = _checked_direction(dyn, x, u, gx, gu, s)
+        sol = descent_direction(dyn, x, u, gx, gu, s)
+        z, v, K = pto._direction(dyn, x, u, gx, gu, s)
+        for got in ((sol.z, sol.v, sol.K), (z, v, K)):
+            for a, b in zip(got, (ref.z, ref.v, ref.K), strict=True):
+                assert a.tobytes() == b.tobytes()
+        assert sol.objective == ref.objective and sol.k.tobytes() == ref.k.tobytes()
+
+
+def test_fast_descent_step_keeps_the_checked_errors():
+    dyn = SingleIntegrator()
+    u = np.zeros((4, 2))
+    x = dyn.rollout(np.zeros(2), u)
+    gx, gu = np.ones((5, 2)), np.ones((4, 2))
+    gx[2, 1] = np.nan
+    with pytest.raises(ProblemError, match=r"LQProblem.q has a non-finite entry at index \(2, 1\)"):
+        descent_direction(dyn, x, u, gx, gu)
+    with pytest.raises(ProblemError, match="x must have shape"):
+        descent_direction(dyn, x[:-1], u, np.ones((4, 2)), gu)
+    bad = u.copy()
+    bad[1, 0] = np.inf
+    with pytest.raises(ProblemError, match="controls must be finite"):
+        descent_direction(dyn, x, bad, np.ones((5, 2)), gu)

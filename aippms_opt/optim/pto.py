@@ -43,7 +43,7 @@ from threadpoolctl import ThreadpoolController
 from aippms_opt.errors import CapabilityError, PlannerError, ProblemError
 from aippms_opt.optim import constraints as cons_mod
 from aippms_opt.optim.constraints import ConstraintTerm
-from aippms_opt.optim.dynamics import Dynamics
+from aippms_opt.optim.dynamics import Dynamics, SingleIntegrator
 from aippms_opt.optim.linesearch import armijo_search, make_trial
 from aippms_opt.optim.objectives import Objective, ObjectiveTerm
 from aippms_opt.solvers import (
@@ -51,10 +51,11 @@ from aippms_opt.solvers import (
     LQSolution,
     capable_solvers,
     check_capabilities,
-    riccati_gains,
+    riccati,
     solve_lq,
     solver_info,
 )
+from aippms_opt.solvers.cache import SetupCache
 from aippms_opt.solvers.problem import DEFAULT_BALL_SIDES
 
 __all__ = [
@@ -335,8 +336,18 @@ def descent_direction(
     ``constraints`` are ``LQProblem`` keyword arguments (``v_min``, ``E``, ``F``, ``ball_center``,
     ...; see :func:`aippms_opt.optim.constraints.linearise`). Returns the backend's
     :class:`~aippms_opt.solvers.LQSolution`; if the backend gives no gains, ``K`` is filled from
-    :func:`~aippms_opt.solvers.riccati_gains` on the same problem.
+    the Riccati gains of the same problem (:func:`~aippms_opt.solvers.riccati_gains`).
+
+    Without constraints, with the built-in "riccati" backend and no solver options, the problem
+    is built from per-horizon arrays (:func:`_riccati_descent`) and handed to the backend
+    directly: the same numbers as through ``LQProblem(...)`` and ``solve_lq``, without their
+    checks of arrays built here.
     """
+    fast = None if constraints else _riccati_descent(dynamics, x, u, gx, gu, settings)
+    if fast is not None:
+        sol = riccati.solve(fast[0], None, {})
+        if sol.ok:
+            return sol
     A, B = dynamics.jacobians(x[:-1], u)
     T, n, m = B.shape
     problem = LQProblem(
@@ -355,10 +366,101 @@ def descent_direction(
         raise_on_failure=raise_on_failure,
         **settings.solver_options,
     )
-    if sol.K is None:
-        K, _ = riccati_gains(problem.A, problem.B, problem.Q, problem.R)
-        sol = dataclasses.replace(sol, K=K)
+    if sol.K is None:  # the gains riccati_gains gives, from the solvers' cache
+        sol = dataclasses.replace(sol, K=riccati.cached_gains(problem).K)
     return sol
+
+
+#: Per-horizon arrays of the unconstrained descent problem: ``(T, n, m, Qn, Rn, jacobians)`` ->
+#: ``(A, B, Q, R, z0, gains)``, read-only (``A, B, gains`` only for constant Jacobians).
+_HORIZONS: SetupCache[tuple] = SetupCache(64)
+
+
+def _riccati_descent(
+    dynamics: Dynamics, x: np.ndarray, u: np.ndarray, gx: np.ndarray, gu: np.ndarray, s: PTOSettings
+) -> tuple[LQProblem, Any] | None:
+    """The unconstrained descent problem and its Riccati gains, or None for the checked path.
+
+    Used with the built-in "riccati" backend and no solver options only. ``Q = Qn I``,
+    ``R = Rn I`` and ``z0 = 0`` are built once per horizon as ``LQProblem`` would build them
+    (the same read-only float64 arrays); so are ``A = I``, ``B = h I`` of the
+    :class:`SingleIntegrator` (what its ``jacobians`` returns) and their gains. Other dynamics
+    give their Jacobians each call (copied and checked for shape and finiteness like
+    ``LQProblem`` does). ``q``, ``r`` are copied; when anything is not finite or has the wrong
+    shape, None sends the caller to ``LQProblem(...)`` and ``solve_lq``, which raise the usual
+    errors.
+    """
+    if s.solver_options or s.solver.lower() != "riccati" or solver_info("riccati") != _RICCATI:
+        return None
+    if not all(isinstance(a, np.ndarray) for a in (x, u, gx, gu)) or u.ndim != 2:
+        return None
+    T, m = u.shape
+    n = dynamics.n
+    if x.shape != (T + 1, n) or m != dynamics.m:
+        return None
+    constant = type(dynamics).jacobians is SingleIntegrator.jacobians
+    key = (T, n, m, s.Qn, s.Rn, dynamics.h if constant else None)
+    entry = _HORIZONS.get(key)
+    if entry is None:
+        entry = _horizon_arrays(dynamics, T, n, m, s, constant)
+        _HORIZONS.put(key, entry)
+    A, B, Q, R, z0, gains = entry
+    if constant and not np.isfinite(u).all():  # SingleIntegrator.jacobians refuses it
+        return None
+    if A is None:
+        A, B = dynamics.jacobians(x[:-1], u)
+        A, B = _frozen_copy(A), _frozen_copy(B)
+        if A.shape != (T, n, n) or B.shape != (T, n, m) or not _finite(A, B):
+            return None
+    q, r = _frozen_copy(gx), _frozen_copy(gu)
+    if q.shape != (T + 1, n) or r.shape != (T, m) or not _finite(q, r):
+        return None
+    problem = LQProblem._trusted(A=A, B=B, Q=Q, q=q, R=R, r=r, z0=z0)
+    return problem, gains
+
+
+def _horizon_arrays(
+    dynamics: Dynamics, T: int, n: int, m: int, s: PTOSettings, constant: bool
+) -> tuple:
+    Q = _frozen_copy(np.broadcast_to(s.Qn * np.eye(n), (T + 1, n, n)))
+    R = _frozen_copy(np.broadcast_to(s.Rn * np.eye(m), (T, m, m)))
+    z0 = _frozen_copy(np.zeros(n))
+    if not constant:
+        return None, None, Q, R, z0, None
+    eye = np.broadcast_to(np.eye(n), (T, n, n)).copy()  # SingleIntegrator.jacobians
+    A, B = _frozen_copy(eye), _frozen_copy(dynamics.h * eye)
+    gains = riccati.cached_gains(LQProblem._trusted(A=A, B=B, Q=Q, R=R))
+    return A, B, Q, R, z0, gains
+
+
+def _frozen_copy(a: np.ndarray) -> np.ndarray:
+    """A read-only float64 copy, as ``LQProblem`` stores its arrays."""
+    out = np.array(a, dtype=np.float64)
+    out.flags.writeable = False
+    return out
+
+
+def _finite(*arrays: np.ndarray) -> bool:
+    return all(np.isfinite(a).all() for a in arrays)
+
+
+_RICCATI = solver_info("riccati")
+
+
+def _direction(
+    dynamics: Dynamics, x: np.ndarray, u: np.ndarray, gx: np.ndarray, gu: np.ndarray, s: PTOSettings
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``z, v, K`` of :func:`descent_direction` (unconstrained), without the LQSolution."""
+    fast = _riccati_descent(dynamics, x, u, gx, gu, s)
+    if fast is not None:
+        problem, gains = fast
+        if gains is None:
+            gains = riccati.cached_gains(problem)
+        z, v, _ = riccati.solve_riccati(problem, gains)
+        if np.isfinite(z).all() and np.isfinite(v).all():
+            return z, v, gains.K
+    sol = descent_direction(dynamics, x, u, gx, gu, s)
+    return sol.z, sol.v, sol.K
 
 
 def project(
@@ -608,7 +710,7 @@ def _optimize(
         t0 = clock()
         theta = 1.0
         if cons is None:
-            sol = descent_direction(dynamics, x, u, gx, gu, s)
+            z, v, K = _direction(dynamics, x, u, gx, gu, s)
         else:
             # The linearised constraints are imposed on ref (z, v): the search starts at the
             # step ref (twice the last accepted one, step0 at first), so every trial of it stays
@@ -630,11 +732,11 @@ def _optimize(
                 infeasible |= sol.status == "infeasible"
             if sol.ok:
                 sol = dataclasses.replace(sol, z=sol.z / ref, v=sol.v / ref, k=None)
-        z, v, K = sol.z, sol.v, sol.K
+            z, v, K = sol.z, sol.v, sol.K
         dd = float(np.vdot(gx, z) + np.vdot(gu, v))
         stat = math.sqrt(s.Qn * float(np.vdot(z, z)) + s.Rn * float(np.vdot(v, v)))
         t_desc = clock() - t0
-        if not sol.ok:  # constrained descent only: Riccati always returns a direction
+        if cons is not None and not sol.ok:  # Riccati always returns a direction
             history.append(
                 IterationRecord(
                     it, J, terms, 0.0, math.nan, False, 0, t_grad, t_desc, 0.0, 0.0,
