@@ -24,6 +24,7 @@ ORDER = [
     "reliability",
     "performance_horizon",
     "performance_ergodic",
+    "performance_descent",
 ]
 
 HEADER = """# Benchmarks

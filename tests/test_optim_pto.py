@@ -377,19 +377,10 @@ def test_history_arrays_for_plots():
 
 def _checked_direction(dyn, x, u, gx, gu, s):
     """The descent direction through the public, fully checked path (LQProblem, solve_lq)."""
-    from aippms_opt.solvers import LQProblem, solve_lq
+    from aippms_opt.solvers import descent_problem, solve_lq
 
     A, B = dyn.jacobians(x[:-1], u)
-    T, n, m = B.shape
-    problem = LQProblem(
-        A=A,
-        B=B,
-        Q=np.broadcast_to(s.Qn * np.eye(n), (T + 1, n, n)),
-        q=gx,
-        R=np.broadcast_to(s.Rn * np.eye(m), (T, m, m)),
-        r=gu,
-    )
-    return solve_lq(problem, solver="riccati")
+    return solve_lq(descent_problem(gx, gu, A, B, Q_n=s.Qn, R_n=s.Rn), solver="riccati")
 
 
 @pytest.mark.parametrize(
