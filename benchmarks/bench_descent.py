@@ -122,6 +122,7 @@ def measure_episodes() -> dict:
 
 
 def compare(old_paths: list[str], new_paths: list[str]) -> str:
+    """Markdown tables of the medians over the repeats, before/after ratios, hash agreement."""
     old = [json.load(open(p)) for p in old_paths]
     new = [json.load(open(p)) for p in new_paths]
 
@@ -157,11 +158,10 @@ def compare(old_paths: list[str], new_paths: list[str]) -> str:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", help="write the measurement here")
-    p.add_argument("--compare", nargs="+", help="OLD.json ... -- NEW.json ...")
-    args = p.parse_args(argv)
+    p.add_argument("--compare", nargs="+", metavar="FILE", help="old JSON files, then -- new")
+    args, rest = p.parse_known_args(argv)
     if args.compare:
-        cut = args.compare.index("--")
-        print(compare(args.compare[:cut], args.compare[cut + 1 :]))
+        print(compare(args.compare, [f for f in rest if f != "--"]))
         return
     from aippms_opt.optim.pto import single_threaded_blas
 
