@@ -54,9 +54,9 @@ def parse_method(text: str) -> tuple[str, str, dict]:
 
 class Spy:
     """Keeps every optimiser result of one episode and counts the forward passes of the variance
-    objectives (full: kernels and factorisation; noise only: the factorisation) by where they
-    were asked for: the line search, a gradient, the drill refinement, anything else (drill
-    proposals, selection rounds)."""
+    objectives (full: kernels and factorisation; noise only: the factorisation; cached: nothing)
+    by where they were asked for: the line search, a gradient, the drill refinement, anything
+    else (drill proposals, selection rounds)."""
 
     def __init__(self) -> None:
         self.results: list = []
@@ -83,15 +83,24 @@ class Spy:
 
         return wrapper
 
-    def _count(self, kind):
-        def wrapper(orig):
-            def wrapped(*args, **kwargs):
-                self.forwards[f"{kind} ({self._where[-1]})"] += 1
-                return orig(*args, **kwargs)
+    def _count(self, orig):
+        """Classifies each forward pass by what the objective's cache held before it."""
 
-            return wrapped
+        def wrapped(obj, Xc, nc, *rest):
+            if rest:  # TraceObjective: the scratch arrays of this candidate count
+                ws = rest[0]
+                same_x = ws.key_X is not None and np.array_equal(ws.key_X, Xc)
+                reusable = same_x and ws.has_B
+                same_n = same_x and np.array_equal(ws.key_n, nc)
+            else:  # IntegratedVarianceObjective
+                key = obj._key
+                same_x = key is not None and np.array_equal(key[0], Xc)
+                reusable, same_n = same_x, same_x and np.array_equal(key[1], nc)
+            kind = "cached" if same_n else ("noise only" if reusable else "full")
+            self.forwards[f"{kind} ({self._where[-1]})"] += 1
+            return orig(obj, Xc, nc, *rest)
 
-        return wrapper
+        return wrapped
 
     def _moves(self, orig):
         """Counts accepted steps by how far they move the plan (max over states)."""
@@ -121,9 +130,7 @@ class Spy:
         self._patch(gp_pto_module, "refine_drills", self._context("refine"))
         self._patch(Objective, "term_values_and_gradient", self._context("gradient"))
         for cls in (TraceObjective, IntegratedVarianceObjective):
-            self._patch(cls, "_forward" if cls is TraceObjective else "_ensure_forward",
-                        self._count("full"))  # fmt: skip
-            self._patch(cls, "_factor", self._count("factor"))
+            self._patch(cls, "_ensure_forward", self._count)
         return self
 
     def __exit__(self, *exc):
