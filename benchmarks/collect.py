@@ -22,6 +22,7 @@ ORDER = [
     "problems",
     "experiments",
     "reliability",
+    "performance",
     "performance_horizon",
     "performance_ergodic",
     "performance_descent",

@@ -5,7 +5,8 @@ seeds, best in bold), GP-PTO and gp-pto-joint against MCTS-DPW on the same world
 Wilcoxon signed-rank test of the variance reduction at 5 %), the planning time per call (median /
 90th percentile of every call, from ``plan_times.parquet``), the wall time by method, and, with
 ``--previous OLD.csv``, how the faithful methods' metrics compare with an earlier sweep of the
-same worlds (run by run).
+same worlds (run by run); with ``--slack DIR``, GP-PTO with ``drill_payment="slack"`` against the
+same seeds of the main sweep.
 
 Run: ``.venv/bin/python reproduction/main_tables.py runs/sweep [--previous old_table.csv]``
 """
@@ -136,10 +137,27 @@ def against_previous(runs: pd.DataFrame, old: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def slack_table(runs: pd.DataFrame, slack: pd.DataFrame) -> str:
+    """GP-PTO with ``drill_payment="slack"`` against the same seeds of the main sweep."""
+    lines = ["| case | VR end | VR slack | RMSE end | RMSE slack | drills end | drills slack |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+    for b, s in CASES:
+        new = slack[(slack.budget == b) & (slack.sigma_s == s) & (slack.method == "gp-pto")]
+        old = runs[(runs.budget == b) & (runs.sigma_s == s) & (runs.method == "gp-pto")]
+        old = old[old.seed.isin(new.seed)]
+        cells = [100 * old.variance_reduction.mean(), 100 * new.variance_reduction.mean(),
+                 old.final_rmse.mean(), new.final_rmse.mean(), old.n_drills.mean(),
+                 new.n_drills.mean()]  # fmt: skip
+        lines.append(f"| {label(b, s)} | {cells[0]:.1f} | {cells[1]:.1f} | {cells[2]:.3f} | "
+                     f"{cells[3]:.3f} | {cells[4]:.1f} | {cells[5]:.1f} |")  # fmt: skip
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("folder")
     ap.add_argument("--previous", help="table.csv of an earlier sweep of the same worlds")
+    ap.add_argument("--slack", help="sweep folder of gp-pto with drill_payment=slack")
     args = ap.parse_args()
     folder = Path(args.folder)
     runs = pd.read_csv(folder / "table.csv")
@@ -157,6 +175,9 @@ def main() -> None:
     print(plan_times(folder, methods))
     print("\n### Wall time by method\n")
     print(wall_times(runs, methods))
+    if args.slack:
+        print("\n### GP-PTO with drill_payment=slack, same seeds\n")
+        print(slack_table(runs, pd.read_csv(Path(args.slack) / "table.csv")))
     if args.previous:
         print("\n### The faithful methods against the earlier sweep\n")
         print(against_previous(runs, pd.read_csv(args.previous)))

@@ -6,7 +6,9 @@ drills per run and plan time per step (mean +- std over seeds), the paired Wilco
 tests (two-sided, scipy) of a method against the others, drills per run by sigma_s, and the plan
 time ratio to gp-pto.
 
-Run: ``.venv/bin/python reproduction/sensing_tables.py runs/sensing runs/sensing-selection``
+Run: ``.venv/bin/python reproduction/sensing_tables.py runs/sweep runs/sensing-selection`` (the
+main sweep holds gp-pto, gp-pto-joint and mcts-dpw; ``--common-seeds`` for the seeds every listed
+method has).
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ def main() -> None:
     parser.add_argument(
         "--methods", default="gp-pto,gp-pto-joint,gp-pto-relaxed,gp-pto-exact,mcts-dpw"
     )
+    parser.add_argument("--n", type=int, default=50, help="seeds per case (other counts are shown)")
     parser.add_argument(
         "--common-seeds",
         action="store_true",
@@ -91,7 +94,7 @@ def main() -> None:
             for m in methods:
                 vals = [r[key] for r in runs[m][case].values()]
                 cell = fmt.format(np.mean(vals), np.std(vals)) if vals else "-"
-                cells.append(f"{cell} (n={len(vals)})" if vals and len(vals) != 20 else cell)
+                cells.append(f"{cell} (n={len(vals)})" if vals and len(vals) != args.n else cell)
             print(f"| {case_label(*case)} | " + " | ".join(cells) + " |")
     print("\n### Paired Wilcoxon tests of the variance reduction (two-sided)\n")
     pairs = [(a, b) for a, b in [("gp-pto-joint", "mcts-dpw"), ("gp-pto-joint", "gp-pto")]]
