@@ -122,6 +122,51 @@ def test_stepwise_integrator_against_single_integrator_and_a_loop():
         StepwiseIntegrator([1.0, 0.0], 0.1)
 
 
+@pytest.mark.parametrize("seed, K_kind", [(0, "riccati"), (1, "random"), (2, "random")])
+def test_stepwise_line_search_trials_equal_the_reference_projection(seed, K_kind):
+    """make_trial's fast evaluator of the stepwise integrator gives the reference projection's
+    arrays bit for bit over the whole step grid (free prefix, clamped steps), and rejects early
+    only candidates the full objective rejects too."""
+    from aippms_opt.optim import BoundaryTerm, GoalTerm, descent_direction
+    from aippms_opt.optim.linesearch import ReferenceTrial, make_trial
+    from aippms_opt.planners.gp_pto_horizon import StepwiseTrial
+
+    rng = np.random.default_rng(seed)
+    h = np.concatenate([np.ones(12), rng.integers(2, 9, 5).astype(float)])
+    T = len(h)
+    dyn = StepwiseIntegrator(h, 0.1)
+    x0 = rng.uniform(0.1, 0.9, 2)
+    w = dyn.clamp_control(dyn.controls(rng.normal(scale=0.06, size=(T, 2))))
+    x = dyn.rollout(x0, w)
+    J = GoalTerm((1.0, 1.0), Q_f=1000.0) + ControlTerm(R=0.1) + BoundaryTerm(c=1e5)
+    _, gx, gu = J.term_values_and_gradient(x, w)
+    if K_kind == "riccati":
+        sol = descent_direction(dyn, x, w, gx, gu)
+        z, v, K = sol.z, sol.v, sol.K
+    else:  # a direction that does not satisfy the dynamics and full gains
+        z, v = rng.normal(scale=0.3, size=(T + 1, 2)), rng.normal(scale=0.3, size=(T, 2))
+        z[0] = 0.0
+        K = rng.normal(scale=0.4, size=(T, 2, 2))
+    fast = make_trial(dyn, J, x0, x, w, z, v, K)
+    ref = ReferenceTrial(dyn, x0, x, w, z, v, K)
+    assert isinstance(fast, StepwiseTrial)
+    Jx = J.value(x, w)
+    kinds = set()
+    for k in range(51):
+        g = 100.0 * 0.5**k
+        limit = Jx - 1e-6 * g
+        got, want = fast(g, limit), ref(g, limit)
+        if got is None:
+            assert J.term_values_below(want[0], want[1], limit) is None
+            kinds.add("early")
+            continue
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        speed = np.linalg.norm(dyn.velocities(got[1]), axis=1)
+        kinds.add("clamped" if (speed >= 0.1 * (1 - 1e-12)).any() else "free")
+    assert "clamped" in kinds and len(kinds) >= 2
+
+
 def test_scaled_controls_carry_the_unit_steps_control_cost_and_metric():
     rng = np.random.default_rng(3)
     h = np.array([1.0, 1.0, 4.0, 3.0])

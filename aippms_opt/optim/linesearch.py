@@ -145,7 +145,13 @@ def make_trial(
     dynamics: Dynamics, objective: Objective, x0, x, u, z, v, K, *, fast: bool = True
 ) -> ReferenceTrial | PlanarTrial:
     """The trial evaluator of one line search: :class:`PlanarTrial` when ``fast`` and the
-    dynamics project exactly like the planar single integrator, else :class:`ReferenceTrial`."""
+    dynamics project exactly like the planar single integrator; the dynamics' own
+    ``fast_trial(objective, x0, x, u, z, v, K)`` when ``fast`` and it has one (a trial evaluator
+    with :class:`PlanarTrial`'s contract: the reference projection's numbers, ``None`` only for a
+    candidate the reference would reject); else :class:`ReferenceTrial`."""
+    own = getattr(dynamics, "fast_trial", None)
+    if fast and own is not None:
+        return own(objective, x0, x, u, z, v, K)
     planar = (
         isinstance(dynamics, SingleIntegrator)
         and type(dynamics).project is SingleIntegrator.project
