@@ -3,6 +3,7 @@ feasibility, backend agreement, stopping rules, best-iterate tracking, perturbat
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import casadi as ca
@@ -460,3 +461,30 @@ def test_fast_descent_step_keeps_the_checked_errors():
     bad[1, 0] = np.inf
     with pytest.raises(ProblemError, match="controls must be finite"):
         descent_direction(dyn, x, bad, np.ones((5, 2)), gu)
+
+
+@pytest.mark.parametrize("line_search", ["warm", "expand"])
+def test_min_move_search_starting_below_the_cut_tries_the_smallest_step_that_moves(line_search):
+    # the first search accepts a tiny step (a steep gradient); the next direction is 1000x
+    # shorter, so the warm start (twice the last step) moves the plan by less than min_move:
+    # the search must still try the steps that move it by min_move, not fail untried
+    calls, rho, min_move = [], 1.0, 0.01
+
+    def fn(x, u):
+        return -x[-1, 0] + (1e6 if abs(x[-1, 0]) > rho else 0.0)
+
+    def grad(x, u):
+        calls.append(1)
+        gx = np.zeros_like(x)
+        gx[-1, 0] = -1e4 if len(calls) == 1 else -10.0
+        return gx, np.zeros_like(u)
+
+    dyn, x0, u0 = SingleIntegrator(max_speed=None), np.zeros(2), np.zeros((1, 2))
+    s = PTOSettings(max_iters=2, line_search=line_search, min_move=min_move, stall_iters=0)
+    res = optimize(dyn, CallableTerm(fn, grad), x0, u0, s)
+    first, second = res.history[1], res.history[2]
+    assert first.accepted and first.step < 1e-3
+    assert second.n_evals >= 1 and second.accepted, res.status
+    calls.clear()
+    after_first = optimize(dyn, CallableTerm(fn, grad), x0, u0, dataclasses.replace(s, max_iters=1))
+    assert np.abs(res.x - after_first.x).max() >= min_move  # the second step moved the plan

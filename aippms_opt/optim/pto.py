@@ -163,9 +163,11 @@ class PTOSettings:
         Smallest move worth a trial (>= 0; 0, docs/method.md §3: the whole step grid). A search
         tries only the steps ``g`` with ``g max(max|z|, max|v|) >= min_move``, i.e. whose
         candidate ``(x + g z, u + g v)`` moves some state or control by at least ``min_move``;
-        when none of them is acceptable the search fails. Steps below that do not change a plan
-        (``1e-6`` on the unit square is far below the evaluation grid's 0.01), yet a failing
-        search tries all of them, each with a full objective evaluation.
+        when none of them is acceptable the search fails. A warm start (``line_search="warm"`` or
+        ``"expand"``) below the cut starts at the smallest step that moves the plan by
+        ``min_move`` (the constrained descent keeps its start ``ref``). Steps below the cut do
+        not change a plan (``1e-6`` on the unit square is far below the evaluation grid's 0.01),
+        yet a failing search tries all of them, each with a full objective evaluation.
     dd_tol : float
         Stop when ``-D < dd_tol`` (>= 0; 1e-6).
     stall_tol, stall_iters : float, int
@@ -783,6 +785,10 @@ def _optimize(
         if s.min_move > 0.0:  # only the steps that move the plan by min_move at least
             reach = max(float(np.abs(z).max(initial=0.0)), float(np.abs(v).max(initial=0.0)))
             grid = [g for g in steps if g * reach >= s.min_move]
+            if cons is None and grid:
+                # a warm start below the cut starts at the smallest step that moves the plan
+                # (under constraints the steps above ref are not covered by the linearisation)
+                k0 = min(k0, len(grid) - 1)
         ls = armijo_search(trial, ls_objective, J_ls, dd_ls, s.armijo_c, grid, k0, expand, deadline)
         accepted = ls.k is not None
         step = steps[ls.k] if accepted else 0.0
