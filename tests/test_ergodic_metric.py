@@ -227,3 +227,23 @@ def test_term_lower_bound_holds_and_keeps_the_line_search_decisions():
     ]
     assert np.array_equal(out[0].u, out[1].u) and out[0].value == out[1].value
     assert out[0].iterations == out[1].iterations and out[0].iterations > 10
+
+
+def test_term_settings_changed_after_construction_are_not_served_from_stale_constants():
+    # the fast path's constants (k pi / L, h_k, Lambda_k) follow K, bounds and dims when they
+    # are reassigned: the numbers stay the module functions' for the term's current settings
+    rng = np.random.default_rng(4)
+    x = rng.uniform(0.0, 2.0, (31, 2))
+    u = np.zeros((30, 2))
+    term = ErgodicTerm(K=4)
+    term.value(x, u)  # the constants of the first settings are in use
+    term.bounds, term.target = (0.0, 2.0), uniform_coefficients(4, (0.0, 2.0))
+    assert term.value(x, u) == ergodic_metric(x, term.target, 4, (0.0, 2.0))
+    term.K, term.target = 3, uniform_coefficients(3, (0.0, 2.0))
+    v, gx, _ = term.value_and_gradient(x, u)
+    ref_v, ref_g = ergodic_metric_and_gradient(x, term.target, 3, (0.0, 2.0))
+    assert v == ref_v and np.array_equal(gx, ref_g)
+    term.dims = (1, 0)
+    assert term.value(x, u) == ergodic_metric(x[:, [1, 0]], term.target, 3, (0.0, 2.0))
+    term.dims, term.bounds = (0, 1), np.array([0.0, 2.0])  # an array: checked as when built
+    assert term.value(x, u) == ergodic_metric(x, term.target, 3, (0.0, 2.0))

@@ -339,8 +339,12 @@ class ErgodicTerm(ObjectiveTerm):
             raise ProblemError(f"ErgodicTerm: dims must be two distinct state indices, got {dims}.")
         self.dims = dims
         self.name = str(name)
-        # constants of every evaluation (the expressions of the module functions, computed once)
-        (x0, x1), (y0, y1) = _axes(self.bounds)
+        self._constants()
+
+    def _constants(self) -> None:
+        """The constants of every evaluation (the expressions of the module functions, computed
+        once), for the settings ``(K, bounds, dims)`` they were computed from."""
+        (x0, x1), (y0, y1) = _axes(_check_bounds(self.bounds))
         self._lo = (x0, y0)
         self._kpx = np.arange(self.K + 1) * (math.pi / (x1 - x0))
         self._kpy = (
@@ -348,7 +352,8 @@ class ErgodicTerm(ObjectiveTerm):
         )
         self._h = basis_norms(self.K, self.bounds)
         self._lam = basis_weights(self.K)
-        self._plain = dims == (0, 1)
+        self._plain = self.dims == (0, 1)
+        self._for = (self.K, self.bounds, self.dims)
 
     @classmethod
     def from_lattice(cls, phi: np.ndarray, **kwargs: object) -> ErgodicTerm:
@@ -368,6 +373,9 @@ class ErgodicTerm(ObjectiveTerm):
     def _planar(self, x: np.ndarray) -> np.ndarray | None:
         """The positions ``[T+1, 2]`` when ``x`` holds only them and is finite, else None (then
         the checked module functions evaluate, or say what is wrong)."""
+        K, bounds, dims = self._for
+        if K is not self.K or bounds is not self.bounds or dims is not self.dims:
+            self._constants()  # settings reassigned since (identity: no array comparison)
         if (
             self._plain
             and type(x) is np.ndarray
