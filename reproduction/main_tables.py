@@ -128,7 +128,10 @@ def against_previous(runs: pd.DataFrame, old: pd.DataFrame) -> str:
                 a, b = float(row[c]), float(row[c + "_old"])
                 if math.isnan(a) and math.isnan(b):
                     continue
-                rel = abs(a - b) / max(abs(b), 1e-300)
+                # a metric that became or stopped being NaN is an (infinite) difference
+                rel = (
+                    math.inf if math.isnan(a) or math.isnan(b) else abs(a - b) / max(abs(b), 1e-300)
+                )
                 worst = max(worst, rel)
                 ok &= rel <= 1e-9 or a == b
             equal += ok
