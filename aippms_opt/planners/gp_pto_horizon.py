@@ -261,7 +261,8 @@ def expand(c: Coarse) -> tuple[np.ndarray, tuple[int, ...]]:
 
 def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
     """``c`` with its last ``n_pay`` unit steps removed from the tail (None if the tail is too
-    short or a drilled macro-step would go); macro-controls keep their values."""
+    short or a drilled macro-step would shrink or go: its drill would move); macro-controls keep
+    their values."""
     h = c.h[c.window :].astype(int).copy()
     u = c.u[c.window :]
     k = len(h)
