@@ -193,7 +193,7 @@ def test_term_fast_path_is_bit_identical_to_the_module_functions(bounds, Kk):
         ref_v, ref_g = ergodic_metric_and_gradient(x, target, Kk, bounds)
         assert v == 1.7 * ref_v
         assert np.array_equal(gx, 1.7 * ref_g) and np.array_equal(gu, u)
-        # a Fortran-ordered or integer-valued input takes the checked copy: the same numbers
+        # a Fortran-ordered input (fast path) and an integer one (checked copy): the same numbers
         assert term.value(np.asfortranarray(x), u) == term.value(x, u)
     xi = np.array([[0, 1], [1, 0], [1, 1]])
     assert term.value(xi, np.zeros((2, 2))) == term.value(xi.astype(float), np.zeros((2, 2)))
