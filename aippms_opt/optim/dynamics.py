@@ -36,6 +36,7 @@ __all__ = [
     "Unicycle",
     "CasadiDynamics",
     "norm_clamp",
+    "displacement_rollout",
     "project_trajectory",
 ]
 
@@ -278,10 +279,7 @@ class SingleIntegrator(Dynamics):
         return A, self.h * A.copy()
 
     def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-        x0 = self._check_state(x0)
-        u = self._check_controls(u)
-        steps = self.h * self.clamp_control(u)
-        return np.vstack([x0, x0 + np.cumsum(steps, axis=0)])
+        return displacement_rollout(self, x0, u, self.h)
 
     def project(
         self, x0: np.ndarray, alpha: np.ndarray, mu: np.ndarray, K: np.ndarray
@@ -289,6 +287,16 @@ class SingleIntegrator(Dynamics):
         if self.n == 2:
             return _project_si2(x0, alpha, mu, K, self.h, self.max_speed)
         return super().project(x0, alpha, mu, K)
+
+
+def displacement_rollout(dyn: Dynamics, x0: np.ndarray, u: np.ndarray, scale: Any) -> np.ndarray:
+    """The rollout of an integrator ``x_{t+1} = x_t + scale_t clamp(u)_t`` (``scale`` a number or
+    one per step, ``[T, 1]``): the cumulative sum of the steps, checked like
+    :meth:`Dynamics.rollout`."""
+    x0 = dyn._check_state(x0)
+    u = dyn._check_controls(u)
+    steps = scale * dyn.clamp_control(u)
+    return np.vstack([x0, x0 + np.cumsum(steps, axis=0)])
 
 
 def _project_si2(

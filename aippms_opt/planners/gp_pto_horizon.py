@@ -45,7 +45,7 @@ import numpy as np
 
 from aippms_opt.errors import PlannerError, ProblemError
 from aippms_opt.optim import Objective, SingleIntegrator, optimize
-from aippms_opt.optim.dynamics import Dynamics, norm_clamp
+from aippms_opt.optim.dynamics import Dynamics, displacement_rollout, norm_clamp
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -141,10 +141,7 @@ class StepwiseIntegrator(Dynamics):
         return A, A * self.scale[:, None, None]
 
     def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-        x0 = self._check_state(x0)
-        u = self._check_controls(u)
-        steps = self._S * self.clamp_control(u)
-        return np.vstack([x0, x0 + np.cumsum(steps, axis=0)])
+        return displacement_rollout(self, x0, u, self._S)
 
     def project(
         self, x0: np.ndarray, alpha: np.ndarray, mu: np.ndarray, K: np.ndarray
