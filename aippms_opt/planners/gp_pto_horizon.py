@@ -45,7 +45,7 @@ import numpy as np
 
 from aippms_opt.errors import PlannerError, ProblemError
 from aippms_opt.optim import Objective, SingleIntegrator, optimize
-from aippms_opt.optim.dynamics import Dynamics, norm_clamp
+from aippms_opt.optim.dynamics import Dynamics, displacement_rollout, norm_clamp
 from aippms_opt.optim.linesearch import EARLY_REJECT_RTOL, _box
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
@@ -142,10 +142,7 @@ class StepwiseIntegrator(Dynamics):
         return A, A * self.scale[:, None, None]
 
     def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-        x0 = self._check_state(x0)
-        u = self._check_controls(u)
-        steps = self._S * self.clamp_control(u)
-        return np.vstack([x0, x0 + np.cumsum(steps, axis=0)])
+        return displacement_rollout(self, x0, u, self._S)
 
     def fast_trial(self, objective: Objective, x0, x, u, z, v, K) -> StepwiseTrial:
         """The line search's trial evaluator for these dynamics (:class:`StepwiseTrial`)."""
@@ -348,7 +345,8 @@ def expand(c: Coarse) -> tuple[np.ndarray, tuple[int, ...]]:
 
 def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
     """``c`` with its last ``n_pay`` unit steps removed from the tail (None if the tail is too
-    short or a drilled macro-step would go); macro-controls keep their values."""
+    short or a drilled macro-step would shrink or go: its drill would move); macro-controls keep
+    their values."""
     h = c.h[c.window :].astype(int).copy()
     u = c.u[c.window :]
     k = len(h)
