@@ -47,7 +47,7 @@ def cell_table(runs: pd.DataFrame, methods: list[str], key: str, scale: float, d
         stats = {}
         for m in methods:
             v = scale * runs[(runs.method == m) & (runs.budget == b) & (runs.sigma_s == s)][key]
-            stats[m] = (v.mean(), v.std(ddof=0), len(v))
+            stats[m] = (v.mean(), v.std(ddof=1), len(v))
         pick = (max if best == "max" else min)(stats, key=lambda m: stats[m][0])
         cells = []
         for m in methods:
