@@ -70,22 +70,37 @@ class PlanarTrial:
     Same arithmetic as ``SingleIntegrator.project`` (``dynamics._project_si2``):
     the open-loop prefix while the candidate is feasible (``|x_t - alpha_t| <= tol``, speed within
     the clamp), accumulated like ``numpy.cumsum``; then the Riccati-gain feedback with the clamp.
+    Subclasses for other planar integrators give per-step constants (:meth:`step_constants`) and
+    the clamp's rounding (:attr:`sqrt_clamp`) of their own projection.
     """
 
-    def __init__(self, dynamics: SingleIntegrator, objective: Objective, x0, x, u, z, v, K) -> None:
+    #: The clamp as ``StepwiseIntegrator.project`` rounds it (``|u| > cap``, scale ``cap / |u|``
+    #: with ``|u| = sqrt(|u|^2)``) instead of ``SingleIntegrator.project``'s (``|u|^2 > cap^2``,
+    #: scale ``cap / (|u|^2)**0.5``): the two differ in the last bit for some inputs.
+    sqrt_clamp = False
+
+    def __init__(self, dynamics: Dynamics, objective: Objective, x0, x, u, z, v, K) -> None:
         T = u.shape[0]
-        self.T, self.h = T, float(dynamics.h)
-        self.cap = math.inf if dynamics.max_speed is None else float(dynamics.max_speed)
+        self.T = T
         self.x, self.z = x, z
         self.x0 = (float(x0[0]), float(x0[1]))
-        # one row per step: x_t, z_t, u_t, v_t, K_t (row-major) as Python floats
-        self.rows = np.concatenate((x[:-1], z[:-1], u, v, K.reshape(T, 4)), axis=1).tolist()
+        # one row per step: x_t, z_t, u_t, v_t, K_t (row-major), then the step's constants, as
+        # Python floats
+        data = np.concatenate((x[:-1], z[:-1], u, v, K.reshape(T, 4)), axis=1).tolist()
+        steps = self.step_constants(dynamics, T)
+        self.rows = [(*r, *c) for r, c in zip(data, steps, strict=True)]
         self.box = _box(objective)
 
+    def step_constants(self, dynamics: Dynamics, T: int) -> list[tuple[float, float, float]]:
+        """Per step ``(h_t, bound on |mu_t|^2 of the open-loop prefix, clamp radius)``."""
+        h = float(dynamics.h)  # type: ignore[attr-defined]
+        speed = dynamics.max_speed  # type: ignore[attr-defined]
+        cap = math.inf if speed is None else float(speed)
+        return [(h, cap * cap, cap)] * T
+
     def __call__(self, g: float, limit: float) -> tuple[np.ndarray, np.ndarray] | None:
-        h, cap = self.h, self.cap
-        cap2 = cap * cap
-        tol = -1.0  # the feasibility tolerance of _project_si2, computed when first needed
+        sqrt_clamp = self.sqrt_clamp
+        tol = -1.0  # the feasibility tolerance of the projection, computed when first needed
         if self.box is None:
             lo, hi, room = -math.inf, math.inf, math.inf
         else:
@@ -97,16 +112,16 @@ class PlanarTrial:
         X = [px, py]
         U: list[float] = []
         free = True
-        for xa, xb, za, zb, ua, ub, va, vb, k0, k1, k2, k3 in self.rows:
+        for xa, xb, za, zb, ua, ub, va, vb, k0, k1, k2, k3, h, thr, cap in self.rows:
             a0 = xa + g * za  # alpha_t
             a1 = xb + g * zb
             ux = ua + g * va  # mu_t
             uy = ub + g * vb
             if free:
-                if ux * ux + uy * uy > cap2:
+                if ux * ux + uy * uy > thr:
                     free = False
                 else:
-                    if tol < 0.0:  # from the whole candidate x + g z, as _project_si2 does
+                    if tol < 0.0:  # from the whole candidate x + g z, as the projection does
                         tol = 1e-12 * (1.0 + float(np.abs(self.x + g * self.z).max(initial=0.0)))
                     free = not (abs(px - a0) > tol or abs(py - a1) > tol)
             if free:  # open loop: x_{t+1} = x0 + cumsum(h mu)
@@ -120,7 +135,11 @@ class PlanarTrial:
                 ux = ux + k0 * ex + k1 * ey
                 uy = uy + k2 * ex + k3 * ey
                 s2 = ux * ux + uy * uy
-                if s2 > cap2:
+                if sqrt_clamp:
+                    norm = math.sqrt(s2)
+                    if norm > cap:
+                        ux, uy = ux * (cap / norm), uy * (cap / norm)
+                elif s2 > thr:
                     s = cap / s2**0.5
                     ux *= s
                     uy *= s

@@ -46,7 +46,7 @@ import numpy as np
 from aippms_opt.errors import PlannerError, ProblemError
 from aippms_opt.optim import Objective, SingleIntegrator, optimize
 from aippms_opt.optim.dynamics import Dynamics, displacement_rollout, norm_clamp
-from aippms_opt.optim.linesearch import EARLY_REJECT_RTOL, _box
+from aippms_opt.optim.linesearch import PlanarTrial
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -188,86 +188,27 @@ class StepwiseIntegrator(Dynamics):
         return np.array(xs).reshape(T + 1, 2), np.array(us).reshape(T, 2)
 
 
-class StepwiseTrial:
+class StepwiseTrial(PlanarTrial):
     """Line-search trial evaluator of :class:`StepwiseIntegrator` (``make_trial``'s fast path).
 
-    :meth:`StepwiseIntegrator.project` of the candidate ``(x + g z, u + g v)`` on Python floats,
-    with the candidate formed per step and the same arithmetic (the open-loop prefix accumulated
-    like ``numpy.cumsum``, the clamp ``cap / sqrt(|w|^2)`` per step), so the trajectory is that of
-    the reference evaluator bit for bit; and, like
-    :class:`~aippms_opt.optim.linesearch.PlanarTrial`, a rollout that leaves the objective's
-    boundary box is rejected (``None``) as soon as its boundary penalty exceeds ``limit``.
+    :class:`~aippms_opt.optim.linesearch.PlanarTrial` with :meth:`StepwiseIntegrator.project`'s
+    arithmetic: the step ``sqrt(h_t) w_t``, the open-loop prefix while ``|w_t|^2 <= h_t
+    max_speed^2`` and the clamp ``sqrt(h_t) max_speed / |w_t|``, so the trajectory is that of
+    the reference evaluator bit for bit, with the same early rejection of rollouts that leave the
+    boundary box.
     """
 
-    def __init__(self, dynamics: StepwiseIntegrator, objective: Objective, x0, x, u, z, v, K):
-        T = u.shape[0]
+    sqrt_clamp = True
+
+    def step_constants(self, dynamics: Dynamics, T: int) -> list[tuple[float, float, float]]:
+        assert isinstance(dynamics, StepwiseIntegrator)
         dynamics._check_length(T)
-        self.T, self.x, self.z = T, x, z
-        self.x0 = (float(x0[0]), float(x0[1]))
         ms = dynamics.max_speed
         ms2 = ms**2
-        scale = dynamics.scale.tolist()
-        h = dynamics.h.tolist()
-        # one row per step: x_t, z_t, u_t, v_t, K_t (row-major), then sqrt(h_t), the free test's
-        # bound h_t max_speed^2 and the clamp radius sqrt(h_t) max_speed, as Python floats
-        data = np.concatenate((x[:-1], z[:-1], u, v, K.reshape(T, 4)), axis=1).tolist()
-        self.rows = [(*r, s, ht * ms2, s * ms) for r, s, ht in zip(data, scale, h, strict=True)]
-        self.box = _box(objective)
-
-    def __call__(self, g: float, limit: float) -> tuple[np.ndarray, np.ndarray] | None:
-        tol = -1.0  # StepwiseIntegrator.project's feasibility tolerance, when first needed
-        if self.box is None:
-            lo, hi, room = -math.inf, math.inf, math.inf
-        else:
-            lo, hi, c = self.box
-            room = (limit + EARLY_REJECT_RTOL * abs(limit)) / c
-        x0a, x0b = self.x0
-        px, py = x0a, x0b
-        c0 = c1 = pen = 0.0
-        X = [px, py]
-        U: list[float] = []
-        free = True
-        sqrt = math.sqrt
-        for xa, xb, za, zb, ua, ub, va, vb, k0, k1, k2, k3, st, thr, cap in self.rows:
-            a0 = xa + g * za
-            a1 = xb + g * zb
-            ux = ua + g * va
-            uy = ub + g * vb
-            if free:
-                if ux * ux + uy * uy > thr:
-                    free = False
-                else:
-                    if tol < 0.0:
-                        tol = 1e-12 * (1.0 + float(np.abs(self.x + g * self.z).max(initial=0.0)))
-                    free = not (abs(px - a0) > tol or abs(py - a1) > tol)
-            if free:
-                c0 += st * ux
-                c1 += st * uy
-                px = c0 + x0a
-                py = c1 + x0b
-            else:
-                ex = px - a0
-                ey = py - a1
-                ux = ux + k0 * ex + k1 * ey
-                uy = uy + k2 * ex + k3 * ey
-                norm = sqrt(ux * ux + uy * uy)
-                if norm > cap:
-                    ux, uy = ux * (cap / norm), uy * (cap / norm)
-                px += st * ux
-                py += st * uy
-            U.append(ux)
-            U.append(uy)
-            X.append(px)
-            X.append(py)
-            if px < lo or px > hi or py < lo or py > hi:
-                for p in (px, py):
-                    if p > hi:
-                        pen += (p - hi) * (p - hi)
-                    elif p < lo:
-                        pen += (lo - p) * (lo - p)
-                if pen > room:
-                    return None
-        return np.array(X).reshape(self.T + 1, 2), np.array(U).reshape(self.T, 2)
+        return [
+            (s, h * ms2, s * ms)
+            for s, h in zip(dynamics.scale.tolist(), dynamics.h.tolist(), strict=True)
+        ]
 
 
 def tail_sizes(n_tail: int, points: int, cuts: tuple[int, ...] = ()) -> np.ndarray:
