@@ -156,6 +156,17 @@ def slack_table(runs: pd.DataFrame, slack: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def read_table(folder: Path) -> pd.DataFrame:
+    """A sweep folder's ``table.csv``, or a one-line error naming what is missing."""
+    path = Path(folder) / "table.csv"
+    if not path.is_file():
+        raise SystemExit(
+            f"main_tables: {path} does not exist; pass the --out folder of a finished "
+            "'aippms bench' run (the table is written when the sweep ends)."
+        )
+    return pd.read_csv(path)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("folder")
@@ -163,7 +174,7 @@ def main() -> None:
     ap.add_argument("--slack", help="sweep folder of gp-pto with drill_payment=slack")
     args = ap.parse_args()
     folder = Path(args.folder)
-    runs = pd.read_csv(folder / "table.csv")
+    runs = read_table(folder)
     runs = runs[runs.status != "error"]
     methods = [m for m in METHODS if m in set(runs.method)]
     print("### Variance reduction (%)\n")
@@ -180,9 +191,11 @@ def main() -> None:
     print(wall_times(runs, methods))
     if args.slack:
         print("\n### GP-PTO with drill_payment=slack, same seeds\n")
-        print(slack_table(runs, pd.read_csv(Path(args.slack) / "table.csv")))
+        print(slack_table(runs, read_table(Path(args.slack))))
     if args.previous:
         print("\n### The faithful methods against the earlier sweep\n")
+        if not Path(args.previous).is_file():
+            raise SystemExit(f"main_tables: --previous {args.previous} is not a table.csv file.")
         print(against_previous(runs, pd.read_csv(args.previous)))
 
 
