@@ -21,7 +21,7 @@ from pathlib import Path
 
 from aippms_opt.cli_options import (
     add_field_args,
-    belief_options,
+    belief_flags,
     field_world,
     parse_formats,
     parse_options,
@@ -143,9 +143,10 @@ def _run_conflicts(args: argparse.Namespace) -> list[str]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from aippms_opt.belief import split_belief_options
     from aippms_opt.planners import make_planner
     from aippms_opt.problems import RoverProblem
-    from aippms_opt.simulate import EpisodeInterrupted, HyperparameterSettings, run_episode
+    from aippms_opt.simulate import EpisodeInterrupted, run_episode
 
     conflicts = _run_conflicts(args)
     if conflicts:
@@ -161,9 +162,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         **field_world(args),
     )
     settings = parse_options(args.option)
-    settings.update(belief_options(args))
+    # the belief settings, typed and validated once: -O keys (deprecated) under the flags
+    hyper, planner_settings = split_belief_options(settings)
+    hyper = belief_flags(args, hyper)
+    settings = {**planner_settings, **hyper.to_options()}
     # fail on a bad method, setting or output folder before the episode, not after it
-    _, planner_settings = HyperparameterSettings.split(settings)
     make_planner(args.method, **planner_settings).reset(problem.make_facts(), problem.planner_rng())
     out = Path(args.out)
     writable_folder(out)
@@ -179,7 +182,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         record = run_episode(
             problem,
             args.method,
-            planner_settings=settings,
+            planner_settings=planner_settings,
+            belief_settings=hyper,
             progress=sys.stderr.isatty(),
             keep_plans=args.keep_plans,
         )

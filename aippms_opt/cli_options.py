@@ -14,6 +14,7 @@ import ast
 import importlib
 import tempfile
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from aippms_opt.errors import PlannerError, UsageError
@@ -23,6 +24,7 @@ __all__ = [
     "add_field_args",
     "field_world",
     "belief_options",
+    "belief_flags",
     "parse_options",
     "parse_formats",
     "register_planners",
@@ -146,7 +148,8 @@ def writable_folder(out: Path) -> None:
 
 def add_field_args(p: argparse.ArgumentParser) -> None:
     """``--field FILE [--field-key K] [--bounds ...] [--start x,y] [--goal x,y]`` and the belief
-    settings ``--hyperparameters fixed|learn``, ``--refit-every``, ``--belief-length-scale``."""
+    settings ``--hyperparameters fixed|learn``, ``--refit-every``, ``--belief-length-scale``,
+    ``--belief-mean``, ``--belief-variance``, ``--belief-kernel``, ``--learn-noise``."""
     p.add_argument(
         "--field", default=None, metavar="FILE", help="your own map: .npy, .npz, .csv or .tif"
     )
@@ -177,6 +180,29 @@ def add_field_args(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help="the belief's initial length scale (default 0.1 of the domain's longer side)",
+    )
+    p.add_argument(
+        "--belief-mean",
+        choices=("zero", "constant", "linear"),
+        default=None,
+        help="the belief's mean: 'zero' (default, the paper's), 'constant' or 'linear' (learned)",
+    )
+    p.add_argument(
+        "--belief-variance",
+        type=float,
+        default=None,
+        help="the belief's initial signal variance (default 1; learning: 100 x the noise variance)",
+    )
+    p.add_argument(
+        "--belief-kernel",
+        choices=("se", "matern12", "matern32", "matern52"),
+        default=None,
+        help="the belief's kernel family (default se)",
+    )
+    p.add_argument(
+        "--learn-noise",
+        action="store_true",
+        help="with --hyperparameters learn, also learn the spectrometer's noise variance",
     )
 
 
@@ -219,12 +245,29 @@ def field_world(args: argparse.Namespace) -> dict[str, object]:
 
 
 def belief_options(args: argparse.Namespace) -> dict[str, object]:
-    """The belief-layer planner settings of ``--hyperparameters`` and friends."""
-    out: dict[str, object] = {}
-    if args.hyperparameters is not None:
-        out["hyperparameters"] = args.hyperparameters
-    if args.refit_every is not None:
-        out["refit_every"] = args.refit_every
-    if args.belief_length_scale is not None:
-        out["belief_length_scale"] = args.belief_length_scale
-    return out
+    """The belief flags (``--hyperparameters``, ``--belief-mean``, ...) as flat planner-settings
+    keys (:meth:`~aippms_opt.belief.BeliefSettings.to_options`: the names sweeps store), validated
+    once as a :class:`~aippms_opt.belief.BeliefSettings`."""
+    return belief_flags(args).to_options()
+
+
+def belief_flags(args: argparse.Namespace, base: object = None):
+    """The :class:`~aippms_opt.belief.BeliefSettings` of the belief flags on top of ``base``
+    (default: the defaults); bad values are a one-line :class:`UsageError`."""
+    from aippms_opt.belief import BeliefSettings  # lazy, like cli.py's: a fast `aippms --help`
+
+    given = {
+        "hyperparameters": args.hyperparameters,
+        "refit_every": args.refit_every,
+        "length_scale": args.belief_length_scale,
+        "mean": getattr(args, "belief_mean", None),
+        "variance": getattr(args, "belief_variance", None),
+        "kernel": getattr(args, "belief_kernel", None),
+        "learn_noise": True if getattr(args, "learn_noise", False) else None,
+    }
+    given = {k: v for k, v in given.items() if v is not None}
+    settings = base if isinstance(base, BeliefSettings) else BeliefSettings()
+    try:
+        return replace(settings, **given)
+    except PlannerError as exc:
+        raise UsageError(f"bad belief flag: {exc}") from exc

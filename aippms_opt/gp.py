@@ -10,15 +10,23 @@ d           dimension of the domain (2 for the rover)
 X, y        observed points and values                                  ``[k, d]``, ``[k]``
 sigma_n^2   one noise variance per observation (``noise_var``)          ``[k]``
 k(x, x')    squared-exponential kernel  s^2 exp(-|x - x'|^2 / (2 l^2))
-m0          constant prior mean (``prior_mean``)
+m(x)        prior mean: the constant ``m0`` (``prior_mean``, mean model ``"zero"``) or
+            ``h(x)^T beta`` with ``beta`` the GLS estimate (``"constant"``, ``"linear"``)
+H           the mean model's regressors at X                            ``[k, p]``
 A           K_XX + diag(sigma_n^2) + jitter I                           ``[k, k]``
 L           lower Cholesky factor of A (kept, grown by appending rows)  ``[k, k]``
-z           L^{-1} (y - m0)                                             ``[k]``
+z           L^{-1} (y - m(X))                                           ``[k]``
 ==========  ==========================================================  ==========
 
 Posterior at query points Xq (``[q, d]``), with V = L^{-1} K_Xq (``[k, q]``)::
 
-    mean = m0 + V^T z,        cov = K_qq - V^T V,        var = diag(cov) clipped at 0.
+    mean = m(Xq) + V^T z,        cov = K_qq - V^T V,        var = diag(cov) clipped at 0.
+
+With a learned mean (``mean="constant"`` or ``"linear"``) the belief keeps ``L^{-1} y`` and
+``L^{-1} H`` (grown row by row like ``L``) and ``beta = argmin |L^{-1} y - L^{-1} H beta|`` (the GLS
+estimate) after every update. ``beta`` is plugged in (empirical Bayes): its uncertainty is not
+integrated out, so the posterior variance is the zero-mean formula above, the one the planners'
+variance objective and the metrics use (docs/method.md §2).
 
 Adding observations appends rows to L (block Cholesky): with ``L21^T = L^{-1} K_X,new`` and
 ``S = K_new,new + diag(noise) + jitter I - L21 L21^T``, the factor becomes
@@ -31,7 +39,7 @@ The kernel lives in :mod:`aippms_opt.kernels` and the building blocks
 (``cholesky_escalating``, ``tri_solve``, ``tri_inverse`` and the ``check_*`` validators) in
 :mod:`aippms_opt.linalg`; the trace objective of GP-PTO and its gradient live in
 :mod:`aippms_opt.gp_objective`. All are re-exported here. Imports flow one way:
-``linalg -> kernels -> gp_objective -> gp``.
+``linalg -> kernels -> hyper, gp_objective -> gp``.
 """
 
 from __future__ import annotations
@@ -48,6 +56,13 @@ from aippms_opt.gp_objective import (
     expected_improvement,
     posterior_trace,
     trace_and_grad,
+)
+from aippms_opt.hyper import (
+    EXACT_NOISE,
+    MEAN_MODELS,
+    fit_hyperparameters,
+    gls_coefficients,
+    mean_basis,
 )
 from aippms_opt.kernels import Kernel, SquaredExponential, se_kernel
 from aippms_opt.linalg import (
@@ -134,11 +149,16 @@ class GPBelief:
     kernel
         The covariance function (paper defaults: length scale 0.1, variance 1).
     prior_mean
-        Constant prior mean ``m0`` (paper: 0).
+        Constant prior mean ``m0`` (paper: 0) of the ``"zero"`` mean model, and the prediction of
+        the other models before any reading.
     jitter
         Added to every diagonal entry of ``A`` on top of the observation's noise variance, >= 0.
     dim
         Dimension ``d`` of the domain (2 for the rover).
+    mean
+        The mean model: ``"zero"`` (the fixed ``prior_mean``, the paper's), ``"constant"`` or
+        ``"linear"`` (``beta`` of ``h(x) = 1`` or ``(1, x)`` estimated by generalised least squares
+        from the readings, module docstring).
 
     Notes
     -----
@@ -154,6 +174,7 @@ class GPBelief:
         jitter: float = 1e-10,
         *,
         dim: int = 2,
+        mean: str = "zero",
     ) -> None:
         if not isinstance(kernel, Kernel):
             raise BeliefError(
@@ -165,7 +186,14 @@ class GPBelief:
         self.kernel = kernel
         self.prior_mean = check_scalar("prior_mean", prior_mean)
         self.jitter = check_scalar("jitter", jitter, minimum=0.0)
+        if mean not in MEAN_MODELS:
+            raise BeliefError(f"mean must be one of {MEAN_MODELS}, got {mean!r}.")
         self.dim = dim
+        self.mean = mean
+        self._p = mean_basis(mean, np.zeros((0, dim))).shape[1]
+        self._beta = np.zeros(self._p)
+        #: The spectrometer's noise variance as last learned (``None``: the sensor's own).
+        self.learned_noise: float | None = None
         self._k = 0
         self._allocate(16)
 
@@ -177,10 +205,13 @@ class GPBelief:
         k, d = src._k, self.dim
         X, L = np.zeros((capacity, d)), np.zeros((capacity, capacity))
         y, noise, jit, z = (np.zeros(capacity) for _ in range(4))
+        Hw = np.zeros((capacity, self._p))
         if k:
             X[:k], L[:k, :k], y[:k] = src._X[:k], src._L[:k, :k], src._y[:k]
             noise[:k], jit[:k], z[:k] = src._noise[:k], src._jit[:k], src._z[:k]
+            Hw[:k] = src._Hw[:k]
         self._X, self._L, self._y, self._noise, self._jit, self._z = X, L, y, noise, jit, z
+        self._Hw = Hw
         self._k = k
 
     @staticmethod
@@ -221,8 +252,29 @@ class GPBelief:
 
     @property
     def whitened_residual(self) -> np.ndarray:
-        """``z = L^{-1} (y - prior_mean)``, ``[k]``."""
-        return self._readonly(self._z[: self._k])
+        """``z = L^{-1} (y - m(X))``, ``[k]``.
+
+        In reading order its entries are the sequential standardised prediction errors: entry
+        ``i`` is ``(y_i - E[y_i | y_<i]) / sd(y_i | y_<i)`` under the current hyperparameters (for
+        a learned mean, with ``beta`` from all the readings), so its squares sum to a chi-square
+        statistic of the model's fit.
+        """
+        if not self._p:
+            return self._readonly(self._z[: self._k])
+        k = self._k
+        return self._readonly(self._z[:k] - self._Hw[:k] @ self._beta)
+
+    @property
+    def mean_coefficients(self) -> np.ndarray:
+        """``beta`` of the mean model (``[p]``; empty for ``"zero"``), a copy."""
+        return self._beta.copy()
+
+    def prior_mean_at(self, Xq: object) -> np.ndarray:
+        """The prior mean ``m(Xq)`` ``[q]`` (``prior_mean`` before any reading)."""
+        Q = check_points("Xq", Xq, self.dim)
+        if not self._p or not self._k:
+            return np.full(Q.shape[0], self.prior_mean)
+        return mean_basis(self.mean, Q) @ self._beta
 
     @property
     def y_min(self) -> float:
@@ -230,9 +282,10 @@ class GPBelief:
         return float(self._y[: self._k].min()) if self._k else math.inf
 
     def __repr__(self) -> str:
+        mean = "" if self.mean == "zero" else f", mean={self.mean!r}"
         return (
             f"GPBelief(n_obs={self._k}, kernel={self.kernel!r}, prior_mean={self.prior_mean!r}, "
-            f"jitter={self.jitter!r}, dim={self.dim})"
+            f"jitter={self.jitter!r}, dim={self.dim}{mean})"
         )
 
     # -- conditioning -------------------------------------------------------------------------
@@ -260,12 +313,15 @@ class GPBelief:
         k, kern, s2 = self._k, self.kernel, self.kernel.variance
         S = kern.matrix(Xn, Xn)
         S[np.diag_indices(b)] += nn + self.jitter
-        r = yn - self.prior_mean
+        r = yn - self.prior_mean if not self._p else yn.copy()
+        Hn = mean_basis(self.mean, Xn) if self._p else None
         if k:
             L = self._L[:k, :k]
             L21t = tri_solve(L, kern.matrix(self._X[:k], Xn))  # [k, b] = L^{-1} K_X,new
             S -= L21t.T @ L21t
             r -= L21t.T @ self._z[:k]
+            if Hn is not None:
+                Hn -= L21t.T @ self._Hw[:k]
         L22, extra = cholesky_escalating(S, self.jitter, s2, what="the new observations' block")
         z_new = tri_solve(L22, r)
         if k + b > self._X.shape[0]:
@@ -278,12 +334,17 @@ class GPBelief:
         self._L[new, new] = L22
         self._z[new] = z_new
         self._k = k + b
+        if Hn is not None:
+            self._Hw[new] = tri_solve(L22, Hn)
+            self._beta = gls_coefficients(self._Hw[: k + b], self._z[: k + b])
 
     def copy(self) -> GPBelief:
         """An independent copy (arrays copied, nothing refactorised)."""
         out = GPBelief.__new__(GPBelief)
         out.kernel, out.prior_mean, out.jitter, out.dim = (
             self.kernel, self.prior_mean, self.jitter, self.dim)  # fmt: skip
+        out.mean, out._p, out._beta = self.mean, self._p, self._beta.copy()
+        out.learned_noise = self.learned_noise
         out._allocate(self._k + 16, source=self)  # headroom for a few more observations
         return out
 
@@ -305,6 +366,8 @@ class GPBelief:
         restarts: int = 2,
         priors: dict[str, tuple[float, float]] | None = None,
         rng: np.random.Generator | int | None = 0,
+        normalise: bool = False,
+        warn_at_bounds: bool = False,
     ):
         """Type-II maximum likelihood of the kernel on the readings; the belief is refitted.
 
@@ -315,7 +378,10 @@ class GPBelief:
         log-uniform
         starts from ``rng``; ``priors`` ``{"length_scale": (mu, sigma), ...}`` add normal priors on
         the log-parameters (MAP). The same optimum as scikit-learn's ``GaussianProcessRegressor``
-        with ``ConstantKernel * RBF`` / ``* Matern`` (and ``+ WhiteKernel``) on the same bounds. See
+        with ``ConstantKernel * RBF`` / ``* Matern`` (and ``+ WhiteKernel``) on the same bounds. A
+        learned mean (``"constant"``, ``"linear"``) is profiled out: its GLS coefficients at every
+        kernel value. ``normalise`` runs the optimiser on standardised readings (the same optimum
+        in any units); ``warn_at_bounds`` warns for each parameter that ends on a bound. See
         :mod:`aippms_opt.hyper`.
 
         Returns
@@ -324,8 +390,6 @@ class GPBelief:
             The fitted values and the log marginal likelihood; :attr:`kernel` (and the noise of the
             noisy readings) now hold them and the factor is rebuilt.
         """
-        from aippms_opt.hyper import EXACT_NOISE, fit_hyperparameters
-
         k = self._k
         noise = np.array(self._noise[:k])
         fit = fit_hyperparameters(
@@ -342,9 +406,13 @@ class GPBelief:
             restarts=restarts,
             priors=priors,
             rng=rng,
+            mean=self.mean,
+            normalise=normalise,
+            warn_at_bounds=warn_at_bounds,
         )
         if fit.noise_var is not None:
             noise[noise > EXACT_NOISE] = fit.noise_var
+            self.learned_noise = fit.noise_var
         self.refit(fit.kernel, noise_var=noise)
         return fit
 
@@ -371,10 +439,14 @@ class GPBelief:
         """
         Q = check_points("Xq", Xq, self.dim)
         q, k, s2 = Q.shape[0], self._k, self.kernel.variance
-        mean = np.full(q, self.prior_mean)
+        if self._p and k:
+            mean = mean_basis(self.mean, Q) @ self._beta
+            z = self._z[:k] - self._Hw[:k] @ self._beta
+        else:
+            mean, z = np.full(q, self.prior_mean), self._z[:k]
         if k:
             V = tri_solve(self._L[:k, :k], self.kernel.matrix(self._X[:k], Q))
-            mean += V.T @ self._z[:k]
+            mean += V.T @ z
         if full_cov:
             cov = self.kernel.matrix(Q, Q)
             if k:

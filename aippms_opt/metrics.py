@@ -25,7 +25,13 @@ EI).
   is refined), with
   ``integrated_variance_reduction`` its (max - min) / max;
 * ``variance_reduction``: (max - min) / max of the trace history;
-* ``n_drills``, ``drill_positions``, plan-time statistics and ``goal_reached``.
+* ``n_drills``, ``drill_positions``, plan-time statistics and ``goal_reached``;
+* with a learned or learned-mean belief (the record's settings say ``hyperparameters="learn"`` or
+  a ``belief_mean`` other than ``"zero"``), also ``belief_variance_reduction`` and
+  ``belief_final_rmse``: the same statistics under the model the belief learns from all the
+  episode's readings (its kernel, signal variance, noise and mean; :func:`belief_metrics`).
+  Variance reduction is a ratio, so under a belief whose signal variance follows the readings it
+  is the same for a map in any units.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from aippms_opt.belief import LEGACY_KEYS, final_belief, split_belief_options
 from aippms_opt.errors import BeliefError, RecordError
 from aippms_opt.gp import SquaredExponential, cholesky_escalating, expected_improvement
 from aippms_opt.gp_integrated import box_product_integral
@@ -57,6 +64,7 @@ __all__ = [
     "metric_histories",
     "variance_reduction",
     "episode_metrics",
+    "belief_metrics",
 ]
 
 
@@ -255,7 +263,8 @@ def episode_metrics(
     goal = np.asarray(record.case.get("goal", (1.0, 1.0)), dtype=float)
     goal_reached = bool(len(traj) and np.linalg.norm(traj[-1] - goal) <= settings.goal_tolerance)
     times = np.asarray(record.plan_times, dtype=float)
-    return {
+    extra = belief_metrics(record, settings) if _belief_learned(record) else {}
+    return extra | {
         "trace": h["trace"].tolist(),
         "rmse": h["rmse"].tolist(),
         "ei": h["ei"].tolist(),
@@ -275,4 +284,52 @@ def episode_metrics(
         "plan_time_median": float(np.median(times)) if times.size else 0.0,
         "plan_time_p90": float(np.percentile(times, 90)) if times.size else 0.0,
         "plan_time_max": float(times.max()) if times.size else 0.0,
+    }
+
+
+def _belief_learned(record: EpisodeRecord) -> bool:
+    """Whether the record's belief was learned or had a learned mean (its settings say so)."""
+    st = record.settings
+    return st.get("hyperparameters") == "learn" or st.get("belief_mean", "zero") != "zero"
+
+
+def belief_metrics(
+    record: EpisodeRecord, settings: EvaluationSettings = DEFAULT_EVALUATION
+) -> dict[str, float]:
+    """Variance reduction and final RMSE under the belief's model (module docstring).
+
+    The model is :func:`aippms_opt.belief.final_belief` of the record's belief settings (its
+    ``settings``) on all the record's readings: with ``hyperparameters="learn"`` the kernel,
+    signal variance, noise and mean learned from them all; otherwise the fixed kernel with the
+    mean model's GLS coefficients. The readings are replayed in order for the variance history.
+    """
+    bounds = record_bounds(record)
+    settings = domain_evaluation(settings, bounds)
+    grid = evaluation_grid(settings.grid, bounds)
+    truth = lattice_value(record.true_map, grid, bounds)
+    X, y, s, spent = record.observation_arrays()
+    belief_settings, _ = split_belief_options(
+        {k: v for k, v in record.settings.items() if k in LEGACY_KEYS or k.startswith("belief_")}
+    )
+    belief = final_belief(
+        belief_settings,
+        X,
+        y,
+        s,
+        scale=domain_scale(bounds),
+        sensor_noise=float(record.case["sigma_s"]) ** 2,
+        seed=int(record.case["seed"]),
+    )
+    kernel = belief.kernel
+    prior = kernel.diag(grid)
+    trace = np.full(len(X) + 1, float(prior.sum()))
+    if len(X):
+        V = solve_triangular(belief.cholesky, kernel.matrix(X, grid), lower=True)
+        trace[1:] = np.maximum(prior - np.cumsum(V * V, axis=0), 0.0).sum(axis=1)
+    mean = belief.predict(grid)[0]
+    units = np.arange(int(np.floor(record.budget + 1e-9)) + 1, dtype=float)
+    counts = np.searchsorted(spent, units + 1e-9, side="right")
+    return {
+        "belief_variance_reduction": variance_reduction(trace[counts]),
+        "belief_final_rmse": float(np.sqrt(np.mean((mean - truth) ** 2))),
     }

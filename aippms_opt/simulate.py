@@ -27,18 +27,17 @@ Guarantees, whatever the planner does:
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from aippms_opt.belief import LEGACY_KEYS, BeliefLayer, BeliefSettings, split_belief_options
 from aippms_opt.errors import PlannerError
 from aippms_opt.gp import GPBelief, SquaredExponential
-from aippms_opt.kernels import KERNELS, make_kernel
 from aippms_opt.metrics import DEFAULT_EVALUATION, EvaluationSettings, episode_metrics
 from aippms_opt.planners import Planner, RoverState, make_planner
 from aippms_opt.problems import UNIT_BOUNDS, RoverProblem, RoverWorld, first_crossing, stream_rng
@@ -48,6 +47,7 @@ __all__ = [
     "run_episode",
     "make_belief",
     "EpisodeInterrupted",
+    "BeliefSettings",
     "HyperparameterSettings",
     "HYPERPARAMETER_KEYS",
 ]
@@ -64,104 +64,16 @@ class EpisodeInterrupted(KeyboardInterrupt):
 
 _EPS = 1e-9
 
-#: Settings of the belief layer that every planner takes (in ``planner_settings`` or as keywords
-#: of :func:`run_episode`); the simulator applies them, the planner never sees them.
-HYPERPARAMETER_KEYS = (
-    "hyperparameters",
-    "refit_every",
-    "belief_length_scale",
-    "belief_variance",
-    "belief_kernel",
-    "hyper_restarts",
-)
+#: The deprecated flat belief-layer keys of ``planner_settings`` (see :data:`LEGACY_KEYS`).
+HYPERPARAMETER_KEYS = tuple(LEGACY_KEYS)
+#: Deprecated alias of :class:`~aippms_opt.belief.BeliefSettings`.
+HyperparameterSettings = BeliefSettings
 
 
 def make_belief(length_scale: float = 0.1, variance: float = 1.0, prior_mean: float = 0.0):
     """The planning belief of docs/method.md §2: SE kernel (0.1, 1), zero prior mean, no
     readings."""
     return GPBelief(SquaredExponential(length_scale, variance), prior_mean=prior_mean)
-
-
-@dataclass(frozen=True)
-class HyperparameterSettings:
-    """How the simulator treats the belief's kernel hyperparameters (every planner takes these).
-
-    Parameters
-    ----------
-    hyperparameters
-        ``"fixed"`` (the given kernel throughout, docs/method.md §2) or ``"learn"``: type-II
-        maximum likelihood (:meth:`GPBelief.fit_hyperparameters`) before a planning call once
-        ``refit_every`` new readings have come in (and at least 3 in all), warm-started from the
-        current values.
-    refit_every
-        Readings between refits (>= 1).
-    belief_length_scale, belief_variance
-        The initial kernel when no belief is given (default 0.1 of the domain's longer side, 1); a
-        list gives one length scale per axis (ARD).
-    belief_kernel
-        Its family: "se" (docs/method.md §2), "matern12", "matern32" or "matern52"
-        (:func:`aippms_opt.kernels.make_kernel`).
-    hyper_restarts
-        Random restarts per refit besides the warm start (from the seed's "hyper" stream).
-    length_scale_bounds, variance_bounds
-        Bounds of the fit, the length scale's relative to the domain's longer side.
-    """
-
-    hyperparameters: str = "fixed"
-    refit_every: int = 5
-    belief_length_scale: float | tuple[float, ...] | None = None
-    belief_variance: float = 1.0
-    belief_kernel: str = "se"
-    hyper_restarts: int = 2
-    length_scale_bounds: tuple[float, float] = (0.02, 2.0)
-    variance_bounds: tuple[float, float] = (0.01, 10.0)
-
-    def __post_init__(self) -> None:
-        if self.hyperparameters not in ("fixed", "learn"):
-            raise PlannerError(
-                f"hyperparameters must be 'fixed' or 'learn', got {self.hyperparameters!r}."
-            )
-        for name in ("refit_every", "hyper_restarts"):
-            v = getattr(self, name)
-            low = 1 if name == "refit_every" else 0
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise PlannerError(f"{name} must be an integer >= {low}, got {v!r}.")
-        if isinstance(self.belief_length_scale, list):
-            object.__setattr__(self, "belief_length_scale", tuple(self.belief_length_scale))
-        for name in ("belief_length_scale", "belief_variance"):
-            v = getattr(self, name)
-            for x in v if isinstance(v, tuple) else (v,):
-                ok = isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-                if x is not None and not (ok and x > 0):
-                    raise PlannerError(f"{name} must be finite numbers > 0, got {v!r}.")
-        if self.belief_kernel not in KERNELS:
-            raise PlannerError(
-                f"belief_kernel must be one of {sorted(KERNELS)}, got {self.belief_kernel!r}."
-            )
-
-    @classmethod
-    def split(cls, settings: dict[str, Any] | None) -> tuple[HyperparameterSettings, dict]:
-        """The belief-layer settings out of a planner-settings dict, and the rest."""
-        rest = dict(settings or {})
-        mine = {k: rest.pop(k) for k in HYPERPARAMETER_KEYS if k in rest}
-        return cls(**mine), rest
-
-    def to_dict(self, defaults_too: bool = False) -> dict[str, Any]:
-        out = {k: getattr(self, k) for k in HYPERPARAMETER_KEYS}
-        if defaults_too:
-            return out
-        base = HyperparameterSettings()
-        return {k: v for k, v in out.items() if v != getattr(base, k)}
-
-
-def _kernel_entry(step: int, belief: GPBelief, refit: bool) -> dict[str, Any]:
-    return {
-        "step": step,
-        "n_obs": belief.n_obs,
-        "length_scale": belief.kernel.length_scale,
-        "variance": belief.kernel.variance,
-        "refit": refit,
-    }
 
 
 def run_episode(
@@ -177,8 +89,9 @@ def run_episode(
     single_thread: bool = True,
     progress: bool = False,
     keep_plans: bool = False,
-    hyperparameters: str | HyperparameterSettings | None = None,
+    hyperparameters: str | BeliefSettings | None = None,
     refit_every: int | None = None,
+    belief_settings: BeliefSettings | None = None,
 ) -> EpisodeRecord:
     """Run one episode of ``planner`` on the world of ``problem`` and return its record.
 
@@ -190,13 +103,14 @@ def run_episode(
     planner
         A planner instance or a registry name (see :func:`aippms_opt.planners.available_planners`).
     planner_settings
-        Keyword settings for the planner when ``planner`` is a name. The belief-layer keys
-        :data:`HYPERPARAMETER_KEYS` (``hyperparameters="fixed" | "learn"``, ``refit_every``, ...,
-        see :class:`HyperparameterSettings`) are taken out and applied by the simulator, for every
-        planner.
+        Keyword settings for the planner when ``planner`` is a name. Belief settings riding here
+        (a ``belief`` entry, ``belief_<field>`` keys or the deprecated keys
+        :data:`HYPERPARAMETER_KEYS`) are taken out and applied by the simulator
+        (:func:`~aippms_opt.belief.split_belief_options`).
     belief
-        The initial belief (default: :func:`make_belief` with length scale 0.1 of the domain's
-        longer side). It is copied, never mutated.
+        The initial belief (default: the one ``belief_settings`` describe: SE kernel, length
+        scale 0.1 of the domain's longer side, zero mean). It is copied, never mutated; its own
+        kernel and mean model are used.
     max_steps
         Safety limit on executed steps (default: enough for the whole budget at the cheapest step).
     evaluate
@@ -211,8 +125,12 @@ def run_episode(
         Keep every planning call's plan in ``record.planned`` (the positions from the rover's
         position and the drilled ones; for animations). Off by default: records stay small.
 
+    belief_settings
+        The belief layer (:class:`~aippms_opt.belief.BeliefSettings`: mean model, fixed or learned
+        hyperparameters, refit policy, bounds and priors), the same for every planner.
     hyperparameters, refit_every
-        Shortcuts for the belief-layer settings (or a whole :class:`HyperparameterSettings`).
+        Shortcuts for those two fields (``hyperparameters`` may also be a whole
+        :class:`BeliefSettings`).
 
     Raises
     ------
@@ -221,10 +139,21 @@ def run_episode(
         ``status = "interrupted"``.
     """
     method = planner if isinstance(planner, str) else None
-    hyper, planner_settings = HyperparameterSettings.split(planner_settings)
-    if isinstance(hyperparameters, HyperparameterSettings):
-        hyper = hyperparameters
-    elif hyperparameters is not None or refit_every is not None:
+    hyper, planner_settings = split_belief_options(planner_settings)
+    if isinstance(hyperparameters, BeliefSettings):
+        belief_settings, hyperparameters = hyperparameters, None
+    if belief_settings is not None:
+        if not isinstance(belief_settings, BeliefSettings):
+            raise PlannerError(
+                f"belief_settings must be a BeliefSettings, got {type(belief_settings).__name__}."
+            )
+        if not hyper.is_default and hyper != belief_settings:
+            raise PlannerError(
+                "belief settings given twice (in planner_settings and as belief_settings); "
+                "give them once."
+            )
+        hyper = belief_settings
+    if hyperparameters is not None or refit_every is not None:
         hyper = replace(
             hyper,
             hyperparameters=hyperparameters or hyper.hyperparameters,
@@ -239,17 +168,8 @@ def run_episode(
     else:
         world = problem.make_world()
     facts = world.facts
-    if belief is None:
-        ls = hyper.belief_length_scale or 0.1 * facts.scale
-        if hyper.belief_kernel == "se":
-            belief = make_belief(ls, hyper.belief_variance)
-        else:
-            belief = GPBelief(make_kernel(hyper.belief_kernel, ls, hyper.belief_variance))
-    else:
-        belief = belief.copy()
-    learn = hyper.hyperparameters == "learn"
-    hyper_rng = stream_rng(problem.seed, "hyper") if learn else None
-    last_fit, fit_time = 0, 0.0
+    layer = BeliefLayer(hyper, facts, stream_rng(problem.seed, "hyper") if hyper.learn else None)
+    belief = layer.make_belief() if belief is None else belief.copy()
     noise_rng = world.noise_rng()
     min_cost = min(facts.step_cost, facts.drill_cost)
     if max_steps is None:
@@ -286,23 +206,11 @@ def run_episode(
                     step=len(positions) - 1,
                     trajectory=np.array(positions),
                 )
-                refit = learn and belief.n_obs >= 3 and belief.n_obs - last_fit >= hyper.refit_every
-                if refit:
-                    t_fit = time.perf_counter()
-                    belief.fit_hyperparameters(
-                        length_scale_bounds=tuple(
-                            v * facts.scale for v in hyper.length_scale_bounds
-                        ),
-                        variance_bounds=hyper.variance_bounds,
-                        restarts=hyper.hyper_restarts,
-                        rng=hyper_rng,
-                    )
-                    last_fit = belief.n_obs
-                    fit_time = time.perf_counter() - t_fit
-                record.hyperparameters.append(_kernel_entry(len(positions) - 1, belief, refit))
+                entry, fit_time = layer.before_plan(belief, len(positions) - 1)
+                record.hyperparameters.append(entry)
                 t0 = time.perf_counter()
                 plan = planner.plan(state, belief)
-                record.plan_times.append(time.perf_counter() - t0 + (fit_time if refit else 0.0))
+                record.plan_times.append(time.perf_counter() - t0 + fit_time)
                 if len(plan.steps) == 0:
                     break
                 if keep_plans:
@@ -368,10 +276,11 @@ def run_episode(
         if bar is not None:
             bar.close()
 
+    layer.finish(belief)
     record.trajectory = np.array(positions)
     record.status = status
     record.settings = planner.settings_dict()
-    record.settings.update(hyper.to_dict())
+    record.settings.update(hyper.to_options())
     record.wall_time = time.perf_counter() - t_start
     goal_distance = float(np.linalg.norm(record.trajectory[-1] - facts.goal))
     record.goal_reached = goal_distance <= evaluation.goal_tolerance * facts.scale

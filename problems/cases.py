@@ -1,8 +1,13 @@
-"""The 9 benchmark cases of the paper as data (docs/method.md §1).
+"""The 9 benchmark cases of the paper as data (docs/method.md §1), and case families.
 
 Budgets b in {30, 60, 100} times spectrometer noise sigma_s in {0.1, 0.5, 1.0}, 50 trials each;
 trial ``i`` uses seed ``i`` (map, start, noise and planner streams) for every method, so all methods
 run on identical worlds.
+
+A family (:data:`FAMILIES`) is a set of named cases, each a budget, a noise and world settings:
+``"paper"`` is the 9 cases; ``"unknown"`` (:data:`UNKNOWN_CASES`) holds worlds the planner's
+prior does not know (length scale 0.05, 0.1 or 0.2 against the belief's 0.1, a mean far from 0,
+a variance far from the maps' usual one, the Jacksboro terrain), for ``aippms bench --family``.
 """
 
 from __future__ import annotations
@@ -25,6 +30,10 @@ __all__ = [
     "get_case",
     "parse_case",
     "case_names",
+    "FamilyCase",
+    "UNKNOWN_CASES",
+    "FAMILIES",
+    "family_cases",
 ]
 
 BUDGETS: tuple[float, ...] = (30.0, 60.0, 100.0)
@@ -165,3 +174,89 @@ def parse_case(budget: float | str, sigma_s: float | str) -> BenchmarkCase:
         if known.budget == case.budget and abs(known.sigma_s - case.sigma_s) < 1e-12:
             return known
     return case
+
+
+@dataclass(frozen=True)
+class FamilyCase:
+    """A named case of a family: a budget, a spectrometer noise and the world's settings.
+
+    ``world`` holds further :class:`RoverProblem` settings (the map family, the GP length scale,
+    the lattice size, ``map_offset``, ``map_scale``) as ``(key, value)`` pairs.
+    """
+
+    name: str
+    budget: float
+    sigma_s: float
+    world: tuple[tuple[str, object], ...] = ()
+    description: str = ""
+
+    def problem(self, seed: int, **overrides: object) -> RoverProblem:
+        """The world of ``seed`` (overrides change other fields)."""
+        return RoverProblem(
+            budget=self.budget, sigma_s=self.sigma_s, seed=seed, **{**dict(self.world), **overrides}
+        )
+
+
+def _gp(length_scale: float, **extra: object) -> tuple[tuple[str, object], ...]:
+    base = {"map_family": "gp", "gp_length_scale": length_scale, "n": 21, **extra}
+    return tuple(base.items())
+
+
+#: Worlds the planner's prior (SE, length scale 0.1, signal variance 1, mean 0) does not know, at
+#: b = 60 and sigma_s = 0.1 on a 21 x 21 lattice (spacing 0.05, so a length scale of 0.05 is
+#: resolved). The GP maps are rescaled to [0, 0.9] (mean about 0.45, variance about 0.03) before
+#: ``map_offset`` and ``map_scale`` apply.
+UNKNOWN_CASES: tuple[FamilyCase, ...] = (
+    FamilyCase("ls0.05", 60.0, 0.1, _gp(0.05), "GP map, length scale 0.05 (half the prior's)"),
+    FamilyCase("ls0.1", 60.0, 0.1, _gp(0.1), "GP map, length scale 0.1 (the prior's)"),
+    FamilyCase("ls0.2", 60.0, 0.1, _gp(0.2), "GP map, length scale 0.2 (twice the prior's)"),
+    FamilyCase(
+        "mean5", 60.0, 0.1, _gp(0.1, map_offset=5.0), "GP map 0.1 shifted by 5 (mean about 5.45)"
+    ),
+    FamilyCase(
+        "var25",
+        60.0,
+        0.5,
+        _gp(0.1, map_scale=5.0),
+        "GP map 0.1 times 5 (range [0, 4.5], variance about 0.8), sigma_s 0.5",
+    ),
+    FamilyCase(
+        "jacksboro",
+        60.0,
+        0.1,
+        (("map_family", "jacksboro"), ("n", 21)),
+        "a random window of the Jacksboro terrain, rescaled to [0, 0.9]",
+    ),
+)
+
+#: Case families by name: the paper's 9 cases and the worlds the prior does not know.
+FAMILIES: dict[str, tuple[FamilyCase, ...]] = {
+    "paper": tuple(FamilyCase(c.name, c.budget, c.sigma_s) for c in BENCHMARK_CASES),
+    "unknown": UNKNOWN_CASES,
+}
+
+
+def family_cases(name: str) -> tuple[FamilyCase, ...]:
+    """The cases of family ``name`` (``"paper"``, ``"unknown"``), or of ``"family:case,case"``.
+
+    Raises
+    ------
+    ProblemError
+        For an unknown family or case; the message lists the known ones.
+    """
+    family, _, picked = str(name).partition(":")
+    if family not in FAMILIES:
+        raise ProblemError(f"unknown case family {family!r}; known families are {list(FAMILIES)}.")
+    cases = FAMILIES[family]
+    if not picked:
+        return cases
+    by_name = {c.name: c for c in cases}
+    out = []
+    for item in picked.split(","):
+        if item.strip() not in by_name:
+            raise ProblemError(
+                f"unknown case {item.strip()!r} of family {family!r}; its cases are "
+                f"{list(by_name)}."
+            )
+        out.append(by_name[item.strip()])
+    return tuple(out)

@@ -273,6 +273,9 @@ class RoverProblem:
     start
         Start point in the domain, or ``None`` for the paper's jitter rule
         (:func:`jittered_start`, placed relative to the domain).
+    map_offset, map_scale
+        The true map is ``map_offset + map_scale * values`` (default 0 and 1: the values as drawn
+        or given), for worlds whose mean and variance differ from the belief's prior.
     gp_length_scale
         Length scale of the "gp" map family (> 0, relative to the unit square); the belief's 0.1
         by default.
@@ -303,6 +306,8 @@ class RoverProblem:
     goal: tuple[float, float] | None = (1.0, 1.0)
     start: tuple[float, float] | None = None
     gp_length_scale: float = 0.1
+    map_offset: float = 0.0
+    map_scale: float = 1.0
     field: Field | None = None
     bounds: Bounds | None = None
     obstacles: tuple[Disc | Polygon, ...] = ()
@@ -322,7 +327,8 @@ class RoverProblem:
             raise ProblemError(
                 f"unknown map_family {self.map_family!r}; choose one of {MAP_FAMILIES}."
             )
-        for name in ("step_cost", "drill_cost", "max_speed", "gp_length_scale"):
+        put(self, "map_offset", check_float("map_offset", self.map_offset))
+        for name in ("step_cost", "drill_cost", "max_speed", "gp_length_scale", "map_scale"):
             put(self, name, check_float(name, getattr(self, name), minimum=0.0, strict_min=True))
         put(
             self, "drill_noise_var", check_float("drill_noise_var", self.drill_noise_var, minimum=0)
@@ -431,13 +437,18 @@ class RoverProblem:
         lies in cell (0, 0) unless a jitter exceeds 4.7 standard deviations.
         """
         if self.field is not None:
-            return np.array(self.field.values)
-        rng = stream_rng(self.seed, "map")
-        if self.map_family == "gp":
-            return generate_gp_map(self.n, rng, length_scale=self.gp_length_scale)
-        if self.map_family == "jacksboro":
-            return jacksboro_window(self.n, rng)
-        return generate_map(self.n, self.beta, self.p_g, rng, self.start_cell)
+            values = np.array(self.field.values)
+        else:
+            rng = stream_rng(self.seed, "map")
+            if self.map_family == "gp":
+                values = generate_gp_map(self.n, rng, length_scale=self.gp_length_scale)
+            elif self.map_family == "jacksboro":
+                values = jacksboro_window(self.n, rng)
+            else:
+                values = generate_map(self.n, self.beta, self.p_g, rng, self.start_cell)
+        if self.map_offset != 0.0 or self.map_scale != 1.0:
+            values = self.map_offset + self.map_scale * values
+        return values
 
     def make_facts(self) -> WorldFacts:
         """The public facts of the world (cheap: no map is drawn)."""
@@ -475,14 +486,17 @@ class RoverProblem:
     def to_dict(self) -> dict[str, object]:
         """A JSON-ready dictionary of the settings; :meth:`from_dict` inverts it.
 
-        ``field``, ``bounds`` and ``obstacles`` appear only when set (so the dictionary of a
-        unit-square world is what it always was).
+        ``field``, ``bounds``, ``obstacles``, ``map_offset`` and ``map_scale`` appear only when
+        set (so the dictionary of a unit-square world is what it always was).
         """
         data = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
         data["goal"] = list(self.goal)
         data["start"] = None if self.start is None else list(self.start)
         for key in ("field", "bounds", "obstacles"):
             del data[key]
+        for key, default in (("map_offset", 0.0), ("map_scale", 1.0)):
+            if data[key] == default:
+                del data[key]
         if self.field is not None:
             data["field"] = self.field.to_dict()
         if self._bounds != UNIT_BOUNDS:

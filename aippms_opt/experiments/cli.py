@@ -121,6 +121,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         metavar="METHOD:KEY=VALUE",
         help="planner setting, repeatable (e.g. -O mcts-dpw:n_iterations=20)",
     )
+    bench.add_argument(
+        "--family",
+        default="paper",
+        metavar="FAMILY[:CASE,...]",
+        help="case family: 'paper' (default: --budgets x --sigmas) or 'unknown' (worlds the "
+        "prior does not know, one sweep per case in OUT/CASE; its cases set budget, sigma_s and "
+        "map); e.g. unknown:ls0.05,jacksboro",
+    )
     bench.add_argument("--n", type=int, default=None, help="lattice size n of every world (11)")
     bench.add_argument("--map-family", default=None, help="'paper' (default), 'gp' or 'jacksboro'")
     add_field_args(bench)
@@ -221,8 +229,29 @@ def bench_conflicts(args: argparse.Namespace, spec: Any, targets: dict[str, str]
     return found
 
 
+def _bench_family(args: argparse.Namespace) -> int:
+    """``aippms bench --family F``: one sweep per case of F, in ``OUT/<case>``."""
+    from aippms_opt.problems import family_cases
+
+    code = 0
+    for case in family_cases(args.family):
+        world = dict(case.world)
+        sub = argparse.Namespace(**vars(args))
+        sub.family = "paper"
+        sub.budgets, sub.sigmas = f"{case.budget:g}", f"{case.sigma_s:g}"
+        sub.out = str(Path(args.out) / case.name)
+        sub.map_family = world.pop("map_family", args.map_family)
+        sub.n = world.pop("n", args.n)
+        sub.world = [f"{k}={v!r}" for k, v in world.items()] + list(args.world or [])
+        print(f"case {case.name}: {case.description}")
+        code = max(code, cmd_bench(sub))
+    return code
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """``aippms bench``: build the sweep, run what is missing, report where things are."""
+    if getattr(args, "family", "paper") != "paper":
+        return _bench_family(args)
     from aippms_opt.experiments.spec import SweepSpec
     from aippms_opt.experiments.store import record_state
     from aippms_opt.experiments.sweep import run_sweep

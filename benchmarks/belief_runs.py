@@ -1,0 +1,160 @@
+"""Episodes for reproduction/belief.md: the learned belief on the paper's cases, on worlds the prior
+does not know, and on a map in metres against the same map rescaled.
+
+Usage::
+
+    python benchmarks/belief_runs.py paper   OUT --seeds 101-105 [--methods a,b]
+    python benchmarks/belief_runs.py unknown OUT --seeds 101-105 [--methods a,b]
+    python benchmarks/belief_runs.py units   OUT --seeds 101-103 [--methods a,b]
+
+Every run is one JSON line in ``OUT/<part>.jsonl`` (method, case, seed, belief, metrics and the
+belief's learned length scale after half the budget); finished runs are skipped on a rerun. The
+same seeds are used for every method and belief (paired). Summaries: ``belief_summary.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from aippms_opt.belief import BeliefSettings
+from aippms_opt.problems import BENCHMARK_CASES, UNKNOWN_CASES, RoverProblem
+from aippms_opt.problems.fields import _jacksboro_elevation
+from aippms_opt.simulate import run_episode
+
+METHODS = (
+    "gp-pto",
+    "gp-pto-offline",
+    "mcts-dpw",
+    "ergodic",
+    "ergodic-gp",
+    "random",
+    "gp-pto-joint",
+)
+LEARN = BeliefSettings(hyperparameters="learn", mean="constant")
+BELIEFS = {"fixed": BeliefSettings(), "learn": LEARN}
+
+
+def _seeds(text: str) -> list[int]:
+    lo, _, hi = text.partition("-")
+    return list(range(int(lo), int(hi or lo) + 1))
+
+
+def _half_budget_length_scale(record) -> float | None:
+    """The belief's length scale at the first planning call with half the budget spent."""
+    spent = {0: 0.0}
+    for i, o in enumerate(record.observations):
+        spent[i + 1] = o.budget_spent
+    for e in record.hyperparameters:
+        if spent.get(e["n_obs"], 0.0) >= 0.5 * record.budget:
+            ls = e["length_scale"]
+            return float(np.mean(ls)) if isinstance(ls, list) else float(ls)
+    return None
+
+
+def _row(record, part, case, seed, belief, **extra) -> dict:
+    m = record.metrics
+    return {
+        "part": part,
+        "method": record.method,
+        "case": case,
+        "seed": seed,
+        "belief": belief,
+        "status": record.status,
+        "final_rmse": m["final_rmse"],
+        "variance_reduction": m["variance_reduction"],
+        "belief_final_rmse": m.get("belief_final_rmse"),
+        "belief_variance_reduction": m.get("belief_variance_reduction"),
+        "n_drills": m["n_drills"],
+        "half_budget_length_scale": _half_budget_length_scale(record),
+        "final_length_scale": record.hyperparameters[-1]["length_scale"]
+        if record.hyperparameters
+        else None,
+        "wall_time": record.wall_time,
+        "trajectory": record.trajectory.tolist(),
+        **extra,
+    }
+
+
+def _jobs(part: str, seeds: list[int], methods: list[str], out: Path):
+    if part == "paper":
+        for case in BENCHMARK_CASES:
+            for seed in seeds:
+                for m in methods:
+                    problem = RoverProblem(budget=case.budget, sigma_s=case.sigma_s, seed=seed)
+                    yield (m, case.name, seed, "learn"), problem, LEARN, {}
+    elif part == "unknown":
+        for case in UNKNOWN_CASES:
+            for seed in seeds:
+                for m in methods:
+                    for name in ("fixed", "learn"):
+                        yield (m, case.name, seed, name), case.problem(seed), BELIEFS[name], {}
+    elif part == "units":
+        elevation = _jacksboro_elevation()
+        lo, hi = float(elevation.min()), float(elevation.max())
+        metres, unit = out / "jacksboro_m.npy", out / "jacksboro_unit.npy"
+        np.save(metres, elevation)
+        np.save(unit, (elevation - lo) / (hi - lo))
+        # the DEM's footprint: 344 x 403 pixels of about 90 m
+        bounds = [[0.0, 403 * 90.0], [0.0, 344 * 90.0]]
+        for seed in seeds:
+            for m in methods:
+                for label, path, sigma in (
+                    ("metres", metres, 0.1 * (hi - lo)),
+                    ("unit", unit, 0.1),
+                ):
+                    problem = RoverProblem(
+                        budget=30,
+                        sigma_s=sigma,
+                        seed=seed,
+                        field=str(path),
+                        bounds=bounds,
+                        goal=None,
+                        max_speed=0.1 * 403 * 90.0,
+                    )
+                    yield (m, label, seed, "learn"), problem, LEARN, {"range": hi - lo}
+    else:
+        raise SystemExit(f"unknown part {part!r}: paper, unknown or units")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("part", choices=("paper", "unknown", "units"))
+    p.add_argument("out")
+    p.add_argument("--seeds", default="101-105")
+    p.add_argument("--methods", default=",".join(METHODS))
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{args.part}.jsonl"
+    done = set()
+    if path.exists():
+        for line in path.read_text().splitlines():
+            r = json.loads(line)
+            done.add((r["method"], r["case"], r["seed"], r["belief"]))
+    print(f"machine: {platform.processor() or platform.machine()}, python {sys.version.split()[0]}")
+    t0 = time.time()
+    with path.open("a") as f:
+        for key, problem, belief, extra in _jobs(
+            args.part, _seeds(args.seeds), args.methods.split(","), out
+        ):
+            if key in done:
+                continue
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                record = run_episode(problem, key[0], belief_settings=belief)
+            f.write(json.dumps(_row(record, args.part, key[1], key[2], key[3], **extra)) + "\n")
+            f.flush()
+            print(f"{time.time() - t0:7.1f}s {key} {record.metrics['final_rmse']:.4f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
