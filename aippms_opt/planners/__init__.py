@@ -33,6 +33,8 @@ PLANNERS: dict[str, str] = {
     "ergodic": "aippms_opt.planners.ergodic:ErgodicPlanner",
     "ergodic-gp": "aippms_opt.planners.ergodic:ErgodicGPPlanner",
     "random": "aippms_opt.planners.random_walk:RandomPlanner",
+    "lawnmower": "aippms_opt.planners.coverage:LawnmowerPlanner",
+    "spiral": "aippms_opt.planners.coverage:SpiralPlanner",
 }
 
 
