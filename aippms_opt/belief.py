@@ -410,8 +410,8 @@ class BeliefLayer:
         ratio = float(np.mean((y - centre) ** 2)) / (s2 + noise)
         # the readings' own variance less the noise estimates the field's variance
         signal = float(np.var(y)) - noise
-        if 1e-3 <= ratio <= 25 and signal <= 25 * s2:
-            return
+        if (1e-3 <= ratio <= 25 and signal <= 25 * s2) or np.ptp(y) == 0:
+            return  # (readings all equal say nothing about the scale)
         warnings.warn(
             f"the readings do not match the belief's prior: they spread over "
             f"[{y.min():.4g}, {y.max():.4g}] (variance {np.var(y):.4g}, mean square about the "

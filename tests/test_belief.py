@@ -279,3 +279,39 @@ def test_cli_belief_flags(tmp_path, capsys):
     code = main(["run", "--method", "random", "--belief-variance", "-1", "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 2 and "variance must be a finite number > 0" in err
+
+
+@pytest.mark.parametrize("method", ["gp-pto", "gp-pto-joint"])
+def test_the_planners_objective_follows_the_beliefs_signal_variance(method):
+    from aippms_opt.optim import SingleIntegrator
+    from aippms_opt.planners import make_planner
+    from aippms_opt.planners.gp_pto import straight_controls
+
+    problem = RoverProblem(budget=30.0, sigma_s=0.5, seed=1)
+    facts = problem.make_facts()
+    planner = make_planner(method)
+    planner.reset(facts, problem.planner_rng())
+    rng = np.random.default_rng(1)
+    X, y = rng.uniform(size=(4, 2)), rng.normal(size=4)
+    x0 = np.array([0.3, 0.2])
+    u = straight_controls(x0, np.asarray(facts.goal), 8, 0.1)
+    x = SingleIntegrator(h=1.0, max_speed=facts.max_speed).rollout(x0, u)
+    values = []
+    for s2 in (1.0, 4.0):
+        belief = GPBelief(SquaredExponential(0.1, s2))
+        belief.add_many(X, y, 0.25)
+        term = planner.build_objective(facts, belief, ())["variance"]
+        # the independent reference: the belief conditioned on the path's readings, predicted
+        post = belief.conditioned(x[1:], np.zeros(len(x) - 1), np.full(len(x) - 1, 0.25))
+        if method == "gp-pto":  # the lattice trace
+            dense = float(post.predict(facts.lattice)[1].sum())
+            assert term.value(x, u) == pytest.approx(term.q * dense, rel=1e-9)
+        else:  # the integral over the unit square: a 300 x 300 midpoint rule
+            g = (np.arange(300) + 0.5) / 300
+            grid = np.column_stack([np.repeat(g, 300), np.tile(g, 300)])
+            dense = float(post.predict(grid)[1].mean())
+            assert term.value(x, u) == pytest.approx(term.q * dense, rel=1e-4)
+        values.append(dense)
+    # a larger signal variance against the same noise: each reading is worth more, but the prior
+    # is 4 times larger, so the trace grows (by less than 4 times)
+    assert values[0] < values[1] < 4 * values[0]
