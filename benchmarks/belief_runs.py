@@ -83,7 +83,7 @@ def _row(record, part, case, seed, belief, **extra) -> dict:
     }
 
 
-def _jobs(part: str, seeds: list[int], methods: list[str], out: Path):
+def _jobs(part: str, seeds: list[int], methods: list[str], out: Path, beliefs=("fixed", "learn")):
     if part == "paper":
         for case in BENCHMARK_CASES:
             for seed in seeds:
@@ -92,10 +92,17 @@ def _jobs(part: str, seeds: list[int], methods: list[str], out: Path):
                     yield (m, case.name, seed, "learn"), problem, LEARN, {}
     elif part == "unknown":
         for case in UNKNOWN_CASES:
+            truth = dict(case.world).get("gp_length_scale")
             for seed in seeds:
                 for m in methods:
-                    for name in ("fixed", "learn"):
-                        yield (m, case.name, seed, name), case.problem(seed), BELIEFS[name], {}
+                    for name in beliefs:
+                        if name == "oracle":  # the fixed belief at the true length scale
+                            if truth is None:
+                                continue
+                            belief = BeliefSettings(length_scale=truth)
+                        else:
+                            belief = BELIEFS[name]
+                        yield (m, case.name, seed, name), case.problem(seed), belief, {}
     elif part == "units":
         elevation = _jacksboro_elevation()
         lo, hi = float(elevation.min()), float(elevation.max())
@@ -130,6 +137,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("out")
     p.add_argument("--seeds", default="101-105")
     p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument(
+        "--beliefs",
+        default="fixed,learn",
+        help="unknown part: fixed, learn and/or oracle (fixed at the true length scale)",
+    )
+    p.add_argument("--cases", default=None, help="only these cases (comma-separated)")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -142,10 +155,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {platform.processor() or platform.machine()}, python {sys.version.split()[0]}")
     t0 = time.time()
     with path.open("a") as f:
-        for key, problem, belief, extra in _jobs(
-            args.part, _seeds(args.seeds), args.methods.split(","), out
-        ):
-            if key in done:
+        jobs = _jobs(
+            args.part, _seeds(args.seeds), args.methods.split(","), out, args.beliefs.split(",")
+        )
+        cases = None if args.cases is None else set(args.cases.split(","))
+        for key, problem, belief, extra in jobs:
+            if key in done or (cases is not None and key[1] not in cases):
                 continue
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
