@@ -41,7 +41,7 @@ def test_kernel_equals_sklearn(d):
     np.testing.assert_allclose(k.diag(X1), np.full(7, 2.5))
 
 
-def test_kernel_defaults_are_spec():
+def test_kernel_defaults_are_the_papers():
     k = SquaredExponential()
     assert (k.length_scale, k.variance) == (0.1, 1.0)
 

@@ -25,7 +25,7 @@ from aippms_opt.problems import (
 )
 
 
-def test_defaults_follow_spec():
+def test_defaults_follow_the_paper():
     p = RoverProblem()
     assert (p.budget, p.sigma_s, p.seed, p.n, p.beta, p.p_g) == (60.0, 0.5, 0, 11, 10, 0.95)
     assert (p.step_cost, p.drill_cost, p.max_speed, p.drill_noise_var) == (1.0, 3.0, 0.1, 1e-9)

@@ -1,8 +1,9 @@
-"""Regression tests from the review of the core (belief, terms, dynamics, sensing, solvers).
+"""Contracts of the core (belief, terms, dynamics, sensing, solvers): inputs and paper defaults.
 
-Each test in the first part failed before its fix: it names the defect it guards against. The last
-part pins paper defaults and planner invariants (budget horizon, belief left untouched) that the
-review checked and found right, so that they stay right.
+The first part guards one defect per test (named in it): lower bounds of indefinite weights,
+weighted terms with drills, copied inputs, our exceptions on bad input, DrillProblem as a value.
+The last part pins the paper's defaults (docs/method.md §3) and planner invariants (the budget
+horizon, the belief left untouched).
 """
 
 from __future__ import annotations
@@ -193,7 +194,7 @@ def test_drill_problem_compares_and_hashes_without_numpy_errors():
 # ------------------------------------------------------------------ guards: paper numbers
 
 
-def test_spec_section_3_defaults_are_the_library_defaults():
+def test_paper_defaults_of_gp_pto_are_the_library_defaults():
     from aippms_opt.planners.gp_pto import GPPTOOfflinePlanner, GPPTOPlanner, GPPTOSettings
 
     s = PTOSettings()

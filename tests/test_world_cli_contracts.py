@@ -1,7 +1,8 @@
-"""Review of the world, baselines and experiment/CLI layer: regression tests for the fixes.
+"""Contracts of the world, baselines and experiment/CLI layer.
 
-Each test here failed before its fix (named in the docstring) and passes after it, except the
-contract test of the episode JSON, which checks the record against the world it came from.
+Each test guards one defect (named in its docstring): drill motion, drill-fraction errors, CLI
+messages for bad input, sweep resume, locking and a breaking pool; and the episode JSON is checked
+against the world it came from.
 """
 
 from __future__ import annotations
@@ -109,7 +110,7 @@ class _Mover(Planner):
 
 @pytest.mark.parametrize(("dist", "cost"), [(0.3, 4.0), (0.15, 4.0), (0.05, 3.0)])
 def test_a_drill_buys_no_extra_motion(dist, cost):
-    """Fix in simulate.py: the drill's 3 units were counted as motion energy, so a continuous
+    """Bug in simulate.py: the drill's 3 units were counted as motion energy, so a continuous
     planner could move 0.4 in one drill step (and a grid drill, which must stay put, 0.3)."""
     with pytest.raises(PlannerError, match="speed limit"):
         run_episode(RoverProblem(budget=30, seed=0), _Mover(dist, "drill", cost), evaluate=False)
@@ -126,13 +127,13 @@ def test_legal_drill_and_spectrometer_steps_still_pass():
 # ------------------------------------------------------------------- settings validation
 @pytest.mark.parametrize("cls", [ErgodicSettings, ErgodicGPSettings])
 def test_non_sequence_drill_fractions_are_a_planner_error(cls):
-    """Fix in ergodic.py: ``drill_fractions=5`` raised a bare TypeError (a CLI traceback)."""
+    """Bug in ergodic.py: ``drill_fractions=5`` raised a bare TypeError (a CLI traceback)."""
     with pytest.raises(PlannerError, match="drill_fractions"):
         cls(drill_fractions=5)
 
 
 def test_build_settings_turns_type_errors_into_planner_errors():
-    """Fix in grid_common.build_settings: a settings class that chokes on a value's type."""
+    """Bug in grid_common.build_settings: a settings class that chokes on a value's type."""
 
     @dataclass(frozen=True)
     class Fussy:
@@ -154,7 +155,7 @@ def test_cli_bad_drill_fractions_is_a_message(tmp_path, capsys):
 
 # -------------------------------------------------------------------- CLI: output folders
 def test_unwritable_run_out_fails_before_the_episode(tmp_path, capsys, monkeypatch):
-    """Fix in cli.py: an --out under a file gave a NotADirectoryError traceback, after the run."""
+    """Bug in cli.py: an --out under a file gave a NotADirectoryError traceback, after the run."""
     import aippms_opt.simulate as simulate
 
     def no_run(*args, **kwargs):
@@ -184,7 +185,7 @@ def test_bad_run_arguments_do_not_create_the_out_folder(tmp_path, capsys):
 
 
 def test_missed_goal_is_reported_on_stderr(tmp_path, capsys, test_planners):
-    """Fix in cli.py: a run that ends short of the goal was said so only in passing. (Random at
+    """Bug in cli.py: a run that ends short of the goal was said so only in passing. (Random at
     b = 14, below the grid path's 10 sqrt(2), is now refused before the run.)"""
     argv = ["run", "--method", "test-stop", "--budget", "14", "--out", str(tmp_path), "--no-plot"]
     assert main(argv) == 0
@@ -202,7 +203,7 @@ def test_reached_goal_gives_no_warning(tmp_path, capsys):
 
 # ---------------------------------------------------------------------------- the sweep
 def test_sweep_with_tuple_settings_resumes(tmp_path, test_planners):
-    """Fix in store.py: tuples in world settings or planner options came back from sweep.json
+    """Bug in store.py: tuples in world settings or planner options came back from sweep.json
     as lists, so the rerun of the *same* command was refused as "other settings"."""
     common = {"budgets": (30,), "sigmas": (0.5,), "world": {"goal": (1.0, 1.0)}}
     opts = {"test-fail": {"fail_seeds": (7,)}}
@@ -214,7 +215,7 @@ def test_sweep_with_tuple_settings_resumes(tmp_path, test_planners):
 
 
 def test_world_a_planner_cannot_run_on_fails_before_any_run(tmp_path, capsys):
-    """Fix in spec.check_planners: grid planners on an n = 5 lattice failed in every run (exit
+    """Bug in spec.check_planners: grid planners on an n = 5 lattice failed in every run (exit
     0, one error record per run) instead of once, before the sweep."""
     spec = SweepSpec(methods=("random",), budgets=(30,), sigmas=(0.5,), trials=2, world={"n": 5})
     with pytest.raises(PlannerError, match="lattice spacing"):
@@ -226,7 +227,7 @@ def test_world_a_planner_cannot_run_on_fails_before_any_run(tmp_path, capsys):
 
 
 def test_a_second_sweep_in_a_busy_folder_is_refused(tmp_path, test_planners):
-    """Fix in sweep.py/store.py: two sweeps in one folder ran the same tasks twice and raced on
+    """Bug in sweep.py/store.py: two sweeps in one folder ran the same tasks twice and raced on
     sweep.json (read, append a session, rewrite). Now the folder is locked while a sweep runs."""
     from aippms_opt.experiments import SweepFolderError
     from aippms_opt.experiments.store import folder_lock
@@ -281,7 +282,7 @@ class _RacyPool:
 def test_a_pool_that_breaks_between_two_submits_does_not_stop_the_sweep(
     tmp_path, test_planners, monkeypatch
 ):
-    """Fix in sweep._run_processes: a worker dying while another run finished made the next
+    """Bug in sweep._run_processes: a worker dying while another run finished made the next
     ``pool.submit`` raise BrokenProcessPool, which aborted the whole sweep (seen as a flaky
     test_a_worker_that_dies_is_recorded_and_the_others_finish)."""
     import aippms_opt.experiments.sweep as sweep_mod
