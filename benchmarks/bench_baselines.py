@@ -15,13 +15,12 @@ Run: ``.venv/bin/python benchmarks/bench_baselines.py`` (about a minute; prints 
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
-import subprocess
 import sys
 import time
 
 import numpy as np
+from machine import describe_machine
 
 from aippms_opt.gp import GPBelief
 from aippms_opt.problems import RoverProblem, lattice_points
@@ -36,17 +35,6 @@ def lattice_trace(record) -> float:
     for o in record.observations:
         belief.add(np.array(o.x), o.value, o.noise_var)
     return belief.posterior_trace(lattice_points(11))
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown"
 
 
 def run(budgets: tuple[int, ...], seed: int, sigma_s: float) -> str:
@@ -85,8 +73,8 @@ def main() -> None:
     text = (
         "# Baseline planning times\n\n"
         f"Command: `{command}`\n\n"
-        f"Machine: {cpu_model()}, 2 cores shared with other engineers (numbers from one run; "
-        "compare planners within the table rather than with other tables).\n\n"
+        f"{describe_machine()} Numbers from one run; compare planners within the table rather "
+        "than with other tables.\n\n"
         f"One episode each, seed {args.seed}, sigma_s = {args.sigma_s}, paper settings.\n\n"
         f"{table}\n\n"
         "Notes. MCTS-DPW keeps every tree node's lattice covariance as a low-rank update of the "

@@ -34,6 +34,7 @@ from collections import Counter
 
 import cvxpy as cp
 import numpy as np
+from machine import describe_machine
 from threadpoolctl import threadpool_limits
 
 from aippms_opt.solvers import LQProblem, descent_problem, solve_lq
@@ -269,6 +270,7 @@ def main() -> None:
     ap.add_argument("--sigma", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    print(describe_machine() + "\n")
     with threadpool_limits(1):
         if args.part == "qp":
             print(run_qp(args.reps, args.seed))

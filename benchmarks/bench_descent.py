@@ -1,4 +1,4 @@
-"""Speed of the optimiser's descent step (issue 15): the LQ construction and the Riccati solve.
+"""Speed of the optimiser's descent step: the LQ construction and the Riccati solve.
 
 Two measurements, both on the rover's single integrator (h = 1, max speed 0.1):
 
@@ -32,6 +32,8 @@ import json
 import statistics
 import sys
 import time
+
+from machine import describe_machine
 
 HORIZONS = (30, 60, 100, 300)
 CALLS = 300
@@ -130,7 +132,9 @@ def compare(old_paths: list[str], new_paths: list[str]) -> str:
         vals = [r[part][key] if field is None else r[part][key][field] for r in runs]
         return statistics.median(vals)
 
-    lines = ["| descent call | before (us) | after (us) | before/after |", "|---|---|---|---|"]
+    lines = [f"Before: {old[0].get('machine', 'machine not recorded')}", ""]
+    lines += [f"After: {new[0].get('machine', 'machine not recorded')}", ""]
+    lines += ["| descent call | before (us) | after (us) | before/after |", "|---|---|---|---|"]
     for key in old[0]["descent"]:
         a, b = med(old, "descent", key), med(new, "descent", key)
         lines.append(f"| {key} | {a:.0f} | {b:.0f} | {a / b:.2f}x |")
@@ -167,6 +171,7 @@ def main(argv: list[str] | None = None) -> None:
 
     with single_threaded_blas():
         out = {"descent": measure_descent(), "episodes": measure_episodes()}
+    out["machine"] = describe_machine()
     print(json.dumps(out, indent=1))
     if args.json:
         with open(args.json, "w") as f:

@@ -1,4 +1,4 @@
-"""Speed of the Ergodic and Ergodic-GP baselines (issue 15, target 3): plan time and episode CPU.
+"""Speed of the Ergodic and Ergodic-GP baselines: plan time and episode CPU.
 
 Episodes of ``ergodic`` and ``ergodic-gp`` (paper settings) at b = 30, 60, 100, sigma_s = 0.5,
 seeds 1-3, run through ``aippms_opt.simulate.run_episode`` (single-threaded BLAS). Reported per
@@ -28,6 +28,8 @@ import json
 import statistics
 import sys
 import time
+
+from machine import describe_machine
 
 METHODS = ("ergodic", "ergodic-gp")
 BUDGETS = (30.0, 60.0, 100.0)
@@ -84,11 +86,15 @@ def compare(old_files: list[str], new_files: list[str]) -> str:
     old = [json.load(open(f)) for f in old_files]
     new = [json.load(open(f)) for f in new_files]
     rows = [
+        f"Old: {old[0].get('machine', 'machine not recorded')}",
+        "",
+        f"New: {new[0].get('machine', 'machine not recorded')}",
+        "",
         "| method | b | calls | per call mean old / new (ratio) | per call median old / new "
         "(ratio) | episode CPU old / new (ratio) | episodes identical |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for key in old[0]:
+    for key in (k for k in old[0] if k != "machine"):
         m, b = key.split("|")
 
         def med(runs, fig, key=key):
@@ -115,6 +121,7 @@ def main(argv: list[str] | None = None) -> None:
         print(compare(args.compare, new))
         return
     out = measure()
+    out["machine"] = describe_machine()
     text = json.dumps(out, indent=1)
     if args.json:
         with open(args.json, "w") as fh:

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
+from machine import describe_machine
 
 from aippms_opt.experiments import SweepSpec, build_tables, plot_sweep, run_sweep
 from aippms_opt.problems import RoverProblem
@@ -77,6 +78,7 @@ def main() -> None:
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
+    print(describe_machine() + "\n")
     print(f"{n} runs of {args.method} (9 cases x {args.trials} seeds)\n")
     print("| what | seconds | runs / s | speed vs plain loop |")
     print("| --- | --- | --- | --- |")

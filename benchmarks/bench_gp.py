@@ -19,6 +19,7 @@ from collections.abc import Callable
 from functools import partial
 
 import numpy as np
+from machine import describe_machine
 from scipy.linalg import cholesky, solve_triangular
 from threadpoolctl import threadpool_limits
 
@@ -217,6 +218,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="m in (21, 91), no FD check")
     args = parser.parse_args()
     ms = (21, 91) if args.quick else (21, 51, 91, 181)
+    print(describe_machine() + "\n")
     print("### Trace objective with exact gradient (121 query points, noise 0.25)\n")
     print("\n".join(objective_table(ms, (0, 40), fd=not args.quick)))
     print("\n### Conditioning on one more observation\n")

@@ -20,11 +20,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import platform
-import subprocess
 import time
 
 import numpy as np
+from machine import describe_machine
 from threadpoolctl import threadpool_limits
 
 from aippms_opt.gp import GPBelief
@@ -32,17 +31,6 @@ from aippms_opt.planners.base import RoverState
 from aippms_opt.planners.gp_pto import GPPTOOfflinePlanner, GPPTOPlanner
 from aippms_opt.problems import RoverProblem
 from aippms_opt.simulate import run_episode
-
-
-def _cpu() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        name = next(
-            line.split(":", 1)[1].strip() for line in out.splitlines() if "Model name" in line
-        )
-    except (OSError, StopIteration, subprocess.CalledProcessError):
-        name = platform.processor() or "unknown CPU"
-    return name
 
 
 def online_rows(budgets, seeds, sigma, line_searches):
@@ -116,7 +104,7 @@ def main() -> None:
     seeds = 1 if args.quick else args.seeds
     off_iters = 500 if args.quick else 5000
 
-    print(f"Machine: {_cpu()}, 2 cores, BLAS single-threaded in plan(); sigma_s = {args.sigma}, "
+    print(f"{describe_machine()} BLAS single-threaded in plan(); sigma_s = {args.sigma}, "
           f"seeds 0..{seeds - 1}.\n")  # fmt: skip
     print("### GP-PTO online: time per replanning call\n")
     print("| b | line search | calls | calls at 50 iters | median ms | p90 ms | max ms "

@@ -25,6 +25,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from machine import describe_machine
 
 from aippms_opt.problems import RoverProblem
 from aippms_opt.simulate import run_episode
@@ -59,6 +60,7 @@ def run(args: argparse.Namespace) -> None:
                 "trace_update": args.trace_update,
                 "plan_times": [float(t) for t in record.plan_times],
                 "episode_time": wall,
+                "machine": describe_machine(),
                 "status": record.status,
                 "goal_reached": bool(record.goal_reached),
                 "variance_reduction": (
@@ -133,7 +135,9 @@ def report(paths: list[str]) -> str:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["budget"], r["horizon"] or 0, _label(r), r["max_steps"])].append(r)
-    lines = [
+    machines = sorted({r.get("machine", "machine not recorded") for r in rows})
+    lines = [*(f"Measured on: {m}" for m in machines), ""]
+    lines += [
         "| budget | planner | seeds | steps timed | per-step median | per-step mean | "
         "episode time | variance reduction | goal reached |",
         "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
@@ -201,6 +205,7 @@ def main() -> None:
     ap.add_argument("--candidates", type=int, default=28, help="m of --micro")
     args = ap.parse_args()
     if args.micro:
+        print(describe_machine() + "\n")
         print(micro(args.micro, args.candidates))
     elif args.report:
         print(report(args.report))

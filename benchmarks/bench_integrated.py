@@ -16,6 +16,7 @@ import argparse
 from functools import partial
 
 import numpy as np
+from machine import describe_machine
 from threadpoolctl import threadpool_limits
 
 from aippms_opt.gp import GPBelief, SquaredExponential, TraceObjective
@@ -62,6 +63,7 @@ def main() -> None:
     args = parser.parse_args()
     Xq = lattice(11)
     grid = evaluation_grid(101)
+    print(describe_machine() + "\n")
     print(
         "| m | prior obs | integrated v+g (ms) | trace-121 v+g (ms) | ratio v+g | ratio value |"
         " integrated vs grid | trace/121 vs grid |"

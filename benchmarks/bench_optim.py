@@ -36,6 +36,7 @@ import statistics
 import time
 
 import numpy as np
+from machine import describe_machine
 from threadpoolctl import threadpool_limits
 
 import aippms_opt.planners.gp_pto as gp_pto
@@ -267,6 +268,7 @@ def main() -> None:
     ap.add_argument("--sigma", type=float, default=0.5, help="sigma_s of the episodes (--planner)")
     ap.add_argument("--only-planner", action="store_true", help="skip tables 1-3")
     args = ap.parse_args()
+    print(describe_machine() + "\n")
     if args.only_planner:
         print("\n".join(planner_table(args.seeds, args.sigma)))
         return

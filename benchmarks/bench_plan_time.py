@@ -19,11 +19,11 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 from collections import Counter
 
 import numpy as np
+from machine import describe_machine
 
 import aippms_opt.optim.pto as pto_module
 import aippms_opt.planners.gp_pto as gp_pto_module
@@ -205,7 +205,7 @@ def main() -> None:
     ref = next((np.mean(d["t"]) for k, d in data.items() if k.startswith("mcts-dpw")), None)
     print(
         f"b = {args.budget:g}, sigma_s = {args.sigma:g}, seeds {args.seeds}, "
-        f"{args.repeats} repeat(s); {platform.processor() or 'cpu'}, 2 shared cores\n"
+        f"{args.repeats} repeat(s).\n\n{describe_machine()}\n"
     )
     print("| method | calls | median ms | mean ms | p90 ms | mean / MCTS-DPW mean "
           "| p90 / MCTS-DPW mean | episode s | variance reduction | goal |")  # fmt: skip

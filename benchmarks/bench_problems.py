@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from machine import describe_machine
 from threadpoolctl import threadpool_limits
 
 from aippms_opt.problems import BENCHMARK_CASES, GridModel, RoverProblem, generate_gp_map
@@ -59,6 +60,7 @@ def main() -> None:
             5000,
         ),
     ]
+    print(describe_machine() + "\n")
     print("| operation | time per call |")
     print("| --- | --- |")
     with threadpool_limits(1):

@@ -1,7 +1,7 @@
 """GP-PTO at lattice sizes beyond the paper's 11 x 11: goal reached with and without the variance
 weight per 121 lattice points (``aippms_opt.planners.gp_pto.variance_weight``).
 
-"unscaled" runs the same episodes with the weight forced back to ``q`` (the code before the fix),
+"unscaled" runs the same episodes with the weight forced back to ``q`` (no per-point scaling),
 interleaved with the scaled ones, so both columns come from one run on the same machine state.
 
 Run::
@@ -16,6 +16,7 @@ import argparse
 import time
 
 import numpy as np
+from machine import describe_machine
 
 import aippms_opt.planners.gp_pto as gp_pto
 from aippms_opt.problems import RoverProblem
@@ -25,7 +26,7 @@ from aippms_opt.simulate import run_episode
 def episode(n: int, budget: float, seed: int, scaled: bool) -> tuple[float, str, float]:
     original = gp_pto.variance_weight
     if not scaled:
-        gp_pto.variance_weight = lambda q, n_points: q  # the weight before the fix
+        gp_pto.variance_weight = lambda q, n_points: q  # the unscaled weight
     try:
         t0 = time.perf_counter()
         rec = run_episode(
@@ -46,6 +47,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
     sizes, budgets = ((21,), (30,)) if args.quick else ((21, 31, 51), (30, 60))
+    print(describe_machine() + "\n")
     print(
         "| n | b | seeds at the goal (unscaled) | distance (unscaled) | seeds at the goal "
         "(q 121/N) | distance (q 121/N) | s per episode (q 121/N) |"

@@ -19,13 +19,12 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import platform
-import subprocess
 import sys
 import time
 from importlib import metadata
 
 import numpy as np
+from machine import describe_machine
 from threadpoolctl import threadpool_limits
 
 from aippms_opt.solvers import LQProblem, available_solvers, descent_problem, solve_lq
@@ -169,14 +168,9 @@ def table(results: dict[int, dict[str, dict]], ratio_to: str, agree_with: str) -
 
 
 def _machine() -> str:
-    cpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-    model = next(
-        (ln.split(":", 1)[1].strip() for ln in cpu.splitlines() if ln.startswith("Model name")), "?"
-    )
-    pkgs = ("numpy", "scipy", "osqp", "clarabel", "cvxpy", "casadi")
+    pkgs = ("osqp", "clarabel", "cvxpy", "casadi")
     versions = ", ".join(f"{p} {metadata.version(p)}" for p in pkgs)
-    py = platform.python_version()
-    return f"{model}, 2 cores shared with other jobs; BLAS single-threaded; python {py}, {versions}"
+    return f"{describe_machine()} BLAS single-threaded in the timings; {versions}"
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -219,7 +213,7 @@ def main(argv: list[str] | None = None) -> str:
         header = (
             "# LQ solver backends: timing and agreement\n\n"
             f"Command (from the repository root): `.venv/bin/python {' '.join(sys.argv)}`\n\n"
-            f"Machine: {_machine()}; {time.strftime('%Y-%m-%d')}.\n\n"
+            f"{_machine()}; {time.strftime('%Y-%m-%d')}.\n\n"
         )
         with open(args.output, "w") as fh:
             fh.write(header + report + "\n")

@@ -173,7 +173,7 @@ def test_errors_name_the_bad_value(call, match):
 
 
 # ----------------------------------------------------------------------------------------------
-# the term's fast evaluation (issue 15): the module functions' numbers, bit for bit
+# the term's fast evaluation: the module functions' numbers, bit for bit
 
 
 @pytest.mark.parametrize(

@@ -1,7 +1,7 @@
 """Reliability: damaged sweep folders, the worker pool, worlds beyond 11 x 11, library messages.
 
-Each test reproduces a failure of the code before these fixes (a report built silently from the
-runs that parse, orphaned workers, GP-PTO off the goal at n = 21, ...) and checks the fix.
+Each test reproduces a failure the library guards against (a report built silently from the
+runs that parse, orphaned workers, GP-PTO off the goal at n = 21, ...) and checks the guard.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ Choices, each the authors' (Dressel's ErgodicControl.jl) unless said otherwise:
 The gradient (``dE/dx_t = 2/(T+1) sum_k Lambda_k (c_k - phi_k) grad F_k(x_t)``) is exact; every
 function here is pure and vectorised over states and wave numbers (O(T K^2)).
 
-Speed (issue 15): :class:`ErgodicTerm` is valued thousands of times per plan (every line-search
+Speed: :class:`ErgodicTerm` is valued thousands of times per plan (every line-search
 trial), where the checks and constants of the module functions cost more than the arithmetic. The
 term therefore checks its settings once, keeps ``Lambda_k``, ``h_k`` and ``k pi / L`` from its
 construction, and evaluates the same expressions as :func:`ergodic_metric` and
