@@ -80,12 +80,18 @@ def _flatten(value) -> list[float]:
     return [float(value)]
 
 
-def _exact(episode: dict) -> tuple:
+def _exact(episode: dict, keys: tuple[str, ...] = EXACT) -> tuple:
     derived = {
         "n_steps": len(episode["trajectory"]),
         "n_observations": len(episode["readings"]),
     }
-    return tuple(episode.get(k, derived.get(k)) for k in EXACT)
+    return tuple(episode[k] if k in episode else derived[k] for k in keys)
+
+
+def _same_exact_parts(actual: dict, expected: dict) -> bool:
+    """The exact parts both episodes hold are equal (a run saved without ``sensors`` skips it)."""
+    keys = tuple(k for k in EXACT if k.startswith("n_") or (k in actual and k in expected))
+    return _exact(actual, keys) == _exact(expected, keys)
 
 
 def _deviation(actual: dict, expected: dict) -> tuple[float, float]:
@@ -103,68 +109,89 @@ def _deviation(actual: dict, expected: dict) -> tuple[float, float]:
     return rel, ab
 
 
+def _table(results: dict, failed: list, stored: dict) -> list[str]:
+    """The Markdown rows of the runs, against the stored episodes and the first (default) run."""
+    lines = [
+        "| OPENBLAS_CORETYPE | threads | kernels loaded | exact parts as stored | max rel. dev. "
+        "from stored | max abs. dev. from stored | max rel. dev. from default run |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    base = next(iter(results.values()))["episodes"]
+    worst = {"stored": 0.0, "default": 0.0}
+    for (coretype, threads), run in results.items():
+        eps = run["episodes"]
+        exact = all(_same_exact_parts(eps[m], stored[m]) for m in stored)
+        vs_stored = [_deviation(eps[m], stored[m]) for m in stored]
+        vs_default = max(_deviation(eps[m], base[m])[0] for m in stored)
+        rel, ab = max(r for r, _ in vs_stored), max(a for _, a in vs_stored)
+        worst["stored"] = max(worst["stored"], rel)
+        worst["default"] = max(worst["default"], vs_default)
+        lines.append(
+            f"| {coretype or '(default)'} | {threads} | {'; '.join(sorted(run['blas']))} | "
+            f"{'yes' if exact else 'NO'} | {rel:.2e} | {ab:.2e} | {vs_default:.2e} |"
+        )
+    for coretype, threads, why in failed:
+        lines.append(f"| {coretype} | {threads} | cannot run here ({why}) | | | | |")
+    lines += [
+        "",
+        "Largest relative deviation from the stored episode, by method, over all runs:",
+        "",
+        "| method | max rel. dev. |",
+        "| --- | --- |",
+    ]
+    for m in stored:
+        v = max(_deviation(r["episodes"][m], stored[m])[0] for r in results.values())
+        lines.append(f"| {m} | {v:.2e} |")
+    lines += [
+        "",
+        f"Over all runs: {worst['stored']:.2e} from the stored (Intel) episodes, "
+        f"{worst['default']:.2e} between kernels on this machine.",
+    ]
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--save", help="also write every run's episodes to this JSON file")
+    parser.add_argument("--load", help="tabulate the runs of a --save file instead of running")
     args = parser.parse_args()
     if args.worker:
         _worker()
         return
     stored = json.loads(DATA.read_text())["methods"]
-    runs = (
-        [("", 1), ("Sandybridge", 1)] if args.quick else [(c, t) for c in CORETYPES for t in (1, 2)]
-    )
-    print("# BLAS kernels and the replay guard\n")
-    print(describe_machine())
-    print(
-        "\nCommand: `.venv/bin/python benchmarks/bench_blas_spread.py"
-        + (" --quick`" if args.quick else "`")
-        + "\n"
-    )
-    print(
-        "| OPENBLAS_CORETYPE | threads | kernels loaded | exact parts as stored | max rel. dev. "
-        "from stored | max abs. dev. from stored | max rel. dev. from default run |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    results = {}
-    worst = {"stored": 0.0, "default": 0.0}
-    for coretype, threads in runs:
-        run = _run(coretype, threads)
-        if "failed" in run:
-            print(f"| {coretype} | {threads} | cannot run here ({run['failed']}) | | | | |")
-            continue
-        results[coretype, threads] = run
-        eps = run["episodes"]
-        base = results[runs[0]]["episodes"]
-        exact = all(_exact(eps[m]) == _exact(stored[m]) for m in stored)
-        vs_stored = [_deviation(eps[m], stored[m]) for m in stored]
-        vs_default = [_deviation(eps[m], base[m])[0] for m in stored]
-        rel = max(r for r, _ in vs_stored)
-        ab = max(a for _, a in vs_stored)
-        worst["stored"] = max(worst["stored"], rel)
-        worst["default"] = max(worst["default"], max(vs_default))
-        print(
-            f"| {coretype or '(default)'} | {threads} | "
-            f"{'; '.join(results[coretype, threads]['blas'])} | {'yes' if exact else 'NO'} | "
-            f"{rel:.2e} | {ab:.2e} | {max(vs_default):.2e} |",
-            flush=True,
+    results, failed = {}, []
+    if args.load:
+        saved = json.loads(Path(args.load).read_text())
+        machine = saved.pop("machine", None) or (
+            describe_machine() + " (the machine tabulating: the file does not say where it ran)"
         )
-    if args.save:
-        Path(args.save).write_text(json.dumps({f"{c}|{t}": r for (c, t), r in results.items()}))
-    per_method = {
-        m: max(_deviation(r["episodes"][m], stored[m])[0] for r in results.values()) for m in stored
-    }
-    print("\nLargest relative deviation from the stored episode, by method, over all runs:\n")
-    print("| method | max rel. dev. |")
-    print("| --- | --- |")
-    for m, v in per_method.items():
-        print(f"| {m} | {v:.2e} |")
-    print(
-        f"\nOver all runs: {worst['stored']:.2e} from the stored (Intel) episodes, "
-        f"{worst['default']:.2e} between kernels on this machine."
-    )
+        for key, run in saved.items():
+            coretype, threads = key.split("|")
+            results[coretype, int(threads)] = run
+    else:
+        machine = describe_machine()
+        runs = (
+            [("", 1), ("Sandybridge", 1)]
+            if args.quick
+            else [(c, t) for c in CORETYPES for t in (1, 2)]
+        )
+        for coretype, threads in runs:
+            print(f"OPENBLAS_CORETYPE={coretype} threads={threads}", file=sys.stderr, flush=True)
+            run = _run(coretype, threads)
+            if "failed" in run:
+                failed.append((coretype, threads, run["failed"]))
+            else:
+                results[coretype, threads] = run
+        if args.save:
+            out = {f"{c}|{t}": r for (c, t), r in results.items()}
+            Path(args.save).write_text(json.dumps({**out, "machine": machine}))
+    command = " ".join(["benchmarks/bench_blas_spread.py", *sys.argv[1:]])
+    print("# BLAS kernels and the replay guard\n")
+    print(machine + "\n")
+    print(f"Command: `.venv/bin/python {command}`\n")
+    print("\n".join(_table(results, failed, stored)))
 
 
 if __name__ == "__main__":

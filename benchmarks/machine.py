@@ -1,9 +1,10 @@
 """The machine a benchmark ran on, read from the system, for the scripts' result headers.
 
 Every ``benchmarks/bench_*.py`` script prints :func:`describe_machine` with its figures, so a
-result says which CPU (model from ``/proc/cpuinfo``, else :func:`platform.processor`), how many
-cores the process may use, which BLAS libraries numpy and scipy loaded (from ``threadpoolctl``:
-library, version, kernel and threads) and which Python, numpy and scipy measured it.
+result says which CPU (model from ``/proc/cpuinfo``, else :func:`platform.processor`, as a
+sweep's ``sweep.json`` records it), how many cores the process may use, which BLAS libraries
+numpy and scipy loaded (from ``threadpoolctl``: library, version, kernel and threads) and which
+Python, numpy and scipy measured it.
 """
 
 from __future__ import annotations
@@ -12,16 +13,12 @@ import os
 import platform
 from pathlib import Path
 
+from aippms_opt.experiments.store import machine_info
+
 
 def cpu_model() -> str:
-    """The CPU's model name, as ``/proc/cpuinfo`` states it, else as :mod:`platform` does."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown CPU"
+    """The CPU's model name as the sweep records it (``/proc/cpuinfo``, else :mod:`platform`)."""
+    return str(machine_info()["processor"])
 
 
 def cores() -> int:

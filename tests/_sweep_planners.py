@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
+import aippms_opt.planners as planners
 from aippms_opt.errors import PlannerError
 from aippms_opt.planners import Plan, Planner, register_planner
 
@@ -105,3 +108,15 @@ def register() -> None:
     register_planner("test-die", DyingPlanner)
     register_planner("test-slow", SlowPlanner)
     register_planner("test-stop", StopPlanner)
+
+
+@contextmanager
+def registered() -> Iterator[None]:
+    """The test planners registered in a copy of the planner registry, restored on exit."""
+    saved = planners.PLANNERS
+    planners.PLANNERS = dict(saved)
+    try:
+        register()
+        yield
+    finally:
+        planners.PLANNERS = saved

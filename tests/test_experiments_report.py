@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 import re
-import sys
 from pathlib import Path
 
+import _sweep_planners
 import numpy as np
 import pandas as pd
 import pytest
@@ -30,17 +30,7 @@ from aippms_opt.experiments.report import (
 )
 from aippms_opt.record import EpisodeRecord
 
-sys.path.insert(0, str(Path(__file__).parent))  # worker processes inherit sys.path
-import _sweep_planners  # noqa: E402
-
-
-@pytest.fixture(autouse=True)
-def _test_planners(monkeypatch):
-    """Register the test planners in a copy of the registry, restored after each test."""
-    import aippms_opt.planners as planners
-
-    monkeypatch.setattr(planners, "PLANNERS", dict(planners.PLANNERS))
-    _sweep_planners.register()
+pytestmark = pytest.mark.usefixtures("sweep_planners")
 
 
 @pytest.fixture(scope="module")
@@ -54,11 +44,7 @@ def sweep(tmp_path_factory) -> Path:
         trials=2,
         options={"test-line": {"drills": 2}, "test-fail": {"fail_seeds": [1]}},
     )
-    import aippms_opt.planners as planners
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(planners, "PLANNERS", dict(planners.PLANNERS))
-        _sweep_planners.register()
+    with _sweep_planners.registered():
         run_sweep(spec, out, progress=False)
     return out
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -27,17 +26,7 @@ from aippms_opt.problems import RoverProblem
 from aippms_opt.record import EpisodeRecord
 from aippms_opt.simulate import run_episode
 
-sys.path.insert(0, str(Path(__file__).parent))  # worker processes inherit sys.path
-import _sweep_planners  # noqa: E402
-
-
-@pytest.fixture(autouse=True)
-def _test_planners(monkeypatch):
-    """Register the test planners in a copy of the registry, restored after each test."""
-    import aippms_opt.planners as planners
-
-    monkeypatch.setattr(planners, "PLANNERS", dict(planners.PLANNERS))
-    _sweep_planners.register()
+pytestmark = pytest.mark.usefixtures("sweep_planners")
 
 
 OTHER = "random" if "random" in available_planners() else "test-fail"

@@ -32,16 +32,9 @@ from aippms_opt.record import EpisodeRecord, check_record, load_record_dict
 from aippms_opt.simulate import EpisodeInterrupted, run_episode
 
 TESTS = Path(__file__).parent
-sys.path.insert(0, str(TESTS))  # worker processes inherit sys.path
-import _sweep_planners  # noqa: E402
+import _sweep_planners  # noqa: E402  (tests/ is on sys.path through conftest.py)
 
-
-@pytest.fixture(autouse=True)
-def _test_planners(monkeypatch):
-    import aippms_opt.planners as planners
-
-    monkeypatch.setattr(planners, "PLANNERS", dict(planners.PLANNERS))
-    _sweep_planners.register()
+pytestmark = pytest.mark.usefixtures("sweep_planners")
 
 
 def bench_args(out: Path, methods: str = "test-line", trials: int = 3, *extra: str) -> list[str]:
@@ -66,11 +59,7 @@ def bench_args(out: Path, methods: str = "test-line", trials: int = 3, *extra: s
 def clean_sweep(tmp_path_factory) -> Path:
     """test-line and test-fail (no failures), b = 30, sigma_s = 0.5, seeds 0..2: 6 valid runs."""
     out = tmp_path_factory.mktemp("clean")
-    import aippms_opt.planners as planners
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(planners, "PLANNERS", dict(planners.PLANNERS))
-        _sweep_planners.register()
+    with _sweep_planners.registered():
         spec = SweepSpec(methods=("test-line", "test-fail"), budgets=(30,), sigmas=(0.5,), trials=3)
         run_sweep(spec, out, progress=False)
     return out

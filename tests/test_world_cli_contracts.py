@@ -8,9 +8,7 @@ against the world it came from.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,18 +21,6 @@ from aippms_opt.planners.ergodic import ErgodicGPSettings, ErgodicSettings
 from aippms_opt.planners.grid_common import build_settings
 from aippms_opt.problems import RoverProblem
 from aippms_opt.simulate import run_episode
-
-sys.path.insert(0, str(Path(__file__).parent))  # worker processes inherit sys.path
-import _sweep_planners  # noqa: E402
-
-
-@pytest.fixture
-def test_planners(monkeypatch):
-    """The sweep-test planners in a copy of the registry, restored after the test."""
-    import aippms_opt.planners as planners
-
-    monkeypatch.setattr(planners, "PLANNERS", dict(planners.PLANNERS))
-    _sweep_planners.register()
 
 
 def _one_error_line(err: str) -> str:
@@ -184,7 +170,7 @@ def test_bad_run_arguments_do_not_create_the_out_folder(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_missed_goal_is_reported_on_stderr(tmp_path, capsys, test_planners):
+def test_missed_goal_is_reported_on_stderr(tmp_path, capsys, sweep_planners):
     """Bug in cli.py: a run that ends short of the goal was said so only in passing. (Random at
     b = 14, below the grid path's 10 sqrt(2), is now refused before the run.)"""
     argv = ["run", "--method", "test-stop", "--budget", "14", "--out", str(tmp_path), "--no-plot"]
@@ -202,7 +188,7 @@ def test_reached_goal_gives_no_warning(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------- the sweep
-def test_sweep_with_tuple_settings_resumes(tmp_path, test_planners):
+def test_sweep_with_tuple_settings_resumes(tmp_path, sweep_planners):
     """Bug in store.py: tuples in world settings or planner options came back from sweep.json
     as lists, so the rerun of the *same* command was refused as "other settings"."""
     common = {"budgets": (30,), "sigmas": (0.5,), "world": {"goal": (1.0, 1.0)}}
@@ -226,7 +212,7 @@ def test_world_a_planner_cannot_run_on_fails_before_any_run(tmp_path, capsys):
     assert "lattice spacing" in _one_error_line(capsys.readouterr().err)
 
 
-def test_a_second_sweep_in_a_busy_folder_is_refused(tmp_path, test_planners):
+def test_a_second_sweep_in_a_busy_folder_is_refused(tmp_path, sweep_planners):
     """Bug in sweep.py/store.py: two sweeps in one folder ran the same tasks twice and raced on
     sweep.json (read, append a session, rewrite). Now the folder is locked while a sweep runs."""
     from aippms_opt.experiments import SweepFolderError
@@ -280,7 +266,7 @@ class _RacyPool:
 
 
 def test_a_pool_that_breaks_between_two_submits_does_not_stop_the_sweep(
-    tmp_path, test_planners, monkeypatch
+    tmp_path, sweep_planners, monkeypatch
 ):
     """Bug in sweep._run_processes: a worker dying while another run finished made the next
     ``pool.submit`` raise BrokenProcessPool, which aborted the whole sweep (seen as a flaky
