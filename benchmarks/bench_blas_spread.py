@@ -110,38 +110,46 @@ def _deviation(actual: dict, expected: dict) -> tuple[float, float]:
 
 
 def _table(results: dict, failed: list, stored: dict) -> list[str]:
-    """The Markdown rows of the runs, against the stored episodes and the first (default) run."""
+    """Markdown rows, one per kernel selection (the largest figures over its thread counts),
+    against the stored episodes and the first (default) run."""
     lines = [
-        "| OPENBLAS_CORETYPE | threads | kernels loaded | exact parts as stored | max rel. dev. "
-        "from stored | max abs. dev. from stored | max rel. dev. from default run |",
+        "| OPENBLAS_CORETYPE | threads | kernels loaded (numpy; scipy) | exact parts as stored | "
+        "max rel. dev. from stored | max abs. dev. from stored | max rel. dev. from default run |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     base = next(iter(results.values()))["episodes"]
     worst = {"stored": 0.0, "default": 0.0}
+    rows: dict[str, dict] = {}
     for (coretype, threads), run in results.items():
         eps = run["episodes"]
-        exact = all(_same_exact_parts(eps[m], stored[m]) for m in stored)
         vs_stored = [_deviation(eps[m], stored[m]) for m in stored]
-        vs_default = max(_deviation(eps[m], base[m])[0] for m in stored)
-        rel, ab = max(r for r, _ in vs_stored), max(a for _, a in vs_stored)
-        worst["stored"] = max(worst["stored"], rel)
-        worst["default"] = max(worst["default"], vs_default)
+        kernels = sorted(b.split(",")[0] for b in run["blas"])
+        row = rows.setdefault(
+            coretype, {"threads": [], "kernels": kernels, "exact": True, "rel": 0.0, "abs": 0.0}
+        )
+        row["threads"].append(str(threads))
+        row["exact"] &= all(_same_exact_parts(eps[m], stored[m]) for m in stored)
+        row["rel"] = max(row["rel"], *(r for r, _ in vs_stored))
+        row["abs"] = max(row["abs"], *(a for _, a in vs_stored))
+        row["default"] = max(
+            row.get("default", 0.0), *(_deviation(eps[m], base[m])[0] for m in stored)
+        )
+        worst["stored"] = max(worst["stored"], row["rel"])
+        worst["default"] = max(worst["default"], row["default"])
+    for coretype, row in rows.items():
         lines.append(
-            f"| {coretype or '(default)'} | {threads} | {'; '.join(sorted(run['blas']))} | "
-            f"{'yes' if exact else 'NO'} | {rel:.2e} | {ab:.2e} | {vs_default:.2e} |"
+            f"| {coretype or '(default)'} | {', '.join(row['threads'])} | "
+            f"{'; '.join(row['kernels'])} | {'yes' if row['exact'] else 'NO'} | "
+            f"{row['rel']:.2e} | {row['abs']:.2e} | {row['default']:.2e} |"
         )
     for coretype, threads, why in failed:
         lines.append(f"| {coretype} | {threads} | cannot run here ({why}) | | | | |")
-    lines += [
-        "",
-        "Largest relative deviation from the stored episode, by method, over all runs:",
-        "",
-        "| method | max rel. dev. |",
-        "| --- | --- |",
+    by_method = [
+        f"{m} {max(_deviation(r['episodes'][m], stored[m])[0] for r in results.values()):.1e}"
+        for m in stored
     ]
-    for m in stored:
-        v = max(_deviation(r["episodes"][m], stored[m])[0] for r in results.values())
-        lines.append(f"| {m} | {v:.2e} |")
+    lines += ["", "Largest relative deviation from the stored episode by method: "]
+    lines[-1] += ", ".join(by_method) + "."
     lines += [
         "",
         f"Over all runs: {worst['stored']:.2e} from the stored (Intel) episodes, "

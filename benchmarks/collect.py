@@ -1,16 +1,22 @@
 """Assemble BENCHMARKS.md from the per-area result files in benchmarks/results/.
 
-Each ``benchmarks/bench_*.py`` script writes its own Markdown (with the exact command and the
-machine) to ``benchmarks/results/<area>.md``; this script stitches them together in a fixed order:
+Each ``benchmarks/bench_*.py`` script prints its own Markdown (with the exact command and the
+machine it measured, ``benchmarks/machine.py``), kept as ``benchmarks/results/<area>.md``; this
+script stitches them together in a fixed order under the summary table
+(``benchmarks/results/summary.md``)::
 
-    .venv/bin/python benchmarks/collect.py
+    .venv/bin/python benchmarks/collect.py            # rewrite BENCHMARKS.md
+    .venv/bin/python benchmarks/collect.py --check    # exit 1 if BENCHMARKS.md is out of date
 """
 
 from __future__ import annotations
 
+import argparse
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
 ORDER = [
     "gp",
     "sensing",
@@ -22,48 +28,63 @@ ORDER = [
     "problems",
     "experiments",
     "reliability",
+    "blas_spread",
     "performance",
     "performance_horizon",
-    "performance_ergodic",
-    "performance_descent",
 ]
 
 HEADER = """# Benchmarks
 
-Every figure below was measured on this project's machine (2 cores, `Intel(R) Xeon(R) Processor`,
-24 GiB, Python 3.11, numpy 2.4 with OpenBLAS, single-threaded BLAS unless a row says otherwise) by
-the command given in its section. The cores were shared with other jobs during most runs, so
-absolute times are inflated and noisy; the ratios, always measured in the same run, are the figures
-to compare. Small matrices run single-threaded on purpose (docs/method.md §7: OpenBLAS threading
-makes the GP objective 10-400x slower at these sizes). Regenerate this file with
-`.venv/bin/python benchmarks/collect.py` after rerunning the scripts.
+The current figures by area, each with its command and the machine it ran on (most: a 2-core Intel
+Xeon shared with other jobs, so compare the ratios of one run, not absolute times). Planning runs
+single-threaded BLAS (docs/method.md §7). What changed is in CHANGELOG.md. Regenerate with
+`.venv/bin/python benchmarks/collect.py` from `benchmarks/results/<area>.md`.
 
 ## Summary
 
-| what | figure | paper / target |
+| what | figure | paper / aim |
 | --- | --- | --- |
 {summary}
 
 """
 
 
-def main() -> None:
+def render(results: Path = RESULTS) -> str:
+    """The text of BENCHMARKS.md from the result files in ``results``.
+
+    Raises
+    ------
+    FileNotFoundError
+        When a file of :data:`ORDER` or ``summary.md`` is missing.
+    """
     parts = []
     for name in ORDER:
-        path = ROOT / "benchmarks" / "results" / f"{name}.md"
-        if path.exists():
-            text = path.read_text().strip()
-            # demote the section's own title one level below the page title
-            lines = text.splitlines()
-            if lines and lines[0].startswith("# "):
-                lines[0] = "#" + lines[0]
-            parts.append("\n".join(lines))
-    summary_path = ROOT / "benchmarks" / "results" / "summary.md"
-    summary = summary_path.read_text().strip() if summary_path.exists() else ""
-    out = HEADER.format(summary=summary) + "\n\n".join(parts) + "\n"
-    (ROOT / "BENCHMARKS.md").write_text(out)
-    print(f"wrote {ROOT / 'BENCHMARKS.md'} ({len(parts)} sections)")
+        lines = (results / f"{name}.md").read_text().strip().splitlines()
+        if lines and lines[0].startswith("# "):
+            lines[0] = "#" + lines[0]  # the section's title one level below the page title
+        parts.append("\n".join(lines))
+    summary = (results / "summary.md").read_text().strip()
+    return HEADER.format(summary=summary) + "\n\n".join(parts) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only check BENCHMARKS.md")
+    args = parser.parse_args(argv)
+    try:
+        text = render()
+    except FileNotFoundError as exc:
+        print(f"collect.py: {exc.filename} is missing; add it or remove it from ORDER.")
+        return 2
+    target = ROOT / "BENCHMARKS.md"
+    if args.check:
+        current = target.read_text() if target.exists() else ""
+        print("BENCHMARKS.md is up to date" if current == text else "BENCHMARKS.md is out of date")
+        return 0 if current == text else 1
+    target.write_text(text)
+    print(f"wrote {target} ({len(ORDER)} sections, {text.count(chr(10))} lines)")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
