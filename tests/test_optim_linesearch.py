@@ -13,16 +13,15 @@ import dataclasses
 
 import numpy as np
 import pytest
+from _problems import gp_problem as _gp_problem
 from threadpoolctl import threadpool_info
 
 from aippms_opt.errors import ProblemError
-from aippms_opt.gp import GPBelief
 from aippms_opt.optim import (
     BoundaryTerm,
     CallableTerm,
     ControlTerm,
     GoalTerm,
-    GPVarianceTerm,
     PTOSettings,
     SingleIntegrator,
     Unicycle,
@@ -32,29 +31,6 @@ from aippms_opt.optim import (
 from aippms_opt.optim.linesearch import PlanarTrial, ReferenceTrial, make_trial
 from aippms_opt.optim.pto import single_threaded_blas
 from aippms_opt.solvers import available_solvers
-
-LATTICE = np.array([(a, b) for a in np.linspace(0, 1, 11) for b in np.linspace(0, 1, 11)])
-
-
-def _gp_problem(T, n_obs, seed, x0=None):
-    """docs/method.md §3's online objective from a (near-corner or given) start to (1, 1), 3
-    drills."""
-    rng = np.random.default_rng(seed)
-    belief = GPBelief()
-    if n_obs:
-        belief.add_many(rng.uniform(0, 1, size=(n_obs, 2)), rng.uniform(size=n_obs), 0.25)
-    if x0 is None:
-        x0 = np.array([0.003, 0.01]) + np.abs(rng.normal(scale=0.01, size=2))
-    xf = np.array([1.0, 1.0])
-    u0 = np.tile((xf - x0) / T, (T, 1))
-    drills = [round(f * T) for f in (0.25, 0.5, 0.75)]
-    J = (
-        GPVarianceTerm(belief, LATTICE, noise_var=0.25, drills=drills)
-        + GoalTerm(xf)
-        + ControlTerm()
-        + BoundaryTerm()
-    )
-    return SingleIntegrator(), J, np.asarray(x0, dtype=float), u0
 
 
 def _assert_same_run(a, b):

@@ -9,17 +9,15 @@ import time
 import casadi as ca
 import numpy as np
 import pytest
+from _problems import gp_problem as _gp_problem
 
 from aippms_opt.errors import PlannerError, ProblemError, SolverNotAvailableError
-from aippms_opt.gp import GPBelief
 from aippms_opt.optim import (
-    BoundaryTerm,
     CallableTerm,
     CasadiTerm,
     ControlTerm,
     DoubleIntegrator,
     GoalTerm,
-    GPVarianceTerm,
     ObjectiveTerm,
     PTOSettings,
     SingleIntegrator,
@@ -29,7 +27,6 @@ from aippms_opt.optim import (
 )
 from aippms_opt.solvers import available_solvers
 
-LATTICE = np.array([(a, b) for a in np.linspace(0, 1, 11) for b in np.linspace(0, 1, 11)])
 BACKENDS = [s for s in available_solvers()]
 
 
@@ -100,24 +97,6 @@ def test_one_full_step_lands_on_the_lqr_optimum(solver, dyn, qw, rw):
     # the optimum is stationary: the next iteration stops on the directional derivative
     again = optimize(dyn, term, x0, res.u, PTOSettings(solver=solver, Qn=qw, Rn=rw))
     assert again.status == "converged" and again.iterations == 1
-
-
-def _gp_problem(T=21, n_obs=0, seed=0):
-    rng = np.random.default_rng(seed)
-    belief = GPBelief()
-    if n_obs:
-        belief.add_many(rng.uniform(size=(n_obs, 2)), rng.uniform(size=n_obs), 0.25)
-    x0 = np.array([0.003, 0.01]) + np.abs(rng.normal(scale=0.01, size=2))
-    xf = np.array([1.0, 1.0])
-    u0 = np.tile((xf - x0) / T, (T, 1))
-    drills = [round(f * T) for f in (0.25, 0.5, 0.75)]
-    J = (
-        GPVarianceTerm(belief, LATTICE, noise_var=0.25, drills=drills)
-        + GoalTerm(xf)
-        + ControlTerm()
-        + BoundaryTerm()
-    )
-    return SingleIntegrator(), J, x0, u0
 
 
 @pytest.mark.parametrize("line_search", ["halving", "warm", "expand"])
