@@ -36,8 +36,6 @@ FORBIDDEN = {
 }
 #: Embedded images of notebooks (base64) are not text to read.
 IMAGE = re.compile(r'"image/(?:png|jpeg|svg\+xml)": (?:"[^"]*"|\[[^\]]*\])')
-#: Folders whose wording is checked separately (see the xfail below).
-PLANNER_FOLDERS = ("aippms_opt/planners/", "aippms_opt/sensing/")
 
 
 def project_files() -> list[Path]:
@@ -152,34 +150,20 @@ def test_ordinary_sentences_pass(sentence):
     assert forbidden_phrases(sentence) == []
 
 
-def _wording_hits(inside_planner_folders: bool) -> dict[str, list[str]]:
+def test_no_tracked_file_speaks_of_issues_briefs_reviews_or_sessions():
     files = tracked_files()
     assert len(files) > 50
     hits = {}
     for path in files:
-        name = path.relative_to(ROOT).as_posix()
-        if path == Path(__file__).resolve() or name.startswith(PLANNER_FOLDERS) != (
-            inside_planner_folders
-        ):
-            continue
+        if path == Path(__file__).resolve():
+            continue  # the patterns and their examples
         data = path.read_bytes()
         if b"\0" in data:
             continue  # binary
         found = forbidden_phrases(data.decode(errors="replace"))
         if found:
-            hits[name] = found
-    return hits
-
-
-def test_no_tracked_file_speaks_of_issues_briefs_reviews_or_sessions():
-    assert _wording_hits(inside_planner_folders=False) == {}
-
-
-@pytest.mark.xfail(
-    strict=True, reason="aippms_opt/planners/mcts.py's MCTSPlanner docstring says 'the brief'"
-)
-def test_no_planner_or_sensing_file_speaks_of_issues_briefs_reviews_or_sessions():
-    assert _wording_hits(inside_planner_folders=True) == {}
+            hits[path.relative_to(ROOT).as_posix()] = found
+    assert hits == {}
 
 
 def test_readme_and_architecture_link_the_method_document():

@@ -23,8 +23,8 @@ The search (MCTS.jl's DPW, the authors' solver), rebuilt from the current belief
     action visited n times a new reading is sampled while ``#outcomes <= k_state n^alpha_state``,
     otherwise a stored outcome is revisited uniformly at random. A new state is valued by a
     uniformly random rollout over feasible actions to the remaining depth (discount 1).
-    The executed action is the root's most visited one (ties: higher Q), as the brief asks; MCTS.jl
-    returns the highest-Q action by default (``final_action="q"``).
+    The executed action is the root's most visited one (ties: higher Q; docs/method.md §4);
+    MCTS.jl returns the highest-Q action by default (``final_action="q"``).
 
 Representation
     Node covariances are kept low-rank relative to the root, ``Sigma = Sigma_root - V V^T`` with
