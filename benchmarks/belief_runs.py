@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
+from machine import describe_machine
 
 from aippms_opt.belief import BeliefSettings
 from aippms_opt.problems import BENCHMARK_CASES, UNKNOWN_CASES, RoverProblem
@@ -152,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         for line in path.read_text().splitlines():
             r = json.loads(line)
             done.add((r["method"], r["case"], r["seed"], r["belief"]))
-    print(f"machine: {platform.processor() or platform.machine()}, python {sys.version.split()[0]}")
+    print(describe_machine())
     t0 = time.time()
     with path.open("a") as f:
         jobs = _jobs(
