@@ -84,15 +84,15 @@ def _row(record, part, case, seed, belief, **extra) -> dict:
 
 def _jobs(part: str, seeds: list[int], methods: list[str], out: Path, beliefs=("fixed", "learn")):
     if part == "paper":
-        for case in BENCHMARK_CASES:
-            for seed in seeds:
+        for seed in seeds:  # seeds outermost: a stopped run leaves every case paired
+            for case in BENCHMARK_CASES:
                 for m in methods:
                     problem = RoverProblem(budget=case.budget, sigma_s=case.sigma_s, seed=seed)
                     yield (m, case.name, seed, "learn"), problem, LEARN, {}
     elif part == "unknown":
-        for case in UNKNOWN_CASES:
-            truth = dict(case.world).get("gp_length_scale")
-            for seed in seeds:
+        for seed in seeds:
+            for case in UNKNOWN_CASES:
+                truth = dict(case.world).get("gp_length_scale")
                 for m in methods:
                     for name in beliefs:
                         if name == "oracle":  # the fixed belief at the true length scale
