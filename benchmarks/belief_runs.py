@@ -18,6 +18,7 @@ import argparse
 import json
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +83,17 @@ def _row(record, part, case, seed, belief, **extra) -> dict:
     }
 
 
+def _runs(methods: list[str], beliefs: list[str]) -> list[tuple[str, str]]:
+    """(method, belief) pairs: ``method:belief`` as given, a bare method with every belief."""
+    out = []
+    for m in methods:
+        if ":" in m:
+            out.append(tuple(m.split(":", 1)))
+        else:
+            out.extend((m, b) for b in beliefs)
+    return out
+
+
 def _jobs(part: str, seeds: list[int], methods: list[str], out: Path, beliefs=("fixed", "learn")):
     if part == "paper":
         for seed in seeds:  # seeds outermost: a stopped run leaves every case paired
@@ -93,15 +105,14 @@ def _jobs(part: str, seeds: list[int], methods: list[str], out: Path, beliefs=("
         for seed in seeds:
             for case in UNKNOWN_CASES:
                 truth = dict(case.world).get("gp_length_scale")
-                for m in methods:
-                    for name in beliefs:
-                        if name == "oracle":  # the fixed belief at the true length scale
-                            if truth is None:
-                                continue
-                            belief = BeliefSettings(length_scale=truth)
-                        else:
-                            belief = BELIEFS[name]
-                        yield (m, case.name, seed, name), case.problem(seed), belief, {}
+                for m, name in _runs(methods, beliefs):
+                    if name == "oracle":  # learned from the true length scale (the lawnmower
+                        if truth is None:  # chooses its legs with it)
+                            continue
+                        belief = replace(LEARN, length_scale=truth)
+                    else:
+                        belief = BELIEFS[name]
+                    yield (m, case.name, seed, name), case.problem(seed), belief, {}
     elif part == "units":
         elevation = _jacksboro_elevation()
         lo, hi = float(elevation.min()), float(elevation.max())
