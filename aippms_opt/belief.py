@@ -28,7 +28,7 @@ from scipy.stats import chi2
 
 from aippms_opt.errors import PlannerError
 from aippms_opt.gp import GPBelief
-from aippms_opt.hyper import MEAN_MODELS, warn_bounds
+from aippms_opt.hyper import MEAN_MODELS, check_bounds, warn_bounds
 from aippms_opt.kernels import KERNELS, make_kernel
 
 __all__ = [
@@ -61,16 +61,6 @@ _INITIAL_SNR2 = 100.0
 
 class BeliefMismatchWarning(UserWarning):
     """The readings' spread does not match a fixed belief's prior (e.g. a map in metres)."""
-
-
-def _pair(name: str, value: object) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError) as exc:
-        raise PlannerError(f"{name} must be a pair (low, high), got {value!r}.") from exc
-    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-        raise PlannerError(f"{name} must satisfy 0 < low <= high (finite), got {value!r}.")
-    return lo, hi
 
 
 def _positive(name: str, value: object, allow_none: bool) -> None:
@@ -189,7 +179,7 @@ class BeliefSettings:
         if not (0 < self.misfit_level < 1):
             raise PlannerError(f"misfit_level must be in (0, 1), got {self.misfit_level!r}.")
         for name in ("length_scale_bounds", "variance_bounds", "noise_bounds"):
-            object.__setattr__(self, name, _pair(name, getattr(self, name)))
+            object.__setattr__(self, name, check_bounds(name, getattr(self, name), PlannerError))
 
     @property
     def learn(self) -> bool:

@@ -53,6 +53,7 @@ __all__ = [
     "mean_basis",
     "gls_coefficients",
     "warn_bounds",
+    "check_bounds",
     "EXACT_NOISE",
     "MEAN_MODELS",
 ]
@@ -122,13 +123,16 @@ class HyperparameterFit:
         return self.kernel.variance
 
 
-def _check_bounds(name: str, bounds: object) -> tuple[float, float]:
+def check_bounds(
+    name: str, bounds: object, error: type[Exception] = BeliefError
+) -> tuple[float, float]:
+    """``bounds`` as a pair ``0 < low <= high`` (finite), else ``error`` naming ``name``."""
     try:
         lo, hi = (float(v) for v in bounds)  # type: ignore[union-attr]
     except (TypeError, ValueError) as exc:
-        raise BeliefError(f"{name} must be a pair (low, high), got {bounds!r}.") from exc
+        raise error(f"{name} must be a pair (low, high), got {bounds!r}.") from exc
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-        raise BeliefError(f"{name} must satisfy 0 < low <= high (finite), got ({lo!r}, {hi!r}).")
+        raise error(f"{name} must satisfy 0 < low <= high (finite), got ({lo!r}, {hi!r}).")
     return lo, hi
 
 
@@ -264,8 +268,8 @@ def fit_hyperparameters(
     s2 = spread * spread
     log_s2 = math.log(s2)
     p = kernel.n_length_scales
-    ls_b = _check_bounds("length_scale_bounds", length_scale_bounds)
-    var_b = _check_bounds("variance_bounds", variance_bounds)
+    ls_b = check_bounds("length_scale_bounds", length_scale_bounds)
+    var_b = check_bounds("variance_bounds", variance_bounds)
     bounds = [ls_b] * p + [(var_b[0] / s2, var_b[1] / s2)]
     start = [*np.atleast_1d(np.asarray(kernel.length_scale, dtype=float)), kernel.variance / s2]
     noisy = None
@@ -275,7 +279,7 @@ def fit_hyperparameters(
             raise BeliefError(
                 "learn_noise needs noisy readings; every reading here is exact (the drill)."
             )
-        nb = _check_bounds("noise_bounds", noise_bounds)
+        nb = check_bounds("noise_bounds", noise_bounds)
         bounds.append((nb[0] / s2, nb[1] / s2))
         start.append(float(np.median(noise[noisy])) / s2)
     log_bounds = np.log(np.array(bounds))

@@ -25,19 +25,12 @@ import numpy as np
 from machine import describe_machine
 
 from aippms_opt.belief import BeliefSettings
+from aippms_opt.experiments.spec import PAPER_METHODS
 from aippms_opt.problems import BENCHMARK_CASES, UNKNOWN_CASES, RoverProblem
 from aippms_opt.problems.fields import _jacksboro_elevation
 from aippms_opt.simulate import run_episode
 
-METHODS = (
-    "gp-pto",
-    "gp-pto-offline",
-    "mcts-dpw",
-    "ergodic",
-    "ergodic-gp",
-    "random",
-    "gp-pto-joint",
-)
+METHODS = (*PAPER_METHODS, "gp-pto-joint")
 LEARN = BeliefSettings(hyperparameters="learn", mean="constant")
 BELIEFS = {"fixed": BeliefSettings(), "learn": LEARN}
 
