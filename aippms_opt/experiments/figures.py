@@ -8,13 +8,18 @@
 * :func:`plot_examples` - one example run per method on the same world (the paper uses b = 60,
   sigma_s = 1.0): true map, then the posterior mean (top) and variance (bottom) with the path;
 * :func:`plot_sweep` - all of the above into a folder.
+
+Every figure is drawn in the library's figure style (:func:`aippms_opt.plotting.figure_style`),
+with its legend outside the data, the maps on the sweep's own domain and in its units.
 """
 
 from __future__ import annotations
 
+import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -22,7 +27,32 @@ import pandas as pd
 from aippms_opt.experiments.spec import case_name
 from aippms_opt.experiments.store import SweepFolderError
 from aippms_opt.experiments.table import SweepTables, checked_tables
-from aippms_opt.plotting import colorbar_extend, fit_suptitle, save_figure
+from aippms_opt.metrics import (
+    EvaluationSettings,
+    domain_evaluation,
+    evaluation_grid,
+    lattice_value,
+    prefix_posteriors,
+    record_bounds,
+)
+from aippms_opt.plotting import (
+    VALUE_CMAP,
+    VARIANCE_CMAP,
+    check_drawable,
+    colorbar_extend,
+    draw_field,
+    draw_obstacles,
+    draw_path,
+    figure_style,
+    fit_suptitle,
+    label_domain_axes,
+    legend_below,
+    plural,
+    save_figure,
+    value_scale,
+    value_units,
+)
+from aippms_opt.record import EpisodeRecord
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -51,6 +81,17 @@ def _plt():
     return plt
 
 
+def _styled(draw: Callable[..., Figure]) -> Callable[..., Figure]:
+    """Run a figure function in the library's figure style."""
+
+    @functools.wraps(draw)
+    def wrapper(*args: Any, **kwargs: Any) -> Figure:
+        with figure_style():
+            return draw(*args, **kwargs)
+
+    return wrapper
+
+
 def method_colors(methods: list[str]) -> dict[str, str]:
     """A fixed colour per method (tab10 in sweep order), the same in every figure."""
     palette = [f"C{i}" for i in range(10)]
@@ -76,6 +117,7 @@ def _legend(fig: Figure, methods: list[str], colors: dict[str, str]) -> None:
     )
 
 
+@_styled
 def plot_metric_panels(
     tables: SweepTables,
     metric: str,
@@ -132,6 +174,7 @@ def plot_metric_panels(
     return _save(fig, path, dpi)
 
 
+@_styled
 def plot_drill_fractions(
     tables: SweepTables, path: str | os.PathLike[str] | None = None, *, dpi: int = 110
 ) -> Figure:
@@ -187,17 +230,26 @@ def plot_drill_fractions(
     return _save(fig, path, dpi)
 
 
+@_styled
 def plot_drill_positions(
-    tables: SweepTables, path: str | os.PathLike[str] | None = None, *, dpi: int = 110
+    tables: SweepTables,
+    path: str | os.PathLike[str] | None = None,
+    *,
+    dpi: int = 110,
+    bounds: tuple[tuple[float, float], tuple[float, float]] | None = None,
 ) -> Figure:
     """Drill sites in the domain: rows sigma_s, columns methods (all budgets and seeds pooled).
 
-    Sites closer than 0.01 are merged into one dot whose area grows with their number, so grid
-    methods (which drill on lattice points) show where they drill most.
+    Sites closer than 0.01 of the domain's longer side are merged into one dot whose area grows
+    with their number, so grid methods (which drill on lattice points) show where they drill
+    most. ``bounds`` is the sweep's domain (default the unit square; :func:`plot_sweep` reads it
+    from the records).
     """
     plt = _plt()
     methods = _methods(tables)
     sigmas = sorted(tables.runs["sigma_s"].unique())
+    domain = ((0.0, 1.0), (0.0, 1.0)) if bounds is None else bounds
+    span = max(domain[0][1] - domain[0][0], domain[1][1] - domain[1][0])
     fig, axes = plt.subplots(
         len(sigmas),
         len(methods),
@@ -212,21 +264,24 @@ def plot_drill_positions(
         for c, m in enumerate(methods):
             ax = axes[r, c]
             d = tables.drills[(tables.drills["method"] == m) & (tables.drills["sigma_s"] == s)]
-            sites = d.assign(x=d["x"].round(2), y=d["y"].round(2)).groupby(["x", "y"]).size()
+            step = 0.01 * span
+            sites = (
+                d.assign(x=(d["x"] / step).round() * step, y=(d["y"] / step).round() * step)
+                .groupby(["x", "y"])
+                .size()
+            )
             if len(sites):
                 xy = np.array(sites.index.tolist(), dtype=float)
                 ax.scatter(
                     xy[:, 0], xy[:, 1], s=6 * sites.to_numpy(), color=colors[m], alpha=0.5, lw=0
                 )
-            ax.set_xlim(-0.03, 1.03)
-            ax.set_ylim(-0.03, 1.03)
-            ax.set_aspect("equal")
+            label_domain_axes(ax, domain)
             ax.grid(alpha=0.3)
-            ax.set_title(f"{m}: {len(d)} drills" if r == 0 else f"{len(d)} drills", fontsize=8)
-            if r == len(sigmas) - 1:
-                ax.set_xlabel("x")
-            if c == 0:
-                ax.set_ylabel(rf"$\sigma_s$ = {s:g}" + "\ny")
+            count = plural(len(d), "drill")
+            ax.set_title(f"{m}: {count}" if r == 0 else count, fontsize=8)
+            if r != len(sigmas) - 1:
+                ax.set_xlabel("")
+            ax.set_ylabel(rf"$\sigma_s$ = {s:g}" + "\ny" if c == 0 else "")
     fit_suptitle(fig, "Drill sites (all budgets and seeds; dot area ~ number of drills there)")
     return _save(fig, path, dpi)
 
@@ -251,6 +306,7 @@ def choose_example(
     return float(best[0]), float(best[1]), int(best[2])
 
 
+@_styled
 def plot_examples(
     out: str | os.PathLike[str],
     tables: SweepTables,
@@ -259,16 +315,9 @@ def plot_examples(
     example: tuple[float, float, int] | None = None,
     dpi: int = 110,
 ) -> Figure:
-    """One run per method on one world: true map, posterior mean (top) and variance (bottom)."""
-    from aippms_opt.metrics import (
-        EvaluationSettings,
-        evaluation_grid,
-        lattice_value,
-        prefix_posteriors,
-    )
-    from aippms_opt.plotting import draw_field, draw_path
-    from aippms_opt.record import EpisodeRecord
-
+    """One run per method on one world: true map, posterior mean (top) and variance (bottom),
+    on the world's domain and in its units; the true map and the means share one colour scale
+    (the true map's range), one legend below the panels."""
     plt = _plt()
     b, s, seed = example if example is not None else choose_example(tables.runs)
     runs = tables.runs[
@@ -280,27 +329,37 @@ def plot_examples(
     if runs.empty:
         raise SweepFolderError(f"no successful run of {case_name(b, s)} seed {seed} to show.")
     records = [EpisodeRecord.load(Path(out) / rel) for rel in runs["record"]]
-    ev = EvaluationSettings()
-    grid = evaluation_grid(ev.grid)
+    for rec in records:
+        check_drawable(rec)
+    bounds = record_bounds(records[0])
+    ev = domain_evaluation(EvaluationSettings(), bounds)
+    grid = evaluation_grid(ev.grid, bounds)
+    units = value_units(records[0])
+    length_units = records[0].case.get("length_units")
     names = [f"m{k}" for k in range(len(records))]
     fig, ax = plt.subplot_mosaic(
         [["truth", *[f"{n}_mean" for n in names]], ["truth", *[f"{n}_var" for n in names]]],
-        figsize=(2.9 * (len(records) + 1) + 1.2, 6.0),
+        figsize=(2.9 * (len(records) + 1) + 1.2, 6.4),
         layout="constrained",
     )
     true_map = records[0].true_map
-    vmax = max(float(true_map.max()), 1e-9)
+    lo, hi = value_scale(true_map)
     draw_field(
         ax["truth"],
-        lattice_value(true_map, grid),
+        lattice_value(true_map, grid, bounds),
         ev.grid,
         title="true map",
-        cmap="viridis",
-        vmin=0,
-        vmax=vmax,
+        cmap=VALUE_CMAP,
+        vmin=lo,
+        vmax=hi,
+        bounds=bounds,
+        length_units=length_units,
     )
+    obstacles = records[0].case.get("obstacles")
+    draw_obstacles(ax["truth"], obstacles)
     ax["truth"].plot(*records[0].trajectory[0], "o", color="white", mec="k", ms=6)
-    ax["truth"].plot(*records[0].case.get("goal", (1.0, 1.0)), "*", color="gold", mec="k", ms=12)
+    goal = records[0].case.get("goal", (bounds[0][1], bounds[1][1]))
+    ax["truth"].plot(*goal, "*", color="gold", mec="k", ms=12)
     means, variances = [], []
     for n, rec in zip(names, records, strict=True):
         X, y, nv, _ = rec.observation_arrays()
@@ -309,44 +368,65 @@ def plot_examples(
         variances.append(var[-1])
         vr = 100 * float(rec.metrics.get("variance_reduction", 0.0))
         mean_im = draw_field(
-            ax[f"{n}_mean"], mean[-1], ev.grid, title=rec.method, cmap="viridis", vmin=0, vmax=vmax
+            ax[f"{n}_mean"],
+            mean[-1],
+            ev.grid,
+            title=rec.method,
+            cmap=VALUE_CMAP,
+            vmin=lo,
+            vmax=hi,
+            bounds=bounds,
+            length_units=length_units,
         )
+        draw_obstacles(ax[f"{n}_mean"], obstacles)
         draw_path(ax[f"{n}_mean"], rec)
         var_im = draw_field(
             ax[f"{n}_var"],
             var[-1],
             ev.grid,
             title=f"variance reduction {vr:.0f}%",
-            cmap="magma",
+            cmap=VARIANCE_CMAP,
             vmin=0,
             vmax=ev.signal_variance,
+            bounds=bounds,
+            length_units=length_units,
         )
+        draw_obstacles(ax[f"{n}_var"], obstacles)
         draw_path(ax[f"{n}_var"], rec)
         for key in (f"{n}_mean", f"{n}_var"):
             if n != names[0]:
                 ax[key].set_ylabel("")
+            if key.endswith("_mean"):
+                ax[key].set_xlabel("")
             ax[key].title.set_fontsize(9)
-    ax[f"{names[0]}_var"].legend(loc="upper left", fontsize=6, framealpha=0.8)
     fig.colorbar(
         mean_im,
-        ax=[ax[f"{n}_mean"] for n in names],
+        ax=[ax["truth"], *[ax[f"{n}_mean"] for n in names]],
         shrink=0.85,
-        label="value / posterior mean",
-        extend=colorbar_extend(np.concatenate(means), 0, vmax),
+        label=f"{units}: true map and posterior mean",
+        extend=colorbar_extend(np.concatenate(means), lo, hi),
     )
     fig.colorbar(
         var_im,
         ax=[ax[f"{n}_var"] for n in names],
         shrink=0.85,
-        label="posterior variance",
+        label="posterior variance" if units == "value" else f"posterior variance of {units}",
         extend=colorbar_extend(np.concatenate(variances), 0, ev.signal_variance),
     )
+    legend_below(fig, [ax[f"{n}_mean"] for n in names] + [ax["truth"]])
     fit_suptitle(
         fig,
-        rf"Example trajectories: b = {b:g}, $\sigma_s$ = {s:g}, seed {seed} "
-        "(pink: path, green: drills)",
+        rf"Example trajectories: b = {b:g}, $\sigma_s$ = {s:g}, seed {seed}",
     )
     return _save(fig, path, dpi)
+
+
+def _sweep_bounds(
+    out: str | os.PathLike[str], tables: SweepTables
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The domain of the sweep's worlds, read from its first successful record."""
+    ok = tables.runs[tables.runs["status"] != "error"]
+    return record_bounds(EpisodeRecord.load(Path(out) / ok["record"].iloc[0]))
 
 
 def plot_sweep(
@@ -383,7 +463,10 @@ def plot_sweep(
         "rmse": ("rmse_vs_budget", lambda: plot_metric_panels(tables, "rmse")),
         "ei": ("ei_vs_budget", lambda: plot_metric_panels(tables, "ei")),
         "drill_fractions": ("drill_fractions", lambda: plot_drill_fractions(tables)),
-        "drill_positions": ("drill_positions", lambda: plot_drill_positions(tables)),
+        "drill_positions": (
+            "drill_positions",
+            lambda: plot_drill_positions(tables, bounds=_sweep_bounds(out, tables)),
+        ),
         "examples": ("examples", lambda: plot_examples(out, tables, example=example)),
     }
     paths = {}
