@@ -100,14 +100,28 @@ class GifStreamWriter:
         self._file = open(outfile, "wb")  # noqa: SIM115 - closed in finish()
 
     def grab_frame(self, **savefig_kwargs: Any) -> None:
-        from PIL import GifImagePlugin, Image
+        """Append the figure as it is now (rendered again in full)."""
+        from PIL import Image
 
-        if self._fig is None or self._file is None:
+        if self._fig is None:
             raise UsageError("GifStreamWriter.grab_frame before setup().")
         buf = io.BytesIO()
         self._fig.savefig(buf, format="rgba", dpi=self._dpi, **savefig_kwargs)
         w, h = (int(v * self._dpi) for v in self._fig.get_size_inches())
-        frame = Image.frombuffer("RGBA", (w, h), buf.getbuffer(), "raw", "RGBA", 0, 1)
+        self._write(Image.frombuffer("RGBA", (w, h), buf.getbuffer(), "raw", "RGBA", 0, 1))
+
+    def add_rgba(self, rgba: Any, size: tuple[int, int]) -> None:
+        """Append a frame given as RGBA bytes of ``size = (width, height)`` (a canvas buffer)."""
+        from PIL import Image
+
+        frame = Image.frombuffer("RGBA", size, rgba, "raw", "RGBA", 0, 1)
+        self._write(frame)
+
+    def _write(self, frame: Any) -> None:
+        from PIL import GifImagePlugin, Image
+
+        if self._file is None:
+            raise UsageError("GifStreamWriter: a frame before setup().")
         frame = frame.convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE)
         duration = int(round(1000.0 / self.fps))
         if self.frame_count == 0:
@@ -439,23 +453,64 @@ def _write_film(
     plt = _mpl()
     n_frames = len(record.trajectory)
     fig, draw = _film(record, evaluation, posteriors)
+    fig.set_dpi(dpi)
     fig.canvas.draw()  # lay the figure out once; the frames only change data, not the layout
     fig.set_layout_engine("none")
-    writer: Any = GifStreamWriter(fps) if fmt == "gif" else animation.FFMpegWriter(fps=fps)
     bar = tqdm(
         total=n_frames, desc="frames", unit="frame", disable=not progress, dynamic_ncols=True
     )
     try:
-        writer.setup(fig, str(path), dpi)
-        for k in range(n_frames):
-            draw(k)
-            writer.grab_frame()
-            bar.update(1)
-        writer.finish()
-    except BaseException:
-        if isinstance(writer, GifStreamWriter):
-            writer.close()
-        raise
+        if fmt == "gif":
+            _write_gif(fig, draw, path, fps, n_frames, bar)
+        else:
+            writer = animation.FFMpegWriter(fps=fps)
+            with writer.saving(fig, str(path), dpi):
+                for k in range(n_frames):
+                    draw(k)
+                    writer.grab_frame()
+                    bar.update(1)
     finally:
         bar.close()
         plt.close(fig)
+
+
+def _animated_artists(fig: Figure) -> list[Any]:
+    """What changes from frame to frame, in drawing order: everything inside the two map panels
+    (the images first, the obstacles, paths and markers over them, by z-order as matplotlib
+    draws them) and the curve and title of the Tr(Sigma) panel."""
+    maps, curve = fig.axes[:2], fig.axes[2]
+    out: list[Any] = []
+    for ax in maps:
+        fixed = {ax.xaxis, ax.yaxis, ax.patch, ax.title, ax._left_title, ax._right_title}
+        fixed.update(ax.spines.values())
+        children = [a for a in ax.get_children() if a not in fixed]
+        out.extend(sorted(children, key=lambda a: a.get_zorder()))
+    out.extend([*curve.lines, curve.title])
+    return out
+
+
+def _write_gif(
+    fig: Figure, draw: Callable[[int], None], path: Path, fps: float, n_frames: int, bar: Any
+) -> None:
+    """The GIF by blitting: the fixed parts (axes, ticks, colour bars, legend, titles) are drawn
+    once, and each frame draws only what changes over them, then goes to the file."""
+    animated = _animated_artists(fig)
+    for artist in animated:
+        artist.set_animated(True)
+    canvas = fig.canvas
+    canvas.draw()  # the background, without the animated artists
+    background = canvas.copy_from_bbox(fig.bbox)  # type: ignore[attr-defined]
+    writer = GifStreamWriter(fps)
+    writer.setup(fig, str(path), fig.dpi)
+    try:
+        for k in range(n_frames):
+            canvas.restore_region(background)  # type: ignore[attr-defined]
+            draw(k)
+            for artist in animated:
+                fig.draw_artist(artist)
+            writer.add_rgba(canvas.buffer_rgba(), canvas.get_width_height())  # type: ignore[attr-defined]
+            bar.update(1)
+        writer.finish()
+    except BaseException:
+        writer.close()
+        raise
