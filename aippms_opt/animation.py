@@ -475,18 +475,23 @@ def _write_film(
 
 
 def _animated_artists(fig: Figure) -> list[Any]:
-    """What changes from frame to frame, in drawing order: everything inside the two map panels
-    (the images first, the obstacles, paths and markers over them, by z-order as matplotlib
-    draws them) and the curve and title of the Tr(Sigma) panel."""
-    maps, curve = fig.axes[:2], fig.axes[2]
+    """What is drawn again in each frame, in matplotlib's drawing order (by z-order, ties in
+    the order of ``Axes.get_children``): everything inside the two map panels (the images, and
+    the obstacles, paths and markers over them; their axes and spines stay in the background,
+    which the images do not reach within the axes' margins) and, in the Tr(Sigma) panel, the
+    curve with everything matplotlib draws over or under it there (grid, spines, title)."""
+    maps, curve_ax = fig.axes[:2], fig.axes[2]
     out: list[Any] = []
     for ax in maps:
         fixed = {ax.xaxis, ax.yaxis, ax.patch, ax.title, ax._left_title, ax._right_title}
         fixed.update(ax.spines.values())
-        children = [a for a in ax.get_children() if a not in fixed]
-        out.extend(sorted(children, key=lambda a: a.get_zorder()))
-    out.extend([*curve.lines, curve.title])
+        out.extend(sorted((a for a in ax.get_children() if a not in fixed), key=_zorder))
+    out.extend(sorted((a for a in curve_ax.get_children() if a is not curve_ax.patch), key=_zorder))
     return out
+
+
+def _zorder(artist: Any) -> float:
+    return float(artist.get_zorder())
 
 
 def _write_gif(

@@ -3,6 +3,8 @@ obstacles; frames streamed to the file one at a time; posteriors equal to the ev
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -172,3 +174,34 @@ def test_a_point_far_outside_the_domain_is_a_one_line_error(tmp_path, capsys):
     assert "far outside its domain" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
     assert not (folder / "episode.gif").exists()
+
+
+def test_gif_frames_drawn_over_the_fixed_background_equal_full_drawings(tmp_path, monkeypatch):
+    """The GIF draws the fixed parts once and each frame only what changes over them: every
+    frame's pixels equal those of the same frame drawn in full (film_frame at the same dpi),
+    plan, obstacle, drills and the Tr(Sigma) curve over its axes included."""
+    record = _record(steps=5, obstacles=[{"kind": "disc", "center": [0.0, 300.0], "radius": 30.0}])
+    plans = [{"step": 0, "trajectory": record.trajectory[::2]}, {"step": 3, "trajectory": [[0, 0]]}]
+    record = dataclasses.replace(record, planned=plans)
+    grabbed = []
+    add_rgba = animation.GifStreamWriter.add_rgba
+
+    def keep(self, rgba, size):
+        grabbed.append(np.asarray(rgba).copy())
+        add_rgba(self, rgba, size)
+
+    monkeypatch.setattr(animation.GifStreamWriter, "add_rgba", keep)
+    animation.animate_episode(record, tmp_path / "e.gif", dpi=40, evaluation=SMALL)
+    assert len(grabbed) == 6
+    for k, frame in enumerate(grabbed):
+        fig = animation.film_frame(record, k, evaluation=SMALL)
+        fig.set_dpi(40)
+        fig.canvas.draw()
+        fig.set_layout_engine("none")  # as the film: laid out once
+        fig.canvas.draw()
+        full = np.asarray(fig.canvas.buffer_rgba())
+        plt.close(fig)
+        assert frame.shape == full.shape
+        np.testing.assert_array_equal(frame, full, err_msg=f"frame {k}")
+    # the frames differ from one another (the film moves)
+    assert not np.array_equal(grabbed[0], grabbed[-1])
