@@ -125,7 +125,7 @@ def test_plural_counts_in_the_right_number():
 
 def _own_domain_record(drills=(2,), units=None):
     """A run over a map of negative and positive values on [-100, 300] x [50, 350], with a disc."""
-    from tests.test_animation import _record
+    from test_animation import _record
 
     disc = {"kind": "disc", "center": [100.0, 200.0], "radius": 40.0}
     return _record(drills=drills, obstacles=[disc], units=units)
@@ -174,7 +174,7 @@ def test_episode_picture_default_units_and_plural_title():
 
 
 def test_episode_picture_refuses_a_point_it_cannot_draw():
-    from tests.test_animation import _record
+    from test_animation import _record
 
     with pytest.raises(AippmsError, match="far outside its domain"):
         plot_episode(_record(far=(150.0, -1e300)))
