@@ -144,7 +144,7 @@ def test_riccati_refuses_the_constrained_descent_by_name():
     with pytest.raises(ProblemError, match="domain must be"):
         PTOSettings(domain="constraint")
     with pytest.raises(ProblemError, match="descent must be one of"):
-        PTOSettings(descent="sqp")
+        PTOSettings(descent="newton")
     with pytest.raises(ProblemError, match="has none"):
         optimize(dyn, obj, x0, u0, PTOSettings(descent="constrained", domain="constraint",
                                                 solver="osqp"))  # fmt: skip

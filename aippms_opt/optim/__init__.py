@@ -46,6 +46,7 @@ from aippms_opt.optim.pto import (
     project,
     single_threaded_blas,
 )
+from aippms_opt.optim.quasi_newton import lbfgs_descent
 
 __all__ = [
     "Dynamics",
@@ -77,4 +78,5 @@ __all__ = [
     "descent_direction",
     "project",
     "optimize",
+    "lbfgs_descent",
 ]

@@ -70,12 +70,17 @@ __all__ = [
 ]
 
 LINE_SEARCHES = ("halving", "warm", "expand")
-DESCENTS = ("unconstrained", "constrained")
+DESCENTS = ("unconstrained", "constrained", "lbfgs")
+#: Descents implemented in their own modules (``lbfgs``: :mod:`aippms_opt.optim.quasi_newton`,
+#: ``sqp``: :mod:`aippms_opt.optim.sqp`), registered there: ``name -> run(dynamics, objective,
+#: x0, u, settings, perturb, callback, constraints)`` returning a ``PTOResult``.
+SECOND_ORDER: dict[str, Callable[..., Any]] = {}
 #: Constrained descent from an iterate that violates a constraint: the fractions of the violation
 #: the direction is asked to remove, tried in turn until the QP is feasible (0 always is when the
 #: limits are).
 RELAXATIONS = (1.0, 0.5, 0.1, 0.0)
 DOMAINS = ("penalty", "constraint")
+HESSIANS = ("gauss-newton", "identity")
 
 
 class PTOStatus(str, enum.Enum):
@@ -206,6 +211,22 @@ class PTOSettings:
         constraints an iterate may violate (domain, state speed, ``ConstraintTerm``); it grows as
         needed (:func:`aippms_opt.optim.constraints.merit_rho`).
 
+    max_evals : int
+        ``descent="lbfgs"``: evaluations of value and gradient per call (>= 1; 200).
+    memory : int
+        ``descent="lbfgs"``: curvature pairs of L-BFGS (>= 1; 10).
+    kkt_tol : float
+        Stationarity tolerance (>= 0; 1e-6), relative to the first iterate's, of ``"lbfgs"``
+        (largest entry of the projected gradient), ``"sqp"`` and ``"constrained"`` (the KKT
+        test, docs/method.md §3).
+    coarse_steps, coarse_evals : int
+        ``descent="lbfgs"``: the first ``coarse_evals`` evaluations optimise controls held for
+        ``coarse_steps`` steps each, then the full controls take the rest of ``max_evals``
+        (1 and 0: no coarse stage).
+    hessian : {"gauss-newton", "identity"}
+        ``descent="sqp"``: the descent QP's Hessian (docs/method.md §3); ``"identity"`` is the
+        first-order ``Qn I, Rn I`` of ``descent="constrained"``.
+
     ``stall_iters = 0`` disables the stall rule.
     """
 
@@ -228,6 +249,12 @@ class PTOSettings:
     descent: str = "unconstrained"
     domain: str = "penalty"
     constraint_penalty: float = 1.0
+    max_evals: int = 200
+    memory: int = 10
+    kkt_tol: float = 1e-6
+    coarse_steps: int = 1
+    coarse_evals: int = 0
+    hessian: str = "gauss-newton"
 
     def __post_init__(self) -> None:
         def bad(name: str, rule: str) -> ProblemError:
@@ -257,8 +284,19 @@ class PTOSettings:
             raise bad("descent", f"one of {DESCENTS}")
         if self.domain not in DOMAINS:
             raise bad("domain", f"one of {DOMAINS}")
-        if self.domain == "constraint" and self.descent != "constrained":
-            raise bad("domain", '"penalty" unless descent="constrained" (a constraint needs it)')
+        if self.domain == "constraint" and self.descent not in ("constrained", "sqp"):
+            raise bad(
+                "domain", '"penalty" unless descent="constrained" or "sqp" (a constraint needs it)'
+            )
+        for name in ("max_evals", "memory", "coarse_steps", "coarse_evals"):
+            v = getattr(self, name)
+            low = 0 if name == "coarse_evals" else 1
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise bad(name, f"an integer >= {low}")
+        if not (math.isfinite(self.kkt_tol) and self.kkt_tol >= 0):
+            raise bad("kkt_tol", "a finite number >= 0")
+        if self.hessian not in HESSIANS:
+            raise bad("hessian", f"one of {HESSIANS}")
         if not (math.isfinite(self.constraint_penalty) and self.constraint_penalty > 0):
             raise bad("constraint_penalty", "a finite number > 0")
         if not isinstance(self.solver_options, Mapping):
@@ -573,6 +611,10 @@ def optimize(
     cons = _Constraints.build(dynamics, objective, settings, constraints)
     if cons is not None:
         objective = cons.strip(objective)
+    if settings.descent in SECOND_ORDER:
+        with single_threaded_blas():
+            run = SECOND_ORDER[settings.descent]
+            return run(dynamics, objective, x0, u, settings, perturb, callback, cons)
     with single_threaded_blas():
         return _optimize(dynamics, objective, x0, u, settings, perturb, callback, cons)
 
@@ -598,7 +640,7 @@ class _Constraints:
             raise ProblemError(
                 f"optimize: constraints must be ConstraintTerm objects, got {type(bad[0])!r}."
             )
-        if s.descent != "constrained":
+        if s.descent not in ("constrained", "sqp"):
             state_limits = [lim for lim in cons_mod.dynamics_limits(dynamics)
                             if lim.kind == "state_ball"]  # fmt: skip
             if state_limits:
@@ -609,7 +651,8 @@ class _Constraints:
                 )
             if terms:
                 raise ProblemError(
-                    'optimize: constraints= needs PTOSettings(descent="constrained") and a QP '
+                    'optimize: constraints= needs PTOSettings(descent="constrained") (or "sqp") '
+                    "and a QP "
                     f"solver that takes them (e.g. {', '.join(capable_solvers({'linear'}))})."
                 )
             return None

@@ -1,0 +1,437 @@
+"""Quasi-Newton descent on the controls: ``PTOSettings(descent="lbfgs")`` (docs/method.md §3).
+
+The plan is parametrised by its controls alone; the states follow from the dynamics, so every
+point the method evaluates is a feasible trajectory, ``f(w) = J(rollout(x0, u(w)), u(w))``. The
+gradient is exact: the adjoint recursion ``lambda_T = dJ/dx_T``,
+``lambda_t = dJ/dx_t + A_t^T lambda_{t+1}``, ``dJ/du_t = dJ/du_t|_x + B_t^T lambda_{t+1}`` (for
+the rover ``A = I``, ``B = h I``: a reversed cumulative sum), then the chain rule of ``u(w)``.
+
+The control limits are bounds of L-BFGS-B, never a clamp inside the function (a clamped control
+beyond the ball is a flat radial direction, and a control there whose objective wants it slower
+would look stationary):
+
+* a speed ball of a planar model (the rover's ``|u_t| <= max_speed``) in polar form,
+  ``u_t = s_t (cos theta_t, sin theta_t)`` with the speed ``s_t`` in ``[-cap, cap]`` (a box) and
+  the heading free (scaled as ``phi_t = cap theta_t``, so both have the units of a speed). Its
+  KKT points are those of the ball-limited problem (a control on the circle is stationary exactly
+  when the gradient points along it, outwards), apart from the saddles ``s_t = 0``;
+* a ball on one control is the box ``[-cap, cap]``; the unicycle's speed and turn-rate box is
+  its box.
+
+The minimiser is scipy's L-BFGS-B (limited-memory BFGS, ``memory`` pairs), stopped by
+
+* the projected gradient's largest entry below ``kkt_tol`` times that of the first gradient
+  (at least 1) ("converged", a KKT point),
+* an objective decrease below ``1e-15`` relative per iteration ("stalled"),
+* ``max_evals`` evaluations of value and gradient or ``max_iters`` iterations
+  ("max_iterations"), the wall-clock ``time_limit`` ("time_limit"), a line search that finds no
+  decrease ("line_search_failed"), or the callback ("callback").
+
+With ``coarse_steps = k > 1`` the first ``coarse_evals`` evaluations optimise macro-controls held
+for ``k`` steps each (``w`` per block, gradient summed over the block): a smaller,
+better-conditioned problem for a first solve from a straight line; then the full controls take
+the rest of the budget.
+
+The returned plan is the best evaluated point (lowest objective, each under the objective it
+was evaluated with), so ``x == dynamics.rollout(x0, u)`` exactly and ``u`` is within the limits.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import minimize
+
+from aippms_opt.errors import ProblemError
+from aippms_opt.optim.dynamics import (
+    CasadiDynamics,
+    DoubleIntegrator,
+    Dynamics,
+    SingleIntegrator,
+    Unicycle,
+)
+from aippms_opt.optim.objectives import Objective
+from aippms_opt.optim.pto import (
+    SECOND_ORDER,
+    IterationRecord,
+    PTOResult,
+    PTOSettings,
+    PTOStatus,
+    _adopt,
+)
+
+__all__ = ["ControlLimits", "control_limits", "lbfgs_descent", "adjoint_gradient"]
+
+#: Relative decrease of the objective per iteration below which L-BFGS-B stops ("stalled").
+FTOL = 1e-15
+
+
+@dataclass(frozen=True)
+class ControlLimits:
+    """The dynamics' control limits as the quasi-Newton descent takes them.
+
+    ``kind`` is ``"polar"`` (a speed ball on two controls, ``cap`` its radius), ``"box"``
+    (``|u_t[i]| <= cap[i]``, ``inf`` for no bound) or ``"none"``.
+    """
+
+    kind: str
+    cap: Any = None
+
+
+def control_limits(dynamics: Dynamics) -> ControlLimits:
+    """The control limits of a built-in model (or none for a model without a clamp).
+
+    Raises
+    ------
+    ProblemError
+        For a model whose clamp is a user function (its limits are unknown), or a ball on
+        more than two controls.
+    """
+    if isinstance(dynamics, (SingleIntegrator, DoubleIntegrator)):
+        cap = dynamics.max_speed if isinstance(dynamics, SingleIntegrator) else dynamics.max_accel
+        if cap is None:
+            return ControlLimits("none")
+        if dynamics.m == 1:
+            return ControlLimits("box", np.array([float(cap)]))
+        if dynamics.m == 2:
+            return ControlLimits("polar", float(cap))
+        raise ProblemError(
+            f'PTOSettings(descent="lbfgs") takes a ball limit on 1 or 2 controls; {dynamics!r} '
+            'has one on more: use descent="unconstrained" or "constrained".'
+        )
+    if isinstance(dynamics, Unicycle):
+        hi = np.array(dynamics._hi, dtype=float)
+        return ControlLimits("box", hi) if np.isfinite(hi).any() else ControlLimits("none")
+    no_clamp = type(dynamics).clamp_control is Dynamics.clamp_control or (
+        isinstance(dynamics, CasadiDynamics) and dynamics._clamp is None
+    )
+    if no_clamp:
+        return ControlLimits("none")
+    raise ProblemError(
+        f'PTOSettings(descent="lbfgs"): {dynamics!r} has its own clamp_control, whose limits the '
+        "descent cannot take as bounds; use a built-in model (SingleIntegrator, DoubleIntegrator, "
+        'Unicycle), a model without a clamp, or descent="unconstrained".'
+    )
+
+
+def adjoint_gradient(
+    dynamics: Dynamics, x: np.ndarray, uc: np.ndarray, gx: np.ndarray, gu: np.ndarray
+) -> np.ndarray:
+    """``dJ/dc [T, m]``: the gradient of ``J(rollout(x0, c), c)`` in the (clamped) controls.
+
+    The adjoint recursion of the module docstring; for :class:`SingleIntegrator` it is
+    ``gu_t + h sum_{s > t} gx_s``.
+    """
+    if type(dynamics).jacobians is SingleIntegrator.jacobians:
+        tail = np.cumsum(gx[:0:-1], axis=0)[::-1]  # sum_{s >= t+1} gx_s, [T, n]
+        return gu + dynamics.h * tail
+    A, B = dynamics.jacobians(x[:-1], uc)
+    T = uc.shape[0]
+    out = np.empty_like(uc)
+    lam = gx[T].copy()
+    for t in range(T - 1, -1, -1):
+        out[t] = gu[t] + B[t].T @ lam
+        lam = gx[t] + A[t].T @ lam
+    return out
+
+
+class _Stop(Exception):
+    """Ends an L-BFGS-B run from inside the function (budget, deadline)."""
+
+    def __init__(self, status: str) -> None:
+        super().__init__(status)
+        self.status = status
+
+
+class _Problem:
+    """The function and gradient of one stage (coarse or full) over a fixed objective."""
+
+    def __init__(self, dynamics, objective, x0, T, block, limits, run) -> None:
+        self.dynamics, self.objective, self.x0, self.T = dynamics, objective, x0, T
+        self.block, self.limits, self.run = block, limits, run
+        self.m = dynamics.m
+        self.starts = np.arange(0, T, block)
+        self.last: tuple | None = None  # (w, x, u, terms, J, gradient) of the last evaluation
+
+    def variables(self, u: np.ndarray) -> np.ndarray:
+        """``w`` of controls ``u [T, m]`` (block means first in a coarse stage)."""
+        if self.block > 1:
+            counts = np.diff(np.append(self.starts, self.T))[:, None]
+            u = np.add.reduceat(u, self.starts, axis=0) / counts
+        if self.limits.kind == "polar":
+            cap = self.limits.cap
+            speed = np.minimum(np.sqrt(np.einsum("ti,ti->t", u, u)), cap)
+            return np.column_stack((speed, cap * np.arctan2(u[:, 1], u[:, 0]))).ravel()
+        if self.limits.kind == "box":
+            u = np.clip(u, -self.limits.cap, self.limits.cap)
+        return np.array(u, dtype=float).ravel()
+
+    def controls(self, w: np.ndarray) -> np.ndarray:
+        W = w.reshape(-1, self.m)
+        if self.limits.kind == "polar":
+            theta = W[:, 1] / self.limits.cap
+            W = W[:, :1] * np.column_stack((np.cos(theta), np.sin(theta)))
+        return W if self.block == 1 else np.repeat(W, self.block, axis=0)[: self.T]
+
+    def bounds(self) -> list[tuple[float | None, float | None]] | None:
+        kind, cap = self.limits.kind, self.limits.cap
+        if kind == "polar":
+            return [(-cap, cap), (None, None)] * len(self.starts)
+        if kind == "box":
+            per = [(-c, c) if math.isfinite(c) else (None, None) for c in cap]
+            return per * len(self.starts)
+        return None
+
+    def __call__(self, w: np.ndarray) -> tuple[float, np.ndarray]:
+        run = self.run
+        last = self.last
+        if last is not None and np.array_equal(last[0], w):
+            return last[4], last[5].copy()
+        if run.n_evals >= run.budget:
+            raise _Stop("max_iterations")
+        if time.perf_counter() >= run.deadline:
+            raise _Stop("time_limit")
+        t0 = time.perf_counter()
+        u = self.controls(w)
+        if self.limits.kind == "box":  # bounds hold to round-off: the clamp adds nothing else
+            u = np.clip(u, -self.limits.cap, self.limits.cap)
+        x = self.dynamics.rollout(self.x0, u)
+        terms, gx, gu = self.objective.term_values_and_gradient(x, u)
+        J = float(sum(terms.values()))
+        g = adjoint_gradient(self.dynamics, x, u, gx, gu)
+        if self.block > 1:
+            g = np.add.reduceat(g, self.starts, axis=0)
+        if self.limits.kind == "polar":
+            W = w.reshape(-1, 2)
+            theta = W[:, 1] / self.limits.cap
+            c, s_ = np.cos(theta), np.sin(theta)
+            ds = g[:, 0] * c + g[:, 1] * s_
+            dphi = (W[:, 0] / self.limits.cap) * (g[:, 1] * c - g[:, 0] * s_)
+            g = np.column_stack((ds, dphi))
+        run.n_evals += 1
+        run.t_eval += time.perf_counter() - t0
+        if math.isfinite(J):
+            run.offer(J, x, u, terms, self.objective)
+        grad = g.ravel()
+        self.last = (w.copy(), x, u, terms, J, grad)
+        return J, grad
+
+
+class _Run:
+    """Counters and the best plan over every evaluation of one ``lbfgs_descent`` call."""
+
+    def __init__(self, budget: int, deadline: float) -> None:
+        self.budget, self.deadline = budget, deadline
+        self.n_evals, self.t_eval = 0, 0.0
+        self.best: tuple | None = None
+        self.iteration = 0
+
+    def offer(self, J, x, u, terms, objective, it: int | None = None) -> None:
+        if self.best is None or J < self.best[0]:
+            # a point evaluated during iteration i + 1 (its line search) or adopted at its end
+            if it is None:
+                it = self.iteration + 1 if self.best is not None else 0
+            self.best = (J, x, u, terms, objective, it)
+
+
+def _projected_gradient(g: np.ndarray, w: np.ndarray, bounds) -> float:
+    """Largest entry of the projected gradient (L-BFGS-B's stationarity measure)."""
+    if bounds is None:
+        return float(np.abs(g).max(initial=0.0))
+    lo = np.array([-np.inf if b[0] is None else b[0] for b in bounds])
+    hi = np.array([np.inf if b[1] is None else b[1] for b in bounds])
+    step = np.clip(w - g, lo, hi) - w
+    return float(np.abs(step).max(initial=0.0))
+
+
+def lbfgs_descent(
+    dynamics: Dynamics,
+    objective: Objective,
+    x0: np.ndarray,
+    u: np.ndarray,
+    settings: PTOSettings,
+    perturb: Callable[..., Any] | None = None,
+    callback: Callable[[IterationRecord], bool | None] | None = None,
+    constraints: Any = None,
+) -> PTOResult:
+    """Minimise ``objective`` over the controls by L-BFGS-B (module docstring).
+
+    Parameters
+    ----------
+    dynamics, objective, x0
+        As for :func:`~aippms_opt.optim.optimize`.
+    u : array [T, m]
+        Initial controls (already clamped).
+    settings : PTOSettings
+        ``max_iters``, ``max_evals``, ``memory``, ``kkt_tol``, ``coarse_steps``,
+        ``coarse_evals``, ``time_limit``.
+    perturb : callable, optional
+        ``perturb(iteration, x, u, objective) -> None | (x, u, objective)`` after every
+        iteration; a returned triple (validated as :func:`~aippms_opt.optim.optimize` does)
+        restarts L-BFGS-B from it (the curvature pairs of the old objective are dropped).
+    callback : callable, optional
+        Called with each iteration's :class:`~aippms_opt.optim.IterationRecord`; True stops
+        ("callback").
+    constraints
+        Unused (``optimize`` refuses constraints for this descent).
+    """
+    s = settings
+    limits = control_limits(dynamics)
+    clock = time.perf_counter
+    t_start = clock()
+    deadline = math.inf if s.time_limit is None else t_start + s.time_limit
+    run = _Run(int(s.max_evals), deadline)
+    x = dynamics.rollout(x0, u)
+    t0 = clock()
+    terms = objective.term_values(x, u)
+    J = float(sum(terms.values()))
+    if not math.isfinite(J):
+        raise ProblemError(f"optimize: the initial plan has a non-finite objective {terms}.")
+    run.offer(J, x, u, terms, objective)
+    records: list[dict[str, Any]] = [
+        dict(iteration=0, value=J, terms=terms, step=0.0, directional_derivative=math.nan,
+             accepted=False, n_evals=1, t_gradient=clock() - t0, t_descent=0.0,
+             t_linesearch=0.0, t_projection=0.0)
+    ]  # fmt: skip
+    status, stat = "max_iterations", math.nan
+    stage_block = int(s.coarse_steps) if s.coarse_steps > 1 and u.shape[0] > s.coarse_steps else 1
+    coarse_left = int(s.coarse_evals) if stage_block > 1 else 0
+    while True:
+        coarse = stage_block > 1
+        prob = _Problem(dynamics, objective, x0, u.shape[0], stage_block, limits, run)
+        w = prob.variables(u)
+        bounds = prob.bounds()
+        stage_budget = run.n_evals + coarse_left if coarse else int(s.max_evals)
+        run.budget = min(int(s.max_evals), stage_budget)
+        # the stationarity test is relative to the stage's first gradient
+        try:
+            g0 = prob(w)[1]
+        except _Stop as stop:
+            status = stop.status
+            break
+        gtol = float(s.kkt_tol) * max(1.0, float(np.abs(g0).max(initial=0.0)))
+        stage_best = run.best[0] if run.best is not None else math.inf
+        stage_start = run.n_evals
+        marks = {"evals": run.n_evals, "t_eval": run.t_eval, "clock": clock()}
+        pending: dict[str, Any] = {}
+
+        def on_iteration(
+            xk_w: np.ndarray,
+            prob: _Problem = prob,
+            marks: dict = marks,
+            coarse: bool = coarse,
+            pending: dict = pending,
+        ) -> None:
+            nonlocal status
+            run.iteration += 1
+            wk = np.asarray(xk_w)
+            last = prob.last
+            if last is None or not np.array_equal(last[0], wk):
+                prob(wk)  # the accepted point's value (rarely needed: it is the last evaluated)
+                last = prob.last
+            _, xk, uk, tk, Jk, _ = last  # type: ignore[misc]
+            now = clock()
+            rec = dict(
+                iteration=run.iteration, value=Jk, terms=tk, step=1.0,
+                directional_derivative=math.nan, accepted=True,
+                n_evals=run.n_evals - marks["evals"], t_gradient=run.t_eval - marks["t_eval"],
+                t_descent=(now - marks["clock"]) - (run.t_eval - marks["t_eval"]),
+                t_linesearch=0.0, t_projection=0.0,
+            )  # fmt: skip
+            marks.update(evals=run.n_evals, t_eval=run.t_eval, clock=now)
+            if perturb is not None and not coarse:
+                out = perturb(run.iteration, xk, uk, prob.objective)
+                if out is not None:
+                    px, pu, pobj = _adopt(dynamics, x0, out)
+                    pterms = pobj.term_values(px, pu)
+                    pJ = float(sum(pterms.values()))
+                    run.offer(pJ, px, pu, pterms, pobj, run.iteration)
+                    rec.update(value=pJ, terms=pterms, perturbed=True)
+                    pending.update(u=pu, objective=pobj)
+            records.append(rec)
+            if callback is not None and callback(IterationRecord(**rec)):
+                status = "callback"
+                raise StopIteration
+            if pending:
+                raise StopIteration
+            if run.iteration >= s.max_iters:
+                status = "max_iterations"
+                raise StopIteration
+
+        stop_status = None
+        res = None
+        try:
+            res = minimize(
+                prob,
+                w.ravel(),
+                jac=True,
+                method="L-BFGS-B",
+                bounds=bounds,
+                callback=on_iteration if s.max_iters > 0 else None,
+                options=dict(
+                    maxcor=int(s.memory), ftol=FTOL, gtol=gtol,
+                    maxfun=max(run.budget - run.n_evals, 1) + 20, maxiter=max(int(s.max_iters), 1),
+                    maxls=20,
+                ),
+            )  # fmt: skip
+        except _Stop as stop:
+            stop_status = stop.status
+        if s.max_iters == 0:
+            break
+        if stop_status is not None:
+            last = prob.last
+            if stop_status == "max_iterations" and coarse and run.n_evals < s.max_evals:
+                stop_status = None  # the coarse stage's budget is spent: go on with the full one
+            else:
+                status = stop_status
+                if last is not None:
+                    stat = _projected_gradient(last[5], last[0], bounds)
+                break
+        elif res is not None:
+            stat = _projected_gradient(np.asarray(res.jac), np.asarray(res.x), bounds)
+            msg = str(res.message).upper()
+            if status == "callback":
+                break
+            if pending:
+                u, objective = pending["u"], pending["objective"]
+                stage_block, coarse_left = 1, 0
+                continue
+            if "PROJECTED GRADIENT" in msg or stat <= gtol:
+                status = "converged"
+            elif "REDUCTION" in msg:
+                status = "stalled"
+                # L-BFGS-B can stall with a poor memory next to a bound; a restart from the
+                # best point with no memory goes on, until a restart itself makes no progress
+                gain = stage_best - run.best[0]  # type: ignore[index]
+                progressed = gain > 10.0 * FTOL * max(1.0, abs(run.best[0]))  # type: ignore[index]
+                if progressed and run.n_evals < s.max_evals and run.iteration < s.max_iters:
+                    if run.best[4] is objective:
+                        u = run.best[2]
+                    coarse_left = max(coarse_left - (run.n_evals - stage_start), 0)
+                    continue
+            elif "ABNORMAL" in msg or "LINE SEARCH" in msg:
+                status = "line_search_failed"
+            else:
+                status = "max_iterations"
+            if not coarse or run.iteration >= s.max_iters or run.n_evals >= s.max_evals:
+                break
+        # the coarse stage is over: the full controls from its best point
+        if run.best is not None and run.best[4] is objective:
+            u = run.best[2]
+        stage_block, coarse_left = 1, 0
+    _, bx, bu, bterms, bobj, bit = run.best  # type: ignore[misc]
+    history = tuple(IterationRecord(**rec, stationarity=stat if i == len(records) - 1 else math.nan)
+                    for i, rec in enumerate(records))  # fmt: skip
+    return PTOResult(
+        x=bx, u=bu, value=float(sum(bterms.values())), terms=dict(bterms), history=history,
+        status=PTOStatus(status), iterations=len(history) - 1, best_iteration=bit,
+        objective=bobj, stationarity=stat,
+    )  # fmt: skip
+
+
+SECOND_ORDER["lbfgs"] = lbfgs_descent
