@@ -59,6 +59,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "IntegratedVarianceObjective",
+    "GaussLegendreVarianceObjective",
     "QuadratureVarianceObjective",
     "integrated_variance_objective",
     "box_product_integral",
@@ -210,13 +211,34 @@ class IntegratedVarianceObjective:
         self._key = None
         kern, st = self.kernel, {}
         m, k = Xc.shape[0], self.n_obs
+        Z = np.vstack([Xc, self._X]) if k else Xc
+        W, aux = self._box_integrals(Xc, Z)
+        Kcc = kern.matrix(Xc, Xc)
+        C = Kcc.copy()
+        Omega = W[:, :m].copy()
+        if k:
+            Kcx = kern.matrix(Xc, self._X)  # [m, k]
+            Vc_T = Kcx @ self._Linv.T  # (L^{-1} K_Xc)^T
+            Mc_T = Vc_T @ self._Linv  # (A^{-1} K_Xc)^T, [m, k]
+            C -= Vc_T @ Vc_T.T
+            T1 = W[:, m:] @ Mc_T.T
+            Omega -= T1 + T1.T
+            Omega += Vc_T @ self._Y @ Vc_T.T
+            st.update(Kcx=Kcx, Mc_T=Mc_T)
+        st.update(Kcc=Kcc, C0=C, Omega=Omega, W=W, Z=Z, **aux)
+        return self._factor(Xc, nc, st)
+
+    def _box_integrals(self, Xc: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, dict]:
+        """``W [m, m + k]``: the box integrals of the candidates' kernel columns against those of
+        ``Z = [Xc; X]``, in closed form, and what :meth:`_box_gradient` needs of them."""
+        kern = self.kernel
+        m = Xc.shape[0]
         ls, s2 = kern.length_scale, kern.variance
         lo, hi = self.bounds
-        Z = np.vstack([Xc, self._X]) if k else Xc
         # per axis the brackets erf(u) + erf(v) over the pairs (candidate, [candidates;
         # observations]): two erf per pair and axis, the bulk of the cost
         c = 0.5 / ls
-        d2 = np.zeros((m, m + k))
+        d2 = np.zeros((m, Z.shape[0]))
         brs, axes = [], []
         for t in range(self.dim):
             a, z = Xc[:, t, None], Z[None, :, t]
@@ -233,20 +255,27 @@ class IntegratedVarianceObjective:
         W *= scale
         for br in brs:
             W *= br
-        Kcc = kern.matrix(Xc, Xc)
-        C = Kcc.copy()
-        Omega = W[:, :m].copy()
-        if k:
-            Kcx = kern.matrix(Xc, self._X)  # [m, k]
-            Vc_T = Kcx @ self._Linv.T  # (L^{-1} K_Xc)^T
-            Mc_T = Vc_T @ self._Linv  # (A^{-1} K_Xc)^T, [m, k]
-            C -= Vc_T @ Vc_T.T
-            T1 = W[:, m:] @ Mc_T.T
-            Omega -= T1 + T1.T
-            Omega += Vc_T @ self._Y @ Vc_T.T
-            st.update(Kcx=Kcx, Mc_T=Mc_T)
-        st.update(Kcc=Kcc, C0=C, Omega=Omega, W=W, Z=Z, e=e, brs=brs, axes=axes, scale=scale)
-        return self._factor(Xc, nc, st)
+        return W, dict(e=e, brs=brs, axes=axes, scale=scale)
+
+    def _box_gradient(self, Xc: np.ndarray, G: np.ndarray, st: dict) -> np.ndarray:
+        """``sum_j G_ij dW(c_i, z_j)/dc_i`` ``[m, d]`` (the first argument only)."""
+        ls = self.kernel.length_scale
+        W, Z, e, brs = st["W"], st["Z"], st["e"], st["brs"]
+        GW = G * W
+        d_x = np.empty((Xc.shape[0], self.dim))
+        # dW/da_t = -(a_t - b_t) W / (2 l^2) + scale e prod_{r != t} br_r dbr_t/da_t, with
+        # dbr_t/da_t = (exp(-u_t^2) - exp(-v_t^2)) / (l sqrt(pi))
+        for t, (u, v) in enumerate(st["axes"]):
+            dbr = np.exp(-u * u)
+            dbr -= np.exp(-v * v)
+            dbr *= e
+            for r, br in enumerate(brs):
+                if r != t:
+                    dbr *= br
+            diff = Xc[:, t, None] - Z[None, :, t]
+            d_x[:, t] = np.einsum("ij,ij->i", G, dbr) * (st["scale"] / (ls * _SQRT_PI))
+            d_x[:, t] -= np.einsum("ij,ij->i", GW, diff) / (2.0 * ls * ls)
+        return d_x
 
     def _factor(self, Xc: np.ndarray, nc: np.ndarray, st: dict) -> float:
         """The noise-dependent rest of the forward pass from the state ``_ensure_forward`` built:
@@ -270,7 +299,6 @@ class IntegratedVarianceObjective:
     def _gradient(self, Xc: np.ndarray, value: float) -> TraceGradient:
         st, kern = self._state, self.kernel
         m, k = Xc.shape[0], self.n_obs
-        ls = kern.length_scale
         Ci, Omega = st["Ci"], st["Omega"]
         P = Ci @ Omega @ Ci
         P = 0.5 * (P + P.T)
@@ -285,24 +313,79 @@ class IntegratedVarianceObjective:
             G[:, m:] *= 2.0
             Gx = 2.0 * ((Ci @ (st["W"][:, m:] - Mc_T @ self._Wxx)) @ self._Ainv - P @ Mc_T)
             blocks.append((Gx, st["Kcx"], self._X))
-        # dW/da_t = -(a_t - b_t) W / (2 l^2) + scale e prod_{r != t} br_r dbr_t/da_t, with
-        # dbr_t/da_t = (exp(-u_t^2) - exp(-v_t^2)) / (l sqrt(pi))
-        W, Z, e, brs = st["W"], st["Z"], st["e"], st["brs"]
-        GW = G * W
-        d_x = np.empty((m, self.dim))
-        for t, (u, v) in enumerate(st["axes"]):
-            # dbr_t/da_t = (exp(-u^2) - exp(-v^2)) / (l sqrt(pi))
-            dbr = np.exp(-u * u)
-            dbr -= np.exp(-v * v)
-            dbr *= e
-            for r, br in enumerate(brs):
-                if r != t:
-                    dbr *= br
-            diff = Xc[:, t, None] - Z[None, :, t]
-            d_x[:, t] = np.einsum("ij,ij->i", G, dbr) * (st["scale"] / (ls * _SQRT_PI))
-            d_x[:, t] -= np.einsum("ij,ij->i", GW, diff) / (2.0 * ls * ls)
+        d_x = self._box_gradient(Xc, G, st)
         d_x += kern.grad_first(Xc, blocks)
         return TraceGradient(value, d_x, P.diagonal().copy())
+
+
+#: Gauss-Legendre nodes per axis of :class:`GaussLegendreVarianceObjective` (at least), and per
+#: length scale of the box's side.
+GL_NODES = 40
+GL_NODES_PER_LENGTH_SCALE = 4.0
+
+
+class GaussLegendreVarianceObjective(IntegratedVarianceObjective):
+    """:class:`IntegratedVarianceObjective` with the box integrals by Gauss-Legendre quadrature.
+
+    The squared-exponential kernel factorises over the axes, so each factor of
+    ``W(a, b) = s^4 prod_t w_t(a_t, b_t)`` is a one-dimensional integral of two Gaussians,
+    ``w_t(a, b) = sum_q omega_q phi(xi_q - a) phi(xi_q - b)`` with ``phi(r) = exp(-r^2 / (2 l^2))``
+    on ``n_t`` Gauss-Legendre nodes ``xi_q`` of the axis: a product ``Phi_c diag(omega) Phi_Z^T``
+    of ``n_t`` columns instead of two ``erf`` per pair, and
+    ``dw_t/da = sum_q omega_q ((xi_q - a) / l^2) phi(xi_q - a) phi(xi_q - b)``. The columns of the
+    fixed observations are computed once. ``n_t = max(nodes, ceil(4 (hi_t - lo_t) / l))``: the
+    integrand is smooth on the scale ``l``; on the boxes of the tests (up to 13 length scales a
+    side) the value equals the closed form to about 1e-13 relative (tests/test_gp_integrated.py).
+    Everything else (the Schur-complement algebra, the gradient) is the closed form's.
+    """
+
+    def __init__(self, belief: GPBelief, bounds: object, nodes: int = GL_NODES) -> None:
+        super().__init__(belief, bounds)
+        if isinstance(nodes, bool) or not isinstance(nodes, (int, np.integer)) or nodes < 2:
+            raise BeliefError(f"nodes must be an integer >= 2 per axis, got {nodes!r}.")
+        lo, hi = self.bounds
+        ls = self.kernel.length_scale
+        self._rules = []
+        for t in range(self.dim):
+            n_t = max(int(nodes), math.ceil(GL_NODES_PER_LENGTH_SCALE * (hi[t] - lo[t]) / ls))
+            g, w = np.polynomial.legendre.leggauss(n_t)
+            xi = lo[t] + (hi[t] - lo[t]) * (g + 1.0) / 2.0
+            self._rules.append((xi, w * (hi[t] - lo[t]) / 2.0))
+        self.nodes_per_axis = tuple(len(r[0]) for r in self._rules)
+        self._phi_X = [self._phi(self._X[:, t], t) for t in range(self.dim)]
+
+    def _phi(self, a: np.ndarray, t: int) -> np.ndarray:
+        xi = self._rules[t][0]
+        r = xi[None, :] - a[:, None]
+        return np.exp(r * r * (-0.5 / (self.kernel.length_scale**2)))
+
+    def _box_integrals(self, Xc: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, dict]:
+        inv_l2 = 1.0 / (self.kernel.length_scale**2)
+        ws, dws = [], []
+        for t in range(self.dim):
+            xi, omega = self._rules[t]
+            phi_c = self._phi(Xc[:, t], t)  # [m, n_t]
+            phi_Z = np.vstack((phi_c, self._phi_X[t])) if self.n_obs else phi_c
+            left = phi_c * omega
+            ws.append(left @ phi_Z.T)
+            left *= (xi[None, :] - Xc[:, t, None]) * inv_l2
+            dws.append(left @ phi_Z.T)
+        s4 = self.kernel.variance**2
+        W = s4 * ws[0]
+        for w in ws[1:]:
+            W = W * w
+        return W, dict(ws=ws, dws=dws, s4=s4)
+
+    def _box_gradient(self, Xc: np.ndarray, G: np.ndarray, st: dict) -> np.ndarray:
+        ws, dws = st["ws"], st["dws"]
+        d_x = np.empty((Xc.shape[0], self.dim))
+        for t in range(self.dim):
+            dW = st["s4"] * dws[t]
+            for r, w in enumerate(ws):
+                if r != t:
+                    dW = dW * w
+            d_x[:, t] = np.einsum("ij,ij->i", G, dW)
+        return d_x
 
 
 def integrated_variance(
@@ -367,10 +450,12 @@ class QuadratureVarianceObjective:
 def integrated_variance_objective(
     belief: GPBelief, bounds: object, nodes: int = 32
 ) -> IntegratedVarianceObjective | QuadratureVarianceObjective:
-    """The closed form for a squared-exponential kernel with one length scale, else the
-    Gauss-Legendre quadrature of :class:`QuadratureVarianceObjective` (``nodes`` per axis)."""
+    """For a squared-exponential kernel with one length scale, the closed-form algebra with its
+    box integrals by the per-axis Gauss-Legendre rule (:class:`GaussLegendreVarianceObjective`,
+    equal to the erf closed form to about 1e-13 and cheaper); else the quadrature of the
+    posterior variance itself, :class:`QuadratureVarianceObjective` (``nodes`` per axis)."""
     _check_belief(belief)
     kernel = belief.kernel
     if isinstance(kernel, SquaredExponential) and not isinstance(kernel.length_scale, tuple):
-        return IntegratedVarianceObjective(belief, bounds)
+        return GaussLegendreVarianceObjective(belief, bounds)
     return QuadratureVarianceObjective(belief, bounds, nodes)

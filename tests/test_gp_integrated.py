@@ -7,6 +7,7 @@ import pytest
 from aippms_opt.errors import BeliefError, ProblemError
 from aippms_opt.gp import GPBelief, SquaredExponential
 from aippms_opt.gp_integrated import (
+    GaussLegendreVarianceObjective,
     IntegratedVarianceObjective,
     box_product_integral,
     integrated_variance,
@@ -215,3 +216,38 @@ def test_integrated_term_takes_a_matern_belief_by_quadrature():
     assert 0.0 < value < 1.0 and np.all(np.isfinite(d_x))
     with pytest.raises(BeliefError, match="nodes must be an integer"):
         QuadratureVarianceObjective(belief, (0.0, 1.0), 1)
+
+
+GL_BOXES = [((-0.3, 0.2), (0.9, 0.7)), ((0.0, 0.0), (2.0, 1.5)), ((-1.0, 2.0), (1.0, 3.0))]
+
+
+@pytest.mark.parametrize("box", GL_BOXES)
+@pytest.mark.parametrize("k", [0, 12])
+def test_gauss_legendre_rule_equals_the_closed_form(box, k):
+    """The 40-node (at least) Gauss-Legendre box integrals against the erf closed form: value,
+    location and noise gradients, with candidates inside and just outside the box."""
+    lo, hi = np.array(box[0]), np.array(box[1])
+    belief = _belief(lo, hi, k, seed=4)
+    rng = np.random.default_rng(5)
+    Xc = rng.uniform(lo - 0.05, hi + 0.05, size=(25, 2))
+    nc = np.full(25, 0.25)
+    nc[[2, 7]] = 1e-9  # two drills
+    exact = IntegratedVarianceObjective(belief, (lo, hi)).value_and_grad(Xc, nc)
+    gl_obj = GaussLegendreVarianceObjective(belief, (lo, hi))
+    assert min(gl_obj.nodes_per_axis) >= 40
+    gl = gl_obj.value_and_grad(Xc, nc)
+    assert abs(gl.value - exact.value) <= 1e-10 * abs(exact.value)
+    scale = np.abs(exact.d_x).max()
+    np.testing.assert_allclose(gl.d_x, exact.d_x, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(
+        gl.d_noise, exact.d_noise, rtol=0, atol=1e-10 * np.abs(exact.d_noise).max()
+    )
+    assert gl_obj.value(Xc, nc) == gl.value
+
+
+def test_gauss_legendre_nodes_grow_with_the_box_and_bad_nodes_are_refused():
+    belief = _belief(np.zeros(2), np.ones(2), 3)
+    wide = GaussLegendreVarianceObjective(belief, ((0.0, 0.0), (3.0, 1.0)))
+    assert wide.nodes_per_axis == (80, 40)  # 4 per length scale 0.15 on a side of 3
+    with pytest.raises(BeliefError, match="nodes"):
+        GaussLegendreVarianceObjective(belief, (0.0, 1.0), nodes=1)

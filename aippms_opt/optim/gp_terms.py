@@ -242,7 +242,8 @@ class GPIntegratedVarianceTerm(_VarianceTerm):
     """``q * integral over the box of the posterior variance`` after observing the trajectory.
 
     The closed form of :mod:`aippms_opt.gp_integrated` (squared-exponential kernel with one
-    length scale) with exact gradients; it matches an evaluation on a dense grid, where the
+    length scale; its box integrals by the Gauss-Legendre rule of
+    :class:`~aippms_opt.gp_integrated.GaussLegendreVarianceObjective`) with exact gradients; it matches an evaluation on a dense grid, where the
     lattice trace of :class:`GPVarianceTerm` over-counts an exact reading on a lattice point.
     Other kernels (Matern, per-axis length scales) integrate by Gauss-Legendre quadrature with
     ``quadrature_nodes`` points per axis (:class:`~aippms_opt.gp_integrated.

@@ -44,6 +44,7 @@ from aippms_opt.errors import CapabilityError, PlannerError, ProblemError
 from aippms_opt.optim import constraints as cons_mod
 from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.dynamics import Dynamics, SingleIntegrator
+from aippms_opt.optim.kkt import kkt_residual
 from aippms_opt.optim.linesearch import armijo_search, make_trial
 from aippms_opt.optim.objectives import Objective, ObjectiveTerm
 from aippms_opt.solvers import (
@@ -750,6 +751,7 @@ def _optimize(
     steps = (s.step0 * np.float64(0.5) ** np.arange(s.max_halvings + 1)).tolist()
     last_k: int | None = None  # grid index of the last accepted step (warm_step)
     stat = math.nan
+    kkt_scale: float | None = None  # the first feasible iterate's gradient norm
     for it in range(1, s.max_iters + 1):
         if clock() >= deadline:
             status = PTOStatus.TIME_LIMIT
@@ -807,7 +809,12 @@ def _optimize(
             penalty = _ViolationPenalty(cons)  # type: ignore[arg-type]
             ls_objective = Objective((*objective.terms, penalty))
             J_ls, dd_ls = J + cons.rho * viol, dd - cons.rho * gain  # type: ignore[union-attr]
-        if not math.isfinite(dd_ls) or -dd_ls < s.dd_tol:
+        kkt_stop = False
+        if cons is not None and viol <= 0.0:  # the KKT test at a feasible iterate
+            res_kkt, g_norm = kkt_residual(dynamics, x, u, gx, gu, lin.lq)
+            kkt_scale = max(1.0, g_norm) if kkt_scale is None else kkt_scale
+            kkt_stop = res_kkt <= s.kkt_tol * kkt_scale
+        if kkt_stop or not math.isfinite(dd_ls) or -dd_ls < s.dd_tol:
             history.append(
                 IterationRecord(
                     it, J, terms, 0.0, dd, False, 0, t_grad, t_desc, 0.0, 0.0,

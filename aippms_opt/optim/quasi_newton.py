@@ -55,6 +55,7 @@ from aippms_opt.optim.dynamics import (
     SingleIntegrator,
     Unicycle,
 )
+from aippms_opt.optim.kkt import adjoint_gradient
 from aippms_opt.optim.objectives import Objective
 from aippms_opt.optim.pto import (
     SECOND_ORDER,
@@ -117,27 +118,6 @@ def control_limits(dynamics: Dynamics) -> ControlLimits:
         "descent cannot take as bounds; use a built-in model (SingleIntegrator, DoubleIntegrator, "
         'Unicycle), a model without a clamp, or descent="unconstrained".'
     )
-
-
-def adjoint_gradient(
-    dynamics: Dynamics, x: np.ndarray, uc: np.ndarray, gx: np.ndarray, gu: np.ndarray
-) -> np.ndarray:
-    """``dJ/dc [T, m]``: the gradient of ``J(rollout(x0, c), c)`` in the (clamped) controls.
-
-    The adjoint recursion of the module docstring; for :class:`SingleIntegrator` it is
-    ``gu_t + h sum_{s > t} gx_s``.
-    """
-    if type(dynamics).jacobians is SingleIntegrator.jacobians:
-        tail = np.cumsum(gx[:0:-1], axis=0)[::-1]  # sum_{s >= t+1} gx_s, [T, n]
-        return gu + dynamics.h * tail
-    A, B = dynamics.jacobians(x[:-1], uc)
-    T = uc.shape[0]
-    out = np.empty_like(uc)
-    lam = gx[T].copy()
-    for t in range(T - 1, -1, -1):
-        out[t] = gu[t] + B[t].T @ lam
-        lam = gx[t] + A[t].T @ lam
-    return out
 
 
 class _Stop(Exception):
