@@ -28,7 +28,7 @@ from scipy.optimize import nnls
 
 from aippms_opt.optim.dynamics import Dynamics, SingleIntegrator
 
-__all__ = ["NEAR_ACTIVE", "adjoint_gradient", "kkt_residual"]
+__all__ = ["NEAR_ACTIVE", "adjoint_gradient", "kkt_residual", "state_row_gradients"]
 
 #: Constraints with a slack up to this (relative to 1 + the row's scale) enter the test.
 NEAR_ACTIVE = 1e-3
@@ -55,7 +55,7 @@ def adjoint_gradient(
     return out
 
 
-def _state_row_gradients(
+def state_row_gradients(
     dynamics: Dynamics, x: np.ndarray, u: np.ndarray, t: np.ndarray, rows: np.ndarray
 ) -> np.ndarray:
     """Gradients in the controls ``[k, T, m]`` of the state rows ``rows[i] . z_{t[i]}``."""
@@ -125,7 +125,7 @@ def kkt_residual(
         ts, ks = np.nonzero(f[1:] <= NEAR_ACTIVE * (1.0 + np.abs(F[1:]).max(axis=2)))
         ts = ts + 1
         if len(ts):
-            grads = _state_row_gradients(dynamics, x, u, ts, F[ts, ks])
+            grads = state_row_gradients(dynamics, x, u, ts, F[ts, ks])
             for i in range(len(ts)):
                 scale = float(np.abs(F[ts[i], ks[i]]).max(initial=0.0))
                 add(grads[i], float(f[ts[i], ks[i]]), scale)

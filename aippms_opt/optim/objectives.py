@@ -128,6 +128,14 @@ class ObjectiveTerm(abc.ABC):
         gx, gu = self.gradient(x, u)
         return self.value(x, u), gx, gu
 
+    def stage_hessian(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray | None, np.ndarray | None] | None:
+        """A positive semidefinite per-step curvature ``(Hx [T+1, n, n], Hu [T, m, m])`` of the
+        term (the Gauss-Newton part of its Hessian), either part None when zero; None when the
+        term has no known curvature (the SQP descent's metric then stands in for it)."""
+        return None
+
     def __add__(self, other: ObjectiveTerm | Objective) -> Objective:
         return Objective((self,)) + other
 
@@ -178,6 +186,14 @@ class WeightedTerm(ObjectiveTerm):
     ) -> tuple[float, np.ndarray, np.ndarray]:
         v, gx, gu = self.term.value_and_gradient(x, u)
         return self.w * v, self.w * gx, self.w * gu
+
+    def stage_hessian(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray | None, np.ndarray | None] | None:
+        H = self.term.stage_hessian(x, u) if self.w >= 0.0 else None
+        if H is None:
+            return None
+        return tuple(None if h is None else self.w * h for h in H)  # type: ignore[return-value]
 
     def __getattr__(self, attr: str) -> Any:  # e.g. .drills of a weighted variance term
         if attr.startswith("__") or attr in ("term", "w", "_name"):
@@ -320,6 +336,22 @@ class Objective:
         _, gx, gu = self.term_values_and_gradient(x, u)
         return gx, gu
 
+    def stage_hessian(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The summed :meth:`ObjectiveTerm.stage_hessian` of the terms that know theirs,
+        ``(Hx [T+1, n, n], Hu [T, m, m])`` (zeros where none does)."""
+        x, u = self._check(x, u)
+        Hx = np.zeros((x.shape[0], x.shape[1], x.shape[1]))
+        Hu = np.zeros((u.shape[0], u.shape[1], u.shape[1]))
+        for t in self.terms:
+            H = t.stage_hessian(x, u)
+            if H is None:
+                continue
+            if H[0] is not None:
+                Hx += H[0]
+            if H[1] is not None:
+                Hu += H[1]
+        return Hx, Hu
+
 
 class GoalTerm(ObjectiveTerm):
     """Goal penalty ``(x_T - x_f)^T Q_f (x_T - x_f)`` on the state dims ``dims`` (docs/method.md
@@ -358,6 +390,14 @@ class GoalTerm(ObjectiveTerm):
         gx[-1, self._idx] = 2.0 * self.Q_f @ (x[-1, self._idx] - self.goal)
         return gx, np.zeros_like(u)
 
+    def stage_hessian(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, None] | None:
+        if self.lower_bound < 0.0:  # an indefinite Q_f has no Gauss-Newton part
+            return None
+        n = x.shape[1]
+        Hx = np.zeros((x.shape[0], n, n))
+        Hx[-1][np.ix_(self._idx, self._idx)] = 2.0 * self.Q_f
+        return Hx, None
+
 
 class ControlTerm(ObjectiveTerm):
     """Control effort ``1/2 h sum_t u_t^T R u_t`` (docs/method.md §3: R = 0.1 I, h = 1)."""
@@ -393,6 +433,11 @@ class ControlTerm(ObjectiveTerm):
 
     def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros_like(x), self.h * u @ self.R(u.shape[1])
+
+    def stage_hessian(self, x: np.ndarray, u: np.ndarray) -> tuple[None, np.ndarray] | None:
+        if self.lower_bound < 0.0:
+            return None
+        return None, np.broadcast_to(self.h * self.R(u.shape[1]), (u.shape[0],) + (u.shape[1],) * 2)
 
 
 class BoundaryTerm(ObjectiveTerm):
@@ -439,6 +484,16 @@ class BoundaryTerm(ObjectiveTerm):
         gx = np.zeros_like(x)
         gx[:, self._idx] = 2.0 * self.c * self._excess(x)
         return gx, np.zeros_like(u)
+
+    def stage_hessian(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, None]:
+        """``2 c`` on the diagonal of each coordinate outside the box (the one-sided quadratic's
+        curvature there)."""
+        n = x.shape[1]
+        Hx = np.zeros((x.shape[0], n, n))
+        out = self._excess(x) != 0.0
+        for j, d in enumerate(self._idx):
+            Hx[:, d, d] = np.where(out[:, j], 2.0 * self.c, 0.0)
+        return Hx, None
 
 
 class CallableTerm(ObjectiveTerm):

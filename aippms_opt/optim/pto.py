@@ -44,7 +44,7 @@ from aippms_opt.errors import CapabilityError, PlannerError, ProblemError
 from aippms_opt.optim import constraints as cons_mod
 from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.dynamics import Dynamics, SingleIntegrator
-from aippms_opt.optim.kkt import kkt_residual
+from aippms_opt.optim.kkt import kkt_residual, state_row_gradients
 from aippms_opt.optim.linesearch import armijo_search, make_trial
 from aippms_opt.optim.objectives import Objective, ObjectiveTerm
 from aippms_opt.solvers import (
@@ -71,15 +71,19 @@ __all__ = [
 ]
 
 LINE_SEARCHES = ("halving", "warm", "expand")
-DESCENTS = ("unconstrained", "constrained", "lbfgs")
-#: Descents implemented in their own modules (``lbfgs``: :mod:`aippms_opt.optim.quasi_newton`,
-#: ``sqp``: :mod:`aippms_opt.optim.sqp`), registered there: ``name -> run(dynamics, objective,
+DESCENTS = ("unconstrained", "constrained", "lbfgs", "sqp")
+#: Descents implemented in their own modules (``lbfgs``: :mod:`aippms_opt.optim.quasi_newton`),
+#: registered there: ``name -> run(dynamics, objective,
 #: x0, u, settings, perturb, callback, constraints)`` returning a ``PTOResult``.
 SECOND_ORDER: dict[str, Callable[..., Any]] = {}
 #: Constrained descent from an iterate that violates a constraint: the fractions of the violation
 #: the direction is asked to remove, tried in turn until the QP is feasible (0 always is when the
 #: limits are).
 RELAXATIONS = (1.0, 0.5, 0.1, 0.0)
+#: Lateral nudges per run of the constrained descents off a violated state constraint whose
+#: gradient vanishes (:func:`_escape`), and what counts as vanishing (relative to 1 + |g|).
+MAX_ESCAPES = 3
+ZERO_GRADIENT = 1e-9
 DOMAINS = ("penalty", "constraint")
 HESSIANS = ("gauss-newton", "identity")
 
@@ -379,6 +383,8 @@ def descent_direction(
     *,
     constraints: Mapping[str, np.ndarray] | None = None,
     raise_on_failure: bool = True,
+    hessians: tuple[np.ndarray, np.ndarray] | None = None,
+    metric: float = 1.0,
 ) -> LQSolution:
     """The descent direction ``(z, v)`` and Riccati gains ``K`` at ``(x, u)`` (paper eq. descent).
 
@@ -387,24 +393,32 @@ def descent_direction(
     :class:`~aippms_opt.solvers.LQSolution`; if the backend gives no gains, ``K`` is filled from
     the Riccati gains of the same problem (:func:`~aippms_opt.solvers.riccati_gains`).
 
+    ``hessians = (Hx [T+1, n, n], Hu [T, m, m])`` are added to the metric ``metric (Qn I, Rn I)``
+    of the descent problem (the SQP descent: ``Objective.stage_hessian``, ``metric = 1/step0``).
+
     Without constraints, with the built-in "riccati" backend and no solver options, the problem
     is built from per-horizon arrays (:func:`_riccati_descent`) and handed to the backend
     directly: the same numbers as through ``LQProblem(...)`` and ``solve_lq``, without their
     checks of arrays built here.
     """
-    fast = None if constraints else _riccati_descent(dynamics, x, u, gx, gu, settings)
+    plain = hessians is None and metric == 1.0
+    fast = None if constraints or not plain else _riccati_descent(dynamics, x, u, gx, gu, settings)
     if fast is not None:
         sol = riccati.solve(fast[0], None, {})
         if sol.ok:
             return sol
     A, B = dynamics.jacobians(x[:-1], u)
     T, n, m = B.shape
+    Q = np.broadcast_to(metric * settings.Qn * np.eye(n), (T + 1, n, n))
+    R = np.broadcast_to(metric * settings.Rn * np.eye(m), (T, m, m))
+    if hessians is not None:
+        Q, R = Q + hessians[0], R + hessians[1]
     problem = LQProblem(
         A=A,
         B=B,
-        Q=np.broadcast_to(settings.Qn * np.eye(n), (T + 1, n, n)),
+        Q=Q,
         q=gx,
-        R=np.broadcast_to(settings.Rn * np.eye(m), (T, m, m)),
+        R=R,
         r=gu,
         z0=np.zeros(n),
         **(constraints or {}),
@@ -718,6 +732,48 @@ class _ViolationPenalty(ObjectiveTerm):
         raise NotImplementedError("the merit penalty is valued, never differentiated")
 
 
+def _escape(
+    dynamics: Dynamics,
+    x0: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    lq: Mapping[str, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The plan nudged sideways where a violated state row has no gradient, or None if none has.
+
+    A first guess through the exact centre of a keep-out disc violates the disc at a state where
+    the constraint's gradient is zero (and its neighbours' point along the path): the linearised
+    rows cannot move it, and the descent would stay inside. The nudge moves the first such state
+    ``x_t`` by its step length ``|x_t - x_{t-1}|`` along the state axis least aligned with the
+    motion there, made orthogonal to it, through the least-norm control change of first order
+    (the adjoint of ``n . x_t``), clamped and rolled out. Deterministic; at most
+    :data:`MAX_ESCAPES` per run.
+    """
+    if "F" not in lq:
+        return None
+    F, f = lq["F"], lq["f"]
+    flat = np.linalg.norm(F, axis=2) <= ZERO_GRADIENT * (1.0 + np.abs(f))
+    ts, _ = np.nonzero(flat & (f < -cons_mod.FEAS_TOL))
+    if not len(ts):
+        return None
+    t = int(ts[0])
+    T = u.shape[0]
+    motion = x[min(t + 1, T)] - x[t - 1]
+    size = float(np.linalg.norm(x[t] - x[t - 1])) or 1e-3 * (1.0 + float(np.abs(x[t]).max()))
+    if not np.any(motion):
+        motion = np.eye(x.shape[1])[0]
+    motion = motion / np.linalg.norm(motion)
+    n = np.eye(x.shape[1])[int(np.argmin(np.abs(motion)))]
+    n = n - (n @ motion) * motion
+    n /= np.linalg.norm(n)
+    c = state_row_gradients(dynamics, x, u, np.array([t]), n[None, :])[0]
+    c2 = float(np.vdot(c, c))
+    if c2 <= 0.0:
+        return None
+    u_new = dynamics.clamp_control(u + (size / c2) * c)
+    return dynamics.rollout(x0, u_new), u_new
+
+
 def _optimize(
     dynamics: Dynamics,
     objective: Objective,
@@ -748,8 +804,15 @@ def _optimize(
     have_grad = True
     watch, same = _watched(terms, s.stall_term), 0
     status = PTOStatus.MAX_ITERATIONS
-    steps = (s.step0 * np.float64(0.5) ** np.arange(s.max_halvings + 1)).tolist()
+    # The SQP with the Gauss-Newton curvature poses its QP in the metric (Qn I, Rn I) / step0
+    # plus the curvature and searches from the full (Newton) step 1: without curvature its step
+    # 1 would be the constrained descent's step step0. hessian="identity" is that descent.
+    gauss_newton = s.descent == "sqp" and s.hessian == "gauss-newton"
+    metric = 1.0 / s.step0 if gauss_newton else 1.0
+    first = 1.0 if gauss_newton else s.step0
+    steps = (first * np.float64(0.5) ** np.arange(s.max_halvings + 1)).tolist()
     last_k: int | None = None  # grid index of the last accepted step (warm_step)
+    escapes = 0  # lateral nudges off a violated constraint with no gradient (_escape)
     stat = math.nan
     kkt_scale: float | None = None  # the first feasible iterate's gradient norm
     for it in range(1, s.max_iters + 1):
@@ -776,12 +839,25 @@ def _optimize(
             # physical units): the same direction, better scaled for the QP backends.
             lin = cons.linearise(dynamics, x, u)
             viol = lin.violation if merit else 0.0
+            if viol > 0.0 and escapes < MAX_ESCAPES:
+                nudged = _escape(dynamics, x0, x, u, lin.lq)
+                if nudged is not None:  # a fresh linearisation at the nudged plan
+                    escapes += 1
+                    x, u = nudged
+                    terms, gx, gu = objective.term_values_and_gradient(x, u)
+                    J = float(sum(terms.values()))
+                    lin = cons.linearise(dynamics, x, u)
+                    viol = lin.violation
             ga, gb = ref * gx, ref * gu
+            # in the step's units d~ = ref d the QP's cost is ref^2 (g'd + d'Md/2)
+            # = ref g'd~ + d~'Md~/2: its curvature M stays as it is
+            hess = objective.stage_hessian(x, u) if gauss_newton else None
             infeasible = False
             for theta in RELAXATIONS if viol > 0.0 else (1.0,):
                 sol = descent_direction(
-                    dynamics, x, u, ga, gb, s, constraints=lin.relax(theta), raise_on_failure=False
-                )
+                    dynamics, x, u, ga, gb, s, constraints=lin.relax(theta),
+                    raise_on_failure=False, hessians=hess, metric=metric,
+                )  # fmt: skip
                 if sol.ok:
                     break
                 infeasible |= sol.status == "infeasible"
