@@ -143,7 +143,11 @@ def test_sqp_with_the_identity_hessian_is_the_constrained_descent():
     kw = dict(solver="clarabel", max_iters=15, stall_term=None)
     a = optimize(dyn, obj, np.zeros(2), np.zeros((T, 2)), PTOSettings(descent="constrained", **kw))
     b = optimize(
-        dyn, obj, np.zeros(2), np.zeros((T, 2)), PTOSettings(descent="sqp", hessian="identity", **kw)
+        dyn,
+        obj,
+        np.zeros(2),
+        np.zeros((T, 2)),
+        PTOSettings(descent="sqp", hessian="identity", **kw),
     )
     np.testing.assert_array_equal(a.u, b.u)
     assert a.status == b.status and a.iterations == b.iterations

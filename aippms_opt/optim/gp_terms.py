@@ -243,7 +243,8 @@ class GPIntegratedVarianceTerm(_VarianceTerm):
 
     The closed form of :mod:`aippms_opt.gp_integrated` (squared-exponential kernel with one
     length scale; its box integrals by the Gauss-Legendre rule of
-    :class:`~aippms_opt.gp_integrated.GaussLegendreVarianceObjective`) with exact gradients; it matches an evaluation on a dense grid, where the
+    :class:`~aippms_opt.gp_integrated.GaussLegendreVarianceObjective`) with exact gradients; it
+    matches an evaluation on a dense grid, where the
     lattice trace of :class:`GPVarianceTerm` over-counts an exact reading on a lattice point.
     Other kernels (Matern, per-axis length scales) integrate by Gauss-Legendre quadrature with
     ``quadrature_nodes`` points per axis (:class:`~aippms_opt.gp_integrated.
