@@ -16,28 +16,16 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
-import subprocess
 import time
 
 import numpy as np
+from machine import describe_machine
 
 from aippms_opt.gp import GPBelief, SquaredExponential
 from aippms_opt.gp_integrated import GaussLegendreVarianceObjective, IntegratedVarianceObjective
 from aippms_opt.gp_objective import TraceObjective
 from aippms_opt.optim import single_threaded_blas
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:
@@ -72,7 +60,7 @@ def main() -> None:
             exact = values["integrated, closed form (erf)"]
             worst = max(worst, abs(values["integrated, Gauss-Legendre 40/axis"] - exact) / exact)
     base = statistics.median(times["lattice trace (121 points)"])
-    print(f"Machine: {cpu_model()}, Python {platform.python_version()}, numpy {np.__version__}")
+    print(describe_machine() + "\n")
     print(
         f"m = {args.m} candidates, k = {args.k} readings, length scale {args.length_scale}, "
         f"{args.repeats} interleaved repeats (value and gradient, single-threaded BLAS)\n"

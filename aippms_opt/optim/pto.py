@@ -199,14 +199,16 @@ class PTOSettings:
         rollout leaves the boundary box); False always uses the reference evaluator
         (``Dynamics.project`` and ``Objective.term_values_below``). Both accept the same steps
         and give the same iterates; only the work differs.
-    descent : {"unconstrained", "constrained"}
+    descent : {"unconstrained", "constrained", "lbfgs", "sqp"}
         ``"unconstrained"`` (docs/method.md §3, the default): the descent QP has no constraints
         and the projection's clamp enforces the limits. ``"constrained"``: each iteration
         linearises the dynamics' limits, the domain box (with ``domain="constraint"``) and the
         ``constraints=`` of :func:`optimize` into the descent QP
         (:mod:`aippms_opt.optim.constraints`), solved by ``solver``, which must take those
         constraint kinds (not "riccati"; "osqp", "clarabel", "piqp", "cvxpy" and "casadi" do).
-        ``solver_options`` may hold ``ball_sides``.
+        ``solver_options`` may hold ``ball_sides``. ``"sqp"``: the constrained descent with the
+        terms' Gauss-Newton curvature in its QP (``hessian``; docs/method.md §3). ``"lbfgs"``:
+        L-BFGS-B on the controls (:mod:`aippms_opt.optim.quasi_newton`).
     domain : {"penalty", "constraint"}
         ``"penalty"``: the objective's :class:`BoundaryTerm` stays a penalty. ``"constraint"``
         (constrained descent only): it is dropped from the objective and its box becomes a
@@ -606,7 +608,7 @@ def optimize(
     callback : callable, optional
         ``callback(record)`` after every iteration; returning True stops (status "callback").
     constraints : sequence of ConstraintTerm
-        Hard constraints ``g <= 0`` (needs ``settings.descent == "constrained"``).
+        Hard constraints ``g <= 0`` (needs ``settings.descent`` "constrained" or "sqp").
 
     Returns
     -------
