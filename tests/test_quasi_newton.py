@@ -10,6 +10,7 @@ from __future__ import annotations
 import cvxpy as cp
 import numpy as np
 import pytest
+from _lq_problems import Tracking, assert_ball_optimum, lq_oracle, reference, speed_ball_case
 
 from aippms_opt.errors import ProblemError
 from aippms_opt.optim import (
@@ -17,7 +18,6 @@ from aippms_opt.optim import (
     ControlTerm,
     DoubleIntegrator,
     GoalTerm,
-    ObjectiveTerm,
     PTOSettings,
     PTOStatus,
     SingleIntegrator,
@@ -27,70 +27,17 @@ from aippms_opt.optim import (
 from aippms_opt.optim.quasi_newton import adjoint_gradient
 
 
-class Tracking(ObjectiveTerm):
-    """``w sum_t |P x_t - r_t|^2`` over the states ``x_1..x_T`` (a quadratic on positions)."""
-
-    name = "tracking"
-    lower_bound = 0.0
-
-    def __init__(self, ref: np.ndarray, w: float, dims=(0, 1)) -> None:
-        self.ref, self.w, self.dims = ref, w, list(dims)
-
-    def value(self, x, u):
-        e = x[1:, self.dims] - self.ref
-        return float(self.w * np.sum(e * e))
-
-    def gradient(self, x, u):
-        gx = np.zeros_like(x)
-        gx[1:, self.dims] = 2.0 * self.w * (x[1:, self.dims] - self.ref)
-        return gx, np.zeros_like(u)
-
-
-def _ref(T: int, d: int = 2) -> np.ndarray:
-    t = np.linspace(0.0, 1.0, T)[:, None]
-    rng = np.random.default_rng(3)
-    return np.hstack([1.4 * t, 0.3 * np.sin(4.0 * t)])[:, :d] + 0.02 * rng.normal(size=(T, d))
-
-
-def _lq_oracle(A, B, x0, T, ref, w, goal, Qf, R, dims, limit):
-    """cvxpy: min w sum |x_t[dims] - r_t|^2 + (x_T - g)' Qf (x_T - g) + 1/2 R sum |u_t|^2."""
-    n, m = B.shape
-    U = cp.Variable((T, m))
-    xs, cost = [x0], 0
-    for t in range(T):
-        xs.append(A @ xs[-1] + B @ U[t])
-        cost += w * cp.sum_squares(xs[-1][dims] - ref[t])
-    cost += Qf * cp.sum_squares(xs[-1][dims] - goal) + 0.5 * R * cp.sum_squares(U)
-    cons = [limit(U)]
-    prob = cp.Problem(cp.Minimize(cost), cons)
-    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    return prob.value, U.value
-
-
 def _settings(**kw):
     kw.setdefault("kkt_tol", 1e-7)
     return PTOSettings(descent="lbfgs", max_iters=5000, max_evals=20000, **kw)
 
 
 def test_speed_ball_lq_reaches_the_socp_optimum_and_stays_in_the_ball():
-    T, cap = 20, 0.1
-    dyn = SingleIntegrator(max_speed=cap)
-    ref, goal = _ref(T), np.array([1.6, 0.2])
-    obj = Tracking(ref, 2.0) + GoalTerm(goal, Q_f=50.0) + ControlTerm(0.1)
-    x0 = np.zeros(2)
-    res = optimize(dyn, obj, x0, np.zeros((T, 2)), _settings())
-    best, U = _lq_oracle(
-        np.eye(2), np.eye(2), x0, T, ref, 2.0, goal, 50.0, 0.1, [0, 1],
-        lambda U: cp.norm(U, 2, axis=1) <= cap,
-    )  # fmt: skip
-    speed = np.linalg.norm(res.u, axis=1)
-    assert (speed <= cap * (1 + 1e-12)).all()
-    assert (speed > cap * (1 - 1e-6)).sum() >= 5  # the limit binds: the test is not vacuous
+    case = speed_ball_case()
+    res = optimize(case.dyn, case.obj, case.x0, np.zeros((case.T, 2)), _settings())
     assert res.status == PTOStatus.CONVERGED
     assert res.stationarity <= 1e-7 * np.abs(res.history[0].value) + 1e-5
-    assert abs(res.value - best) <= 1e-6 * abs(best)
-    np.testing.assert_allclose(res.u, U, atol=1e-5)
-    np.testing.assert_array_equal(res.x, dyn.rollout(x0, res.u))
+    assert_ball_optimum(res, case, atol=1e-5)
 
 
 def test_box_lq_reaches_the_qp_optimum_and_stays_in_the_box():
@@ -100,7 +47,7 @@ def test_box_lq_reaches_the_qp_optimum_and_stays_in_the_box():
     obj = Tracking(ref, 1.0, dims=(0,)) + GoalTerm((0.0,), Q_f=10.0, dims=(0,)) + ControlTerm(0.2)
     x0 = np.array([0.0, 0.0])
     res = optimize(dyn, obj, x0, np.zeros((T, 1)), _settings(kkt_tol=1e-9))
-    best, U = _lq_oracle(
+    best, U = lq_oracle(
         dyn._A, dyn._B, x0, T, ref, 1.0, np.zeros(1), 10.0, 0.2, [0],
         lambda U: cp.abs(U) <= cap,
     )  # fmt: skip
@@ -115,7 +62,7 @@ def test_unconstrained_lq_equals_the_dense_kkt_solve():
     """No limit: the optimum is one linear solve of the normal equations."""
     T = 15
     dyn = SingleIntegrator(max_speed=None)
-    ref, goal = _ref(T), np.array([1.0, 0.5])
+    ref, goal = reference(T), np.array([1.0, 0.5])
     obj = Tracking(ref, 1.0) + GoalTerm(goal, Q_f=5.0) + ControlTerm(0.3)
     x0 = np.array([0.1, -0.1])
     res = optimize(dyn, obj, x0, np.zeros((T, 2)), _settings(kkt_tol=1e-8))
@@ -141,7 +88,7 @@ def test_adjoint_gradient_matches_central_differences(model):
     else:
         dyn, x0 = Unicycle(max_speed=None), np.array([0.1, 0.2, 0.3])
     u = 0.05 * rng.normal(size=(T, dyn.m))
-    obj = Tracking(_ref(T), 1.0) + GoalTerm((0.4, 0.6), Q_f=3.0) + ControlTerm(0.1)
+    obj = Tracking(reference(T), 1.0) + GoalTerm((0.4, 0.6), Q_f=3.0) + ControlTerm(0.1)
 
     def f(uu):
         return obj.value(dyn.rollout(x0, uu), uu)
@@ -172,7 +119,7 @@ def test_unicycle_box_limits_hold():
 def test_evaluation_budget_and_best_iterate():
     T = 30
     dyn = SingleIntegrator()
-    obj = Tracking(_ref(T), 1.0) + GoalTerm((1.5, 0.5), Q_f=1000.0) + ControlTerm(0.1)
+    obj = Tracking(reference(T), 1.0) + GoalTerm((1.5, 0.5), Q_f=1000.0) + ControlTerm(0.1)
     u0 = np.zeros((T, 2))
     res = optimize(dyn, obj, np.zeros(2), u0, PTOSettings(descent="lbfgs", max_evals=7))
     assert res.status == PTOStatus.MAX_ITERATIONS
@@ -187,7 +134,7 @@ def test_evaluation_budget_and_best_iterate():
 def test_coarse_to_fine_first_solve_uses_both_stages_and_ends_at_the_optimum():
     T, cap = 40, 0.1
     dyn = SingleIntegrator(max_speed=cap)
-    ref, goal = _ref(T), np.array([1.6, 0.2])
+    ref, goal = reference(T), np.array([1.6, 0.2])
     obj = Tracking(ref, 0.5) + GoalTerm(goal, Q_f=50.0) + ControlTerm(0.1)
     fine = optimize(dyn, obj, np.zeros(2), np.zeros((T, 2)), _settings())
     both = optimize(

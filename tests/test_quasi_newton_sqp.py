@@ -11,6 +11,7 @@ from __future__ import annotations
 import cvxpy as cp
 import numpy as np
 import pytest
+from _lq_problems import Tracking, assert_ball_optimum, lq_oracle, reference, speed_ball_case
 
 from aippms_opt.optim import (
     BoundaryTerm,
@@ -31,51 +32,6 @@ from aippms_opt.optim.kkt import kkt_residual
 QP_BACKENDS = ["clarabel", "piqp"]
 
 
-class Tracking(ObjectiveTerm):
-    """``w sum_t |x_t[dims] - r_t|^2`` over ``x_1..x_T``, with its exact curvature."""
-
-    name = "tracking"
-    lower_bound = 0.0
-
-    def __init__(self, ref: np.ndarray, w: float, dims=(0, 1)) -> None:
-        self.ref, self.w, self.dims = ref, w, list(dims)
-
-    def value(self, x, u):
-        e = x[1:, self.dims] - self.ref
-        return float(self.w * np.sum(e * e))
-
-    def gradient(self, x, u):
-        gx = np.zeros_like(x)
-        gx[1:, self.dims] = 2.0 * self.w * (x[1:, self.dims] - self.ref)
-        return gx, np.zeros_like(u)
-
-    def stage_hessian(self, x, u):
-        Hx = np.zeros((x.shape[0], x.shape[1], x.shape[1]))
-        for d in self.dims:
-            Hx[1:, d, d] = 2.0 * self.w
-        return Hx, None
-
-
-def _ref(T: int, d: int = 2) -> np.ndarray:
-    t = np.linspace(0.0, 1.0, T)[:, None]
-    rng = np.random.default_rng(11)
-    return np.hstack([1.4 * t, 0.3 * np.sin(4.0 * t)])[:, :d] + 0.02 * rng.normal(size=(T, d))
-
-
-def _oracle(A, B, x0, T, ref, w, goal, Qf, R, dims, limit):
-    """cvxpy: min w sum |x_t[dims] - r_t|^2 + Qf |x_T[dims] - g|^2 + 1/2 R sum |u_t|^2."""
-    m = B.shape[1]
-    U = cp.Variable((T, m))
-    xs, cost = [x0], 0
-    for t in range(T):
-        xs.append(A @ xs[-1] + B @ U[t])
-        cost += w * cp.sum_squares(xs[-1][dims] - ref[t])
-    cost += Qf * cp.sum_squares(xs[-1][dims] - goal) + 0.5 * R * cp.sum_squares(U)
-    prob = cp.Problem(cp.Minimize(cost), [limit(U)])
-    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    return prob.value, U.value
-
-
 def _sqp(solver: str, **kw) -> PTOSettings:
     kw.setdefault("max_iters", 100)
     return PTOSettings(descent="sqp", solver=solver, stall_term=None, **kw)
@@ -83,38 +39,22 @@ def _sqp(solver: str, **kw) -> PTOSettings:
 
 @pytest.mark.parametrize("solver", ["clarabel", "cvxpy"])
 def test_sqp_speed_ball_lq_reaches_the_socp_optimum_and_stops_on_stationarity(solver):
-    T, cap = 20, 0.1
-    dyn = SingleIntegrator(max_speed=cap)
-    ref, goal = _ref(T), np.array([1.6, 0.2])
-    obj = Tracking(ref, 2.0) + GoalTerm(goal, Q_f=50.0) + ControlTerm(0.1)
-    x0 = np.zeros(2)
+    case = speed_ball_case(seed=11)
     # dd_tol = 0: only the KKT test can stop it before the cap
-    res = optimize(dyn, obj, x0, np.zeros((T, 2)), _sqp(solver, kkt_tol=1e-7, dd_tol=0.0))
-    best, U = _oracle(
-        np.eye(2), np.eye(2), x0, T, ref, 2.0, goal, 50.0, 0.1, [0, 1],
-        lambda U: cp.norm(U, 2, axis=1) <= cap,
-    )  # fmt: skip
-    speed = np.linalg.norm(res.u, axis=1)
-    assert (speed <= cap * (1 + 1e-12)).all()
-    assert (speed > cap * (1 - 1e-6)).sum() >= 5  # the limit binds: the test is not vacuous
+    s = _sqp(solver, kkt_tol=1e-7, dd_tol=0.0)
+    res = optimize(case.dyn, case.obj, case.x0, np.zeros((case.T, 2)), s)
     # stopped by the stationarity test, well before the iteration cap
     assert res.status == PTOStatus.CONVERGED and res.iterations < 40
-    assert abs(res.value - best) <= 1e-6 * abs(best)
-    np.testing.assert_allclose(res.u, U, atol=1e-4)
-    np.testing.assert_array_equal(res.x, dyn.rollout(x0, res.u))
+    assert_ball_optimum(res, case, atol=1e-4)
 
 
 def test_sqp_with_a_polygon_ball_stays_in_it_and_ends_near_the_optimum():
     """PIQP takes the speed ball as the inscribed 16-gon with the current control as a vertex:
     the SQP's model of the ball is then a polygon, and it stops near, not at, the optimum."""
-    T, cap = 20, 0.1
-    dyn = SingleIntegrator(max_speed=cap)
-    ref, goal = _ref(T), np.array([1.6, 0.2])
-    obj = Tracking(ref, 2.0) + GoalTerm(goal, Q_f=50.0) + ControlTerm(0.1)
-    res = optimize(dyn, obj, np.zeros(2), np.zeros((T, 2)), _sqp("piqp", kkt_tol=1e-7))
-    exact = optimize(dyn, obj, np.zeros(2), np.zeros((T, 2)), _sqp("clarabel", kkt_tol=1e-7))
-    assert (np.linalg.norm(res.u, axis=1) <= cap * (1 + 1e-12)).all()
-    assert exact.value <= res.value <= 1.02 * exact.value
+    case = speed_ball_case(seed=11)
+    res = optimize(case.dyn, case.obj, case.x0, np.zeros((case.T, 2)), _sqp("piqp"))
+    assert (np.linalg.norm(res.u, axis=1) <= case.cap * (1 + 1e-12)).all()
+    assert case.best * (1 - 1e-9) <= res.value <= 1.02 * case.best
     assert res.iterations < 40
 
 
@@ -126,7 +66,7 @@ def test_sqp_box_lq_reaches_the_qp_optimum_within_the_box(solver):
     obj = Tracking(ref, 1.0, dims=(0,)) + GoalTerm((0.0,), Q_f=10.0, dims=(0,)) + ControlTerm(0.2)
     x0 = np.array([0.0, 0.0])
     res = optimize(dyn, obj, x0, np.zeros((T, 1)), _sqp(solver, kkt_tol=1e-8, dd_tol=0.0))
-    best, U = _oracle(
+    best, U = lq_oracle(
         dyn._A, dyn._B, x0, T, ref, 1.0, np.zeros(1), 10.0, 0.2, [0], lambda U: cp.abs(U) <= cap
     )
     assert (np.abs(res.u) <= cap * (1 + 1e-12)).all()
@@ -139,7 +79,7 @@ def test_sqp_box_lq_reaches_the_qp_optimum_within_the_box(solver):
 def test_sqp_with_the_identity_hessian_is_the_constrained_descent():
     T = 25
     dyn = SingleIntegrator(max_speed=0.08)
-    obj = Tracking(_ref(T), 0.5) + GoalTerm((1.2, 0.3), Q_f=100.0) + ControlTerm(0.1)
+    obj = Tracking(reference(T, seed=11), 0.5) + GoalTerm((1.2, 0.3), Q_f=100.0) + ControlTerm(0.1)
     kw = dict(solver="clarabel", max_iters=15, stall_term=None)
     a = optimize(dyn, obj, np.zeros(2), np.zeros((T, 2)), PTOSettings(descent="constrained", **kw))
     b = optimize(
@@ -196,6 +136,15 @@ def test_the_constrained_descent_says_converged_at_a_stationary_plan_round_a_dis
     assert r > 1e-2 * g_norm
 
 
+def _gradient_column(term, x, u, which, t, i, eps=1e-6):
+    """Central difference of the term's gradient (``which`` 0: in x, 1: in u) along entry
+    ``[t, i]`` of ``x`` or ``u``."""
+    plus, minus = [x.copy(), u.copy()], [x.copy(), u.copy()]
+    plus[which][t, i] += eps
+    minus[which][t, i] -= eps
+    return (term.gradient(*plus)[which] - term.gradient(*minus)[which]) / (2 * eps)
+
+
 def test_stage_hessians_match_finite_differences_of_the_gradients():
     rng = np.random.default_rng(2)
     T = 6
@@ -203,24 +152,13 @@ def test_stage_hessians_match_finite_differences_of_the_gradients():
     u = rng.normal(size=(T, 2))
     terms = [GoalTerm((0.4, 0.7), Q_f=[[30.0, 5.0], [5.0, 10.0]]), ControlTerm(0.3, h=0.5),
              BoundaryTerm(c=1e3), 2.5 * GoalTerm((0.1, 0.2), Q_f=4.0)]  # fmt: skip
-    eps = 1e-6
     for term in terms:
-        Hx, Hu = Objective((term,)).stage_hessian(x, u)
-        for t in range(T + 1):
-            for i in range(2):
-                xp, xm = x.copy(), x.copy()
-                xp[t, i] += eps
-                xm[t, i] -= eps
-                col = (term.gradient(xp, u)[0] - term.gradient(xm, u)[0]) / (2 * eps)
-                np.testing.assert_allclose(Hx[t, :, i], col[t], rtol=1e-6, atol=1e-6)
+        H = Objective((term,)).stage_hessian(x, u)
+        for which, arr in ((0, x), (1, u)):
+            for t, i in np.ndindex(arr.shape):
+                col = _gradient_column(term, x, u, which, t, i)
+                np.testing.assert_allclose(H[which][t, :, i], col[t], rtol=1e-6, atol=1e-6)
                 # the curvature is per step: no coupling to other steps
                 assert np.abs(np.delete(col, t, axis=0)).max(initial=0.0) <= 1e-6
-        for t in range(T):
-            for i in range(2):
-                up, um = u.copy(), u.copy()
-                up[t, i] += eps
-                um[t, i] -= eps
-                col = (term.gradient(x, up)[1] - term.gradient(x, um)[1]) / (2 * eps)
-                np.testing.assert_allclose(Hu[t, :, i], col[t], rtol=1e-6, atol=1e-6)
-    assert Tracking(_ref(T), 1.0).stage_hessian(x, u)[0][1, 0, 0] == 2.0
+    assert Tracking(reference(T, seed=11), 1.0).stage_hessian(x, u)[0][1, 0, 0] == 2.0
     assert ObjectiveTerm.stage_hessian(BoundaryTerm(), x, u) is None  # no curvature known
