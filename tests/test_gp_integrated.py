@@ -69,15 +69,16 @@ def test_integrated_variance_equals_dense_quadrature(box, k):
     assert obj.value(np.zeros((0, 2)), np.zeros(0)) == obj.base_value
 
 
+@pytest.mark.parametrize("cls", [IntegratedVarianceObjective, GaussLegendreVarianceObjective])
 @pytest.mark.parametrize("box", BOXES)
-def test_integrated_variance_gradients_equal_central_differences(box):
+def test_integrated_variance_gradients_equal_central_differences(box, cls):
     lo, hi = np.array(box[0]), np.array(box[1])
     belief = _belief(lo, hi, 6, seed=3)
     rng = np.random.default_rng(4)
     Xc = rng.uniform(lo, hi, size=(5, 2))
     Xc[0] = lo + 0.01  # near a corner, where the erf terms matter
     nc = np.array([0.2, 1e-3, 0.3, 0.5, 0.05])
-    obj = IntegratedVarianceObjective(belief, (lo, hi))
+    obj = cls(belief, (lo, hi))
     res = obj.value_and_grad(Xc, nc)
     assert res.value == pytest.approx(obj.value(Xc, nc), rel=1e-14)
     h = 1e-6
