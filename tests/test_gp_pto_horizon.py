@@ -14,7 +14,7 @@ from aippms_opt.gp import GPBelief, TraceObjective
 from aippms_opt.kernels import SquaredExponential
 from aippms_opt.optim import ControlTerm, SingleIntegrator
 from aippms_opt.planners.gp_pto import GPPTOJointPlanner, GPPTOPlanner, GPPTOSettings
-from aippms_opt.planners.gp_pto_horizon import (
+from aippms_opt.planners.gp_pto_receding import (
     StepwiseIntegrator,
     coarsen,
     expand,
@@ -129,7 +129,7 @@ def test_stepwise_line_search_trials_equal_the_reference_projection(seed, K_kind
     only candidates the full objective rejects too."""
     from aippms_opt.optim import BoundaryTerm, GoalTerm, descent_direction
     from aippms_opt.optim.linesearch import ReferenceTrial, make_trial
-    from aippms_opt.planners.gp_pto_horizon import StepwiseTrial
+    from aippms_opt.planners.gp_pto_receding import StepwiseTrial
 
     rng = np.random.default_rng(seed)
     h = np.concatenate([np.ones(12), rng.integers(2, 9, 5).astype(float)])

@@ -50,7 +50,7 @@ from aippms_opt.optim import (
 )
 from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficients
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
-from aippms_opt.planners.gp_pto import gp_pto_horizon, straight_controls
+from aippms_opt.planners.budget import gp_pto_horizon, straight_controls
 from aippms_opt.planners.grid_common import (
     build_settings,
     check_descent,

@@ -27,8 +27,10 @@ import numpy as np
 
 from aippms_opt.checks import check_float, check_int
 from aippms_opt.errors import PlannerError
+from aippms_opt.optim.pto import DESCENTS, DOMAINS
 from aippms_opt.planners.base import Plan, Step
 from aippms_opt.problems import MOVES, GridModel, WorldFacts
+from aippms_opt.solvers import check_capabilities
 
 __all__ = ["build_settings", "GridStep", "GridWorld", "check_positive", "check_int_range"]
 
@@ -226,9 +228,6 @@ class GridWorld:
 def check_descent(descent: object, solver: str, domain: object = "penalty") -> None:
     """Check a planner's ``descent`` / ``domain`` pair against its ``solver`` (the rover's speed
     limit is a norm ball, so the constrained descent needs a backend that takes one)."""
-    from aippms_opt.optim.pto import DESCENTS, DOMAINS
-    from aippms_opt.solvers import check_capabilities
-
     if descent not in DESCENTS:
         raise PlannerError(f"descent must be one of {DESCENTS}, got {descent!r}.")
     if domain not in DOMAINS:

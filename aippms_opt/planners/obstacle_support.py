@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.obstacle_terms import ObstacleTerm
 from aippms_opt.planners.base import Plan, Step
 from aippms_opt.problems.obstacles import (
@@ -49,8 +50,6 @@ def obstacle_constraints(facts: Any) -> tuple:
     ``margin - d_o(x_t) <= 0`` on the positions, margin a quarter step, exact Jacobian."""
     if not facts.obstacles:
         return ()
-    from aippms_opt.optim import ConstraintTerm
-
     obstacles, margin = tuple(facts.obstacles), 0.25 * facts.max_speed
 
     def g(S: np.ndarray) -> np.ndarray:

@@ -1,4 +1,10 @@
-"""Receding-horizon GP-PTO (``GPPTOSettings.horizon``; docs/method.md §3, "Receding horizon").
+"""GP-PTO's horizon parts: the full horizon and the receding horizon (``GPPTOSettings.horizon``;
+docs/method.md §3, "Receding horizon").
+
+:func:`horizon_part` gives the part of the settings: :class:`FullHorizon` (every affordable step
+optimised, the default) or :class:`RecedingHorizon` (below). Both take the plan's
+:class:`~aippms_opt.planners.gp_pto_pipeline.PlanWorld` and a drill strategy and return a
+unit-step :class:`~aippms_opt.planners.gp_pto_pipeline.PlanOutcome`.
 
 The full-horizon planner optimises every one of the ``T`` affordable steps to the goal, and each
 planned state is a candidate reading of the variance objective, so a plan's cost grows with the
@@ -44,23 +50,26 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aippms_opt.errors import PlannerError, ProblemError
-from aippms_opt.optim import Objective, SingleIntegrator, optimize
 from aippms_opt.optim.dynamics import Dynamics, displacement_rollout, norm_clamp
 from aippms_opt.optim.linesearch import PlanarTrial
-from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
+from aippms_opt.planners.gp_pto_drills import DrillStrategy, PerturbationDrills
+from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld
+from aippms_opt.planners.gp_pto_settings import GPPTOSettings
+from aippms_opt.sensing import propose_drill, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
-    from aippms_opt.gp import GPBelief
-    from aippms_opt.planners.base import Plan, RoverState
-    from aippms_opt.planners.gp_pto import GPPTOPlanner
+    from aippms_opt.optim import Objective
 
 __all__ = [
     "StepwiseIntegrator",
+    "StepwiseTrial",
     "Coarse",
     "coarsen",
     "expand",
     "tail_sizes",
-    "plan_receding",
+    "FullHorizon",
+    "RecedingHorizon",
+    "horizon_part",
 ]
 
 
@@ -310,113 +319,117 @@ def _objective(base: Objective, c: Coarse, spec_var: float) -> Objective:
     return base.replace("variance", base["variance"].with_noise(c.noise(spec_var), c.drills))
 
 
-def plan_receding(
-    planner: GPPTOPlanner,
-    state: RoverState,
-    belief: GPBelief,
-    x0: np.ndarray,
-    left: float,
-    u_unit: np.ndarray,
-    drills: tuple[int, ...],
-    start: str,
-) -> Plan:
-    """One receding-horizon plan from the unit-step start ``(u_unit, drills)`` of ``T > H`` steps
-    (the planner's :meth:`~GPPTOPlanner._start`); returns the expanded unit-step plan."""
-    # local import: gp_pto imports this module
-    from aippms_opt.planners.gp_pto import gp_pto_horizon
+class FullHorizon:
+    """Every affordable step optimised: the drill strategy's own full-horizon plan."""
 
-    f, s, rng = planner._facts, planner.settings, planner._rng
-    assert f is not None and rng is not None and s.horizon is not None
-    spec_var = float(f.spectrometer.noise_var)
-    c = coarsen(u_unit, drills, s.horizon, s.tail_points)
-    base = planner.build_objective(f, belief, c.drills)
-    objective = _objective(base, c, spec_var)
-    pto = planner._pto_settings()
-    dyn = StepwiseIntegrator(c.h, f.max_speed)
-    res = optimize(dyn, objective, x0, dyn.controls(c.u), pto)
-    c = Coarse(dyn.velocities(res.u), c.h, c.drills, c.window)
-    x, w, obj, value = res.x, res.u, res.objective, res.value
-    window = range(1, c.window + 1)
-    proposed = accepted = 0
-    if s.drill_probability > 0.0:
-        # as many proposals as the full planner draws (one chance per iteration)
-        for _ in range(max(res.iterations, 1)):
-            if rng.random() >= s.drill_probability:
-                continue
-            T_new = gp_pto_horizon(left, len(c.drills) + 1, f.step_cost, f.drill_cost)
-            n_pay = int(c.h.sum()) - T_new
-            trial_c = _pay_tail(c, n_pay) if T_new >= c.window else None
-            if trial_c is None:
-                continue
-            proposed += 1
-            trial = snap_drills((*c.drills, propose_drill(window, rng)), range(1, len(c.h) + 1))
-            if len(trial) != len(c.drills) + 1:
-                continue
-            trial_c = Coarse(trial_c.u, trial_c.h, trial, c.window)
-            trial_obj = _objective(base, trial_c, spec_var)
-            trial_dyn = StepwiseIntegrator(trial_c.h, f.max_speed)
-            w_new = trial_dyn.controls(trial_c.u)
-            x_new = trial_dyn.rollout(x0, w_new)
-            v_new = trial_obj.value(x_new, w_new)
-            if v_new < value:
-                c, x, w, obj, value = trial_c, x_new, w_new, trial_obj, v_new
-                accepted += 1
-    refined = 0
-    if s.refine_evals and c.drills:
-        term = obj["variance"]
-        d, _, refined = refine_drills(
-            c.drills,
-            term.value(x, w),
-            window,
-            lambda dd: term.with_drills(dd).value(x, w),
-            max_evals=s.refine_evals,
-        )
-        c = Coarse(c.u, c.h, d, c.window)
-    u_out, drills_out = expand(c)
-    x_out = SingleIntegrator(h=1.0, max_speed=f.max_speed).rollout(x0, u_out)
-    info: dict[str, Any] = {
-        "history": [r.value for r in res.history],
-        "variance": [r.terms.get("variance", math.nan) for r in res.history],
-        "status": res.status,
-        "iterations": res.iterations,
-        "best_iteration": res.best_iteration,
-        "terms": obj.term_values(x, w),
-        "start": start,
-        "drill_proposals": proposed,
-        "drills_accepted": accepted,
-        "refine_evaluations": refined,
-        "horizon": c.window,
-        "tail": c.h[c.window :].astype(int).tolist(),
-        "coarse_trajectory": x.tolist(),
-    }
-    return planner._finish(state, x_out, u_out, drills_out, left, info)
+    name = "full"
+
+    def plan(
+        self,
+        world: PlanWorld,
+        strategy: DrillStrategy,
+        u: np.ndarray,
+        drills: tuple[int, ...],
+        start: str,
+    ) -> PlanOutcome:
+        """The optimised plan from the unit-step start ``(u, drills)``."""
+        return strategy.optimise(world, u, drills, start)
 
 
-def check_horizon(settings: Any) -> None:
-    """Validate ``horizon`` / ``tail_points`` of :class:`GPPTOSettings` (PlannerError)."""
-    H, P = settings.horizon, settings.tail_points
-    if H is not None and (isinstance(H, bool) or not isinstance(H, (int, np.integer)) or H < 1):
-        raise PlannerError(
-            f"horizon must be None (the full horizon) or a whole number of steps >= 1, got {H!r}."
-        )
-    if isinstance(P, bool) or not isinstance(P, (int, np.integer)) or P < 1:
-        raise PlannerError(f"tail_points must be a whole number >= 1, got {P!r}.")
-    if H is None:
-        return
-    if settings.sensor_selection != "perturbation":
-        raise PlannerError(
-            f"horizon={H} needs sensor_selection='perturbation' (got "
-            f"{settings.sensor_selection!r}): the selection rounds plan the full horizon only. "
-            "Set sensor_selection='perturbation' (gp-pto-joint: -O sensor_selection=perturbation) "
-            "or leave horizon unset."
-        )
-    if settings.descent != "unconstrained":
-        raise PlannerError(
-            f"horizon={H} needs descent='unconstrained' (got {settings.descent!r}); the "
-            "constrained descent knows the unit-step integrator only."
-        )
-    if settings.drill_payment != "end":
-        raise PlannerError(
-            f"horizon={H} pays drills from the tail's end: use drill_payment='end' (got "
-            f"{settings.drill_payment!r})."
-        )
+class RecedingHorizon:
+    """The next ``window`` steps in detail, the rest as ``tail_points`` macro-steps (module
+    docstring); with at most ``window`` steps left exactly :class:`FullHorizon`.
+
+    Parameters
+    ----------
+    window, tail_points : int
+        ``GPPTOSettings.horizon`` and ``tail_points``.
+    """
+
+    name = "receding"
+
+    def __init__(self, window: int, tail_points: int) -> None:
+        self.window, self.tail_points = int(window), int(tail_points)
+
+    def plan(
+        self,
+        world: PlanWorld,
+        strategy: DrillStrategy,
+        u: np.ndarray,
+        drills: tuple[int, ...],
+        start: str,
+    ) -> PlanOutcome:
+        """The optimised plan from the unit-step start ``(u, drills)``, expanded to unit steps."""
+        if len(u) <= self.window:
+            return strategy.optimise(world, u, drills, start)
+        if not isinstance(strategy, PerturbationDrills):
+            raise PlannerError(
+                "the receding horizon needs the perturbation drill strategy, got "
+                f"{strategy.name!r}."
+            )
+        f, s, rng, x0 = world.facts, world.settings, world.rng, world.x0
+        spec_var = float(world.noise[0])
+        c = coarsen(u, drills, self.window, self.tail_points)
+        base = world.objective(c.drills)
+        objective = _objective(base, c, spec_var)
+        dyn = StepwiseIntegrator(c.h, f.max_speed)
+        res = world.optimize(objective, dyn.controls(c.u), dynamics=dyn)
+        c = Coarse(dyn.velocities(res.u), c.h, c.drills, c.window)
+        x, w, obj = res.x, res.u, res.objective
+        value = strategy.result_score(res)
+        window = range(1, c.window + 1)
+        proposed = accepted = 0
+        if s.drill_probability > 0.0:
+            # as many proposals as the full planner draws (one chance per iteration)
+            for _ in range(max(res.iterations, 1)):
+                if rng.random() >= s.drill_probability:
+                    continue
+                T_new = world.horizon(len(c.drills) + 1)
+                n_pay = int(c.h.sum()) - T_new
+                trial_c = _pay_tail(c, n_pay) if T_new >= c.window else None
+                if trial_c is None:
+                    continue
+                proposed += 1
+                trial = snap_drills((*c.drills, propose_drill(window, rng)), range(1, len(c.h) + 1))
+                if len(trial) != len(c.drills) + 1:
+                    continue
+                trial_c = Coarse(trial_c.u, trial_c.h, trial, c.window)
+                trial_obj = _objective(base, trial_c, spec_var)
+                trial_dyn = StepwiseIntegrator(trial_c.h, f.max_speed)
+                w_new = trial_dyn.controls(trial_c.u)
+                x_new = trial_dyn.rollout(x0, w_new)
+                v_new = strategy.score(trial_obj, x_new, w_new)
+                if strategy.accept(v_new, value):
+                    c, x, w, obj, value = trial_c, x_new, w_new, trial_obj, v_new
+                    accepted += 1
+        refined = 0
+        if s.refine_evals and c.drills:
+            d, refined = strategy.refine(
+                world, obj, x, w, c.drills, obj["variance"].value(x, w), window
+            )
+            c = Coarse(c.u, c.h, d, c.window)
+        u_out, drills_out = expand(c)
+        x_out = world.dynamics.rollout(x0, u_out)
+        info: dict[str, Any] = {
+            "history": [r.value for r in res.history],
+            "variance": [r.terms.get("variance", math.nan) for r in res.history],
+            "status": res.status,
+            "iterations": res.iterations,
+            "best_iteration": res.best_iteration,
+            "terms": obj.term_values(x, w),
+            "start": start,
+            "drill_proposals": proposed,
+            "drills_accepted": accepted,
+            "refine_evaluations": refined,
+            "horizon": c.window,
+            "tail": c.h[c.window :].astype(int).tolist(),
+            "coarse_trajectory": x.tolist(),
+        }
+        return PlanOutcome(x_out, u_out, drills_out, info)
+
+
+def horizon_part(settings: GPPTOSettings) -> FullHorizon | RecedingHorizon:
+    """The horizon part of ``settings``: receding with ``horizon`` set, else full."""
+    if settings.horizon is None:
+        return FullHorizon()
+    return RecedingHorizon(settings.horizon, settings.tail_points)

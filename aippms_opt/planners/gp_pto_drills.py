@@ -1,0 +1,289 @@
+"""GP-PTO's drill strategies: which trajectory states get the drill (docs/method.md §3).
+
+One interface (:class:`DrillStrategy`) for the values of ``GPPTOSettings.sensor_selection``:
+
+* ``"perturbation"`` (:class:`PerturbationDrills`, the paper's "Sample Selection"): the initial
+  plan's drills at ``drill_fractions``; with probability ``drill_probability`` per accepted
+  optimiser iteration a drill is proposed at a uniformly random state, paid for by steps
+  (``drill_payment``), and kept when :meth:`PerturbationDrills.accept` says so (today: the total
+  objective drops; the extension point of another acceptance rule); after the optimisation a
+  bounded refinement moves single drills to neighbouring states while the variance drops;
+* ``"greedy"``, ``"relaxed"``, ``"exact"`` (:class:`SelectionDrills`): selection rounds inside the
+  loop from zero drills upward (:mod:`aippms_opt.planners.gp_pto_selection`), each change judged
+  after re-optimisation.
+
+A strategy optimises a full-horizon plan (:meth:`DrillStrategy.optimise`) through the plan's
+:class:`~aippms_opt.planners.gp_pto_pipeline.PlanWorld`, whose
+:meth:`~aippms_opt.planners.gp_pto_pipeline.PlanWorld.optimize` always applies the domain scaling
+and the obstacle constraints. The words follow :mod:`aippms_opt.sensing`: "perturbation" is the
+paper's random proposals, "greedy" the marginal-gain greedy selection.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from aippms_opt.planners.budget import pay_steps
+from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld
+from aippms_opt.planners.gp_pto_selection import SelectionContext, select_in_loop
+from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.optim import Objective
+    from aippms_opt.optim.pto import PTOResult
+
+__all__ = ["DrillStrategy", "PerturbationDrills", "SelectionDrills", "drill_strategy"]
+
+_TOL = 1e-9
+
+
+class DrillStrategy(abc.ABC):
+    """How a GP-PTO plan chooses its drills.
+
+    Attributes
+    ----------
+    name : str
+        The ``sensor_selection`` value.
+    """
+
+    name: str = ""
+
+    def routes_start(self, world: PlanWorld) -> bool:
+        """Whether the cold start bends round the obstacles
+        (:func:`~aippms_opt.planners.gp_pto_pipeline.cold_start`)."""
+        return True
+
+    @abc.abstractmethod
+    def initial_fractions(self, world: PlanWorld) -> tuple[float, ...]:
+        """Drills of the cold start as fractions of its horizon."""
+
+    @abc.abstractmethod
+    def optimise(
+        self, world: PlanWorld, u: np.ndarray, drills: tuple[int, ...], start: str
+    ) -> PlanOutcome:
+        """Optimise the full-horizon plan from controls ``u`` and ``drills``; ``start`` names
+        the start (``"initial"`` or ``"warm"``) for the diagnostics."""
+
+
+class PerturbationDrills(DrillStrategy):
+    """The paper's random drill proposals (module docstring)."""
+
+    name = "perturbation"
+
+    def initial_fractions(self, world: PlanWorld) -> tuple[float, ...]:
+        return world.settings.drill_fractions
+
+    # -- the acceptance test (extension point) --------------------------------------------------
+
+    def score(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> float:
+        """What a proposal is judged by: the total objective of the plan."""
+        return objective.value(x, u)
+
+    def result_score(self, result: PTOResult) -> float:
+        """:meth:`score` of an optimiser result's best iterate (its objective value)."""
+        return result.value
+
+    def accept(self, new: float, old: float) -> bool:
+        """Keep a proposed drill when its :meth:`score` is below the current one's."""
+        return new < old
+
+    # -- the parts --------------------------------------------------------------------------
+
+    def proposals(self, world: PlanWorld) -> tuple[Any, dict[str, int]]:
+        """The optimiser's ``perturb`` hook of one plan and its counters (proposed, accepted)."""
+        s, f, rng, dyn, x0 = world.settings, world.facts, world.rng, world.dynamics, world.x0
+        counts = {"proposed": 0, "accepted": 0}
+
+        def perturb(it, x, u, obj):
+            if s.drill_probability == 0.0 or rng.random() >= s.drill_probability:
+                return None
+            d = obj["variance"].drills
+            T_new = world.horizon(len(d) + 1)
+            if T_new < 1:
+                return None
+            counts["proposed"] += 1
+            if s.drill_payment == "end":
+                allowed = range(1, min(T_new, len(u)) + 1)
+                trial = snap_drills((*d, propose_drill(allowed, rng)), allowed)
+                u_new = u[:T_new]
+            else:
+                allowed = range(1, len(u) + 1)
+                trial = snap_drills((*d, propose_drill(allowed, rng)), allowed)
+                n_pay = len(u) - T_new
+                u_new, trial = pay_steps(u, trial, n_pay, f.max_speed, mode="slack")
+                trial = snap_drills(trial, range(1, len(u_new) + 1))
+            if len(trial) != len(d) + 1:
+                return None  # merged into an existing drill: nothing changes
+            x_new = dyn.rollout(x0, u_new)
+            obj_new = obj.replace("variance", obj["variance"].with_drills(trial))
+            if self.accept(self.score(obj_new, x_new, u_new), self.score(obj, x, u)):
+                counts["accepted"] += 1
+                return x_new, u_new, obj_new
+            return None
+
+        return perturb, counts
+
+    def refine(
+        self,
+        world: PlanWorld,
+        objective: Objective,
+        x: np.ndarray,
+        u: np.ndarray,
+        drills: tuple[int, ...],
+        value: float,
+        allowed: range,
+    ) -> tuple[tuple[int, ...], int]:
+        """The bounded refinement after the optimisation (``refine_evals``): single drills moved
+        to neighbouring states of ``allowed`` while the variance term (``value`` now) drops."""
+        s = world.settings
+        if not s.refine_evals or not drills:
+            return drills, 0
+        term = objective["variance"]
+        drills, _, evals = refine_drills(
+            drills,
+            value,
+            allowed,
+            lambda d: term.with_drills(d).value(x, u),
+            max_evals=s.refine_evals,
+        )
+        return drills, evals
+
+    def optimise(
+        self, world: PlanWorld, u: np.ndarray, drills: tuple[int, ...], start: str
+    ) -> PlanOutcome:
+        objective = world.objective(drills)
+        perturb, counts = self.proposals(world)
+        res = world.optimize(objective, u, perturb=perturb)
+        x, u, obj = res.x, res.u, res.objective
+        drills, refined = self.refine(
+            world,
+            obj,
+            x,
+            u,
+            obj["variance"].drills,
+            res.terms.get("variance", math.nan),  # the term's value at the returned (x, u)
+            range(1, len(u) + 1),
+        )
+        info = {
+            "history": [r.value for r in res.history],
+            "variance": [r.terms.get("variance", math.nan) for r in res.history],
+            "status": res.status,
+            "iterations": res.iterations,
+            "best_iteration": res.best_iteration,
+            "terms": dict(res.terms),
+            "start": start,
+            "drill_proposals": counts["proposed"],
+            "drills_accepted": counts["accepted"],
+            "refine_evaluations": refined,
+        }
+        return PlanOutcome(x, u, drills, info)
+
+
+class SelectionDrills(DrillStrategy):
+    """Selection rounds inside the loop: ``"greedy"``, ``"relaxed"`` or ``"exact"``
+    (:mod:`aippms_opt.planners.gp_pto_selection`).
+
+    The cold start has no drills (the rounds choose them) and, under the penalty descent, is the
+    straight line to the goal; under the constrained descent it bends round the obstacles like
+    the perturbation strategy's (the obstacles are hard constraints there).
+    """
+
+    def __init__(self, method: str) -> None:
+        self.name = method
+
+    def initial_fractions(self, world: PlanWorld) -> tuple[float, ...]:
+        return ()
+
+    def routes_start(self, world: PlanWorld) -> bool:
+        return world.settings.descent == "constrained"
+
+    def optimise(
+        self, world: PlanWorld, u: np.ndarray, drills: tuple[int, ...], start: str
+    ) -> PlanOutcome:
+        s, f, dyn, x0, belief = world.settings, world.facts, world.dynamics, world.x0, world.belief
+        method = self.name
+        objective = world.objective(drills)
+        x = dyn.rollout(x0, u)
+
+        def context(route: np.ndarray, obj: Objective) -> SelectionContext:
+            return SelectionContext(
+                x0=x0,
+                goal=world.goal,
+                left=world.left,
+                step_cost=f.step_cost,
+                drill_cost=f.drill_cost,
+                max_speed=f.max_speed,
+                dynamics=dyn,
+                objective=obj,
+                route=route,
+                horizon=world.horizon,
+                max_subsets=s.max_subsets,
+                lattice=np.asarray(f.lattice),
+                spec_var=world.noise[0],
+                drill_var=world.noise[1],
+            )
+
+        rounds = changes = evaluations = 0
+        selection_info: dict[str, Any] = {}
+
+        # The initial plan starts without drills on the longest horizon; its drill count comes
+        # from the same selection rounds, after a first optimisation has spread the route (on the
+        # straight line every reading is redundant with its neighbours and drills look too good).
+        J = objective.value(x, u)
+        used, history, statuses = 0, [J], []
+        while used < s.max_iters:
+            res = world.optimize(objective, u, max_iters=min(s.selection_every, s.max_iters - used))
+            used += max(res.iterations, 1)
+            history.extend(r.value for r in res.history[1:])
+            statuses.append(res.status)
+            improved = res.value < J - _TOL
+            x, u, objective, J = res.x, res.u, res.objective, min(res.value, J)
+            if used >= s.max_iters:
+                break
+            sel = select_in_loop(context(x, objective), method, belief)
+            rounds += 1
+            evaluations += sel.info.get("evaluations", 0)
+            selection_info = sel.info
+            changed = False
+            if sel.drills != objective["variance"].drills:
+                trial = objective.replace("variance", objective["variance"].with_drills(sel.drills))
+                n = min(s.selection_iters, s.max_iters - used)
+                if n >= 1:
+                    res2 = world.optimize(trial, sel.u, max_iters=n)
+                    used += max(res2.iterations, 1)
+                    cand = (res2.value, res2.x, res2.u, res2.objective)
+                else:
+                    cand = (sel.value, sel.x, sel.u, trial)
+                if cand[0] < J - _TOL:
+                    J, x, u, objective = cand
+                    changed = True
+                    changes += 1
+                    history.append(J)
+            if not improved and not changed:
+                break  # neither the trajectory nor the drills improve
+        info = {
+            "history": history,
+            "status": statuses[-1] if statuses else "max_iters",
+            "iterations": used,
+            "terms": objective.term_values(x, u),
+            "start": start,
+            "sensor_selection": method,
+            "selection_rounds": rounds,
+            "selection_changes": changes,
+            "selection_evaluations": evaluations,
+            "drill_proposals": rounds,
+            "drills_accepted": changes,
+        }
+        for key in ("relaxed_bound", "relaxed_trace", "relaxed_drills", "relaxed_points", "exact"):
+            if key in selection_info:
+                info[key] = selection_info[key]
+        return PlanOutcome(x, u, objective["variance"].drills, info)
+
+
+def drill_strategy(name: str) -> DrillStrategy:
+    """The strategy of a ``sensor_selection`` value (validated by the settings)."""
+    return PerturbationDrills() if name == "perturbation" else SelectionDrills(name)
