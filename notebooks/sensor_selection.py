@@ -14,7 +14,7 @@
 # ---
 
 # %% [markdown]
-# # Sensor selection: greedy perturbation, relaxed MIP, exact enumeration
+# # Sensor selection: random perturbation, greedy, relaxed MIP, exact enumeration
 #
 # The rover reads every point of its path with the spectrometer (noise variance
 # $\sigma_s^2$) unless it drills there (an exact reading that costs 3 energy units on top of
@@ -25,10 +25,12 @@
 #          - \operatorname{tr}\big(\Sigma_{qO}(\Sigma_{OO} + D_S)^{-1}\Sigma_{Oq}\big),$$
 #
 # is smallest within the energy budget? `aippms_opt.sensing` states this as one problem type,
-# `DrillProblem`, and solves it three ways with `select_drills(problem, method)`:
+# `DrillProblem`, and solves it four ways with `select_drills(problem, method)`:
 #
-# * `"greedy"`: the paper's random perturbation (propose a drill at a random point, keep it
-#   if $F$ drops), followed by a short neighbour refinement;
+# * `"perturbation"`: the paper's random perturbation (propose a drill at a random point, keep
+#   it if $F$ drops), followed by a short neighbour refinement;
+# * `"greedy"`: marginal-gain greedy (add the drill that lowers $F$ most while one does), then
+#   the same refinement;
 # * `"relaxed"`: the convex relaxation of the mixed-integer problem, rounded and repaired,
 #   with a **certified lower bound** on the optimum (`DrillSelection.bound`);
 # * `"exact"`: enumeration of every feasible subset, for small instances.
@@ -60,7 +62,7 @@ from aippms_opt.simulate import run_episode
 SMALL = os.environ.get("AIPPMS_NOTEBOOK_SMALL", "0") == "1"
 
 LATTICE = lattice_points(11)  # the 121 query points
-METHODS = ("greedy", "relaxed", "exact")
+METHODS = ("perturbation", "greedy", "relaxed", "exact")
 
 
 def rover_path(n_points, rng, step=0.08):
@@ -75,8 +77,8 @@ def rover_path(n_points, rng, step=0.08):
 
 
 def select(problem, method, seed=1, **options):
-    """select_drills with a fixed generator for the (random) greedy method."""
-    if method == "greedy":
+    """select_drills with a fixed generator for the (random) perturbation method."""
+    if method == "perturbation":
         options["rng"] = np.random.default_rng(seed)
     return select_drills(problem, method, **options)
 
@@ -224,7 +226,7 @@ for i, m in enumerate(METHODS):
     axes[1].loglog(rows["subsets"], rows["time [ms]"], "o", mfc="none", label=m)
 rows = cases[cases["method"] == "relaxed"]
 axes[0].plot(
-    1.35 + 0 * rows["certified gap"],
+    METHODS.index("relaxed") + 0.35 + 0 * rows["certified gap"],
     rows["certified gap"],
     "k_",
     ms=10,

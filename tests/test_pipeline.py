@@ -32,6 +32,8 @@ FAST = {
     "ergodic": {"max_iters": 20},
     "ergodic-gp": {"max_iters": 5},
     "random": {},
+    "lawnmower": {},
+    "spiral": {},
 }
 GP_PTO = ("gp-pto", "gp-pto-offline", "gp-pto-joint")
 
@@ -76,6 +78,8 @@ CASES = [
     ("ergodic", FAST["ergodic"], 3.0, {}),
     ("ergodic-gp", FAST["ergodic-gp"], 3.0, {}),
     ("random", FAST["random"], 3.0, {}),
+    ("lawnmower", FAST["lawnmower"], 3.0, {}),
+    ("spiral", FAST["spiral"], 3.0, {}),
     # the drill strategies: in-loop selection rounds (greedy, relaxed, exact) and the paper's
     # perturbation paid by slack, on a world where they drill
     ("gp-pto-joint", {"max_iters": 30, "selection_every": 10}, 3.0, PAPER),
@@ -128,9 +132,7 @@ def test_the_scaled_metric_and_the_obstacle_parts_are_decided_once():
 
 
 def _disc_problem(seed: int) -> RoverProblem:
-    return RoverProblem(
-        budget=30, seed=seed, obstacles=[Disc((0.5, 0.5), 0.15)], map_family="gp"
-    )
+    return RoverProblem(budget=30, seed=seed, obstacles=[Disc((0.5, 0.5), 0.15)], map_family="gp")
 
 
 class _Spy:

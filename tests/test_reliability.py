@@ -535,4 +535,4 @@ def test_select_drills_with_a_budget_below_one_step_is_an_error():
         shorten=True,
     )
     with pytest.raises(ProblemError, match="budget 0.5 is below one step"):
-        select_drills(problem, rng=np.random.default_rng(0))
+        select_drills(problem)

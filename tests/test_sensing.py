@@ -1,4 +1,5 @@
-"""Sensor selection: objective against GPBelief, budget accounting, greedy/relaxed/exact oracles."""
+"""Sensor selection: objective against GPBelief, budget accounting, the four rules against oracles
+(perturbation, greedy, relaxed, exact)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from aippms_opt.sensing import (
     select_drills,
     select_exact,
     select_greedy,
+    select_perturbation,
     select_relaxed,
     selection_trace,
     snap_drills,
@@ -160,13 +162,14 @@ CASES = [
 
 
 @pytest.mark.parametrize(("n", "spec", "shorten", "extra"), CASES)
-def test_exact_below_greedy_and_relaxed_and_bound_below_exact(n, spec, shorten, extra):
+def test_exact_below_the_heuristics_and_bound_below_exact(n, spec, shorten, extra):
     pr = DrillProblem(_path(n, seed=n), LATTICE, spec, n + extra, shorten=shorten)
     best = select_drills(pr, "exact")
-    greedy = select_drills(pr, "greedy", rng=np.random.default_rng(1))
+    perturbation = select_drills(pr, "perturbation", rng=np.random.default_rng(1))
+    greedy = select_drills(pr, "greedy")
     relaxed = select_drills(pr, "relaxed", solver="frank-wolfe", fw_iters=5)
     tol = 1e-9 * best.trace
-    for sel in (greedy, relaxed):
+    for sel in (perturbation, greedy, relaxed):
         assert pr.is_feasible(sel.drills) and sel.energy <= pr.budget + 1e-9
         assert sel.trace == pytest.approx(selection_trace(pr, sel.drills), rel=REL)
         assert best.trace <= sel.trace + tol
@@ -200,7 +203,7 @@ def test_spectral_bound_beats_trivial_all_drilled_bound():
     assert all_drilled < spectral_bound(pr) <= select_exact(pr).trace
 
 
-# ---------------------------------------------------------------- greedy rule and helpers
+# ---------------------------------------------------------------- perturbation, greedy, helpers
 
 
 def test_snap_drills_merges_and_clamps():
@@ -230,21 +233,68 @@ def test_refine_drills_moves_to_a_local_minimum_within_its_budget():
     assert capped == 3
 
 
-def test_greedy_is_deterministic_and_never_worse_than_its_start():
+def test_perturbation_is_deterministic_and_never_worse_than_its_start():
     pr = DrillProblem(_path(10), LATTICE, 1.0, 19.0)
-    a = select_greedy(pr, rng=np.random.default_rng(7), iterations=30)
-    b = select_greedy(pr, rng=np.random.default_rng(7), iterations=30)
+    a = select_perturbation(pr, rng=np.random.default_rng(7), iterations=30)
+    b = select_perturbation(pr, rng=np.random.default_rng(7), iterations=30)
     assert a.drills == b.drills and a.trace == b.trace
-    start = select_greedy(pr, iterations=0, initial=(4,), refine_evals=0)
+    assert a.method == "perturbation"
+    start = select_perturbation(pr, iterations=0, initial=(4,), refine_evals=0)
     assert start.drills == (4,)
-    assert select_greedy(pr, initial=(4,), rng=np.random.default_rng(1)).trace <= start.trace
+    assert select_perturbation(pr, initial=(4,), rng=np.random.default_rng(1)).trace <= start.trace
 
 
-def test_greedy_in_shorten_mode_pays_with_steps():
+@pytest.mark.parametrize("select", [select_perturbation, select_greedy])
+def test_selection_in_shorten_mode_pays_with_steps(select):
     pr = DrillProblem(_path(12), LATTICE, 1.0, 12.0, shorten=True)
-    sel = select_greedy(pr, rng=np.random.default_rng(2))
+    sel = select(pr)
     assert sel.n_keep == 12 - 3 * len(sel.drills)
     assert all(d < sel.n_keep for d in sel.drills)
+
+
+def _brute_force_greedy(problem: DrillProblem) -> tuple[int, ...]:
+    """Marginal-gain greedy written out on the independent oracle (fixed trajectory)."""
+    chosen: tuple[int, ...] = ()
+    value = _oracle_trace(problem, chosen)
+    while problem.n_keep(len(chosen) + 1) >= 0:
+        trials = [tuple(sorted((*chosen, c))) for c in range(problem.n_points) if c not in chosen]
+        if not trials:
+            break
+        best = min(trials, key=lambda d: _oracle_trace(problem, d))
+        if not _oracle_trace(problem, best) < value:
+            break
+        chosen, value = best, _oracle_trace(problem, best)
+    return chosen
+
+
+@pytest.mark.parametrize(("spec", "extra"), [(0.25, 6.0), (1.0, 9.0), (1.0, 12.0)])
+def test_greedy_equals_a_brute_force_greedy(spec, extra):
+    """On a fixed trajectory every round adds the drill a brute force over all points ranks
+    first, until none lowers the variance (no refinement)."""
+    pr = DrillProblem(_path(9, seed=4), LATTICE, spec, 9 + extra)
+    sel = select_greedy(pr, refine_evals=0)
+    assert sel.drills == _brute_force_greedy(pr)
+    assert sel.method == "greedy"
+    assert sel.trace == pytest.approx(_oracle_trace(pr, sel.drills), rel=REL)
+    refined = select_greedy(pr)
+    assert refined.trace <= sel.trace and refined.drills == select_greedy(pr).drills
+
+
+def test_greedy_under_the_coupling_drills_where_a_brute_force_does():
+    """Under the coupling (a drill shortens the path) with room for one drill: the greedy drills
+    the best single point of a brute force, exactly when that lowers the variance."""
+    for noise_var, drills in ((4.0, True), (0.05, False)):
+        # 12 points, a drill costs 3 steps; candidates 6..8 leave room for one drill only
+        candidates = (6, 7, 8)
+        pr = DrillProblem(
+            _path(12, seed=5), LATTICE, noise_var, 12.0, shorten=True, candidates=candidates
+        )
+        assert pr.max_drills == 1
+        best = min(candidates, key=lambda c: _oracle_trace(pr, (c,)))
+        pays = _oracle_trace(pr, (best,)) < _oracle_trace(pr, ())
+        assert pays == drills  # both branches are exercised
+        sel = select_greedy(pr, refine_evals=0)
+        assert sel.drills == ((best,) if pays else ())
 
 
 # ---------------------------------------------------------------- error paths
@@ -292,13 +342,19 @@ def test_selection_errors():
     with pytest.raises(ProblemError, match="max_subsets"):
         select_exact(pr, max_subsets=0)
     with pytest.raises(ProblemError, match="probability"):
-        select_greedy(pr, p=1.5)
+        select_perturbation(pr, p=1.5)
     with pytest.raises(ProblemError, match="probability"):
-        select_greedy(pr, p="x")
+        select_perturbation(pr, p="x")
     with pytest.raises(ProblemError, match="iterations"):
-        select_greedy(pr, iterations=-1)
+        select_perturbation(pr, iterations=-1)
     with pytest.raises(ProblemError, match="Generator"):
-        select_greedy(pr, rng=3)
+        select_perturbation(pr, rng=3)
+    with pytest.raises(ProblemError, match="perturbation"):  # the random rule has another name
+        select_drills(pr, "greedy", rng=np.random.default_rng(0))
+    with pytest.raises(ProblemError, match="unknown options"):
+        select_drills(pr, "greedy", iterations=3)
+    with pytest.raises(ProblemError, match="refine_evals"):
+        select_greedy(pr, refine_evals=-1)
     with pytest.raises(ProblemError, match="unknown solver"):
         select_relaxed(pr, solver="gurobi")
     with pytest.raises(ProblemError, match="fw_iters"):
@@ -324,8 +380,10 @@ def test_spec_var_is_a_deprecated_alias_of_noise_var():
     with pytest.warns(DeprecationWarning, match="noise_var") as caught:
         assert new.spec_var == 0.25
     assert caught[0].filename == __file__
-    for method in ("greedy", "relaxed", "exact"):
-        extra = [{"rng": np.random.default_rng(0)} if method == "greedy" else {} for _ in "ab"]
+    for method in ("perturbation", "greedy", "relaxed", "exact"):
+        extra = [
+            {"rng": np.random.default_rng(0)} if method == "perturbation" else {} for _ in "ab"
+        ]
         a, b = (select_drills(p, method, **kw) for p, kw in zip((old, new), extra, strict=True))
         assert a.drills == b.drills and a.trace == b.trace  # the same numbers
     with pytest.raises(ProblemError, match="once"), pytest.warns(DeprecationWarning):

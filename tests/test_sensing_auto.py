@@ -19,5 +19,5 @@ def test_auto_solver_choice_and_bound(n_points):
     expected = "clarabel" if n_points <= AUTO_CONE_MAX_POINTS else "frank-wolfe"
     assert sel.info["solver"] == expected
     assert sel.bound <= sel.trace + 1e-9
-    greedy = select_drills(problem, method="greedy", rng=np.random.default_rng(0))
+    greedy = select_drills(problem, method="greedy")
     assert sel.bound <= greedy.trace + 1e-9  # the bound holds for any feasible selection

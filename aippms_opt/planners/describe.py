@@ -13,6 +13,8 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from aippms_opt.planners import make_planner
+
 __all__ = ["SettingInfo", "planner_settings", "attribute_docs"]
 
 
@@ -90,8 +92,6 @@ def planner_settings(name: str) -> list[SettingInfo]:
 
     Empty when the planner keeps no ``settings`` dataclass (a user planner may not).
     """
-    from aippms_opt.planners import make_planner
-
     settings = getattr(make_planner(name), "settings", None)
     if settings is None or not dataclasses.is_dataclass(settings):
         return []

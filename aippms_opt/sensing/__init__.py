@@ -1,13 +1,20 @@
-"""Sensor selection: which trajectory points get the drill (greedy, relaxed MIP, exact).
+"""Sensor selection: which trajectory points get the drill (perturbation, greedy, relaxed MIP,
+exact).
 
 One problem type (:class:`DrillProblem`: a fixed trajectory, spectrometer noise everywhere, an
 energy budget, optionally the GP-PTO coupling in which each drill shortens the trajectory) and one
 result type (:class:`DrillSelection`). :func:`select_drills` dispatches to
 
-* ``"greedy"``: the paper's random perturbation (:func:`select_greedy`);
+* ``"perturbation"``: the paper's random proposals, each kept when the variance drops
+  (:func:`select_perturbation`);
+* ``"greedy"``: marginal-gain greedy, the best drill added while the variance drops
+  (:func:`select_greedy`);
 * ``"relaxed"``: the convex relaxation with a certified lower bound, rounded and repaired
   (:func:`select_relaxed`);
 * ``"exact"``: enumeration of every feasible subset, for small instances (:func:`select_exact`).
+
+The same words name GP-PTO's drill strategies (``GPPTOSettings.sensor_selection``), where each
+rule judges the planner's whole objective inside the trajectory optimisation.
 
 Example
 -------
@@ -29,7 +36,13 @@ import numpy as np
 
 from aippms_opt.errors import ProblemError
 from aippms_opt.sensing.exact import count_selections, select_exact
-from aippms_opt.sensing.greedy import propose_drill, refine_drills, select_greedy, snap_drills
+from aippms_opt.sensing.greedy import select_greedy
+from aippms_opt.sensing.perturbation import (
+    propose_drill,
+    refine_drills,
+    select_perturbation,
+    snap_drills,
+)
 from aippms_opt.sensing.problem import DrillProblem, DrillSelection, selection_trace
 from aippms_opt.sensing.relaxed import (
     RELAXED_SOLVERS,
@@ -45,6 +58,7 @@ __all__ = [
     "DrillSelection",
     "select_drills",
     "selection_trace",
+    "select_perturbation",
     "select_greedy",
     "select_relaxed",
     "select_exact",
@@ -59,7 +73,7 @@ __all__ = [
 ]
 
 #: Selection methods accepted by :func:`select_drills`.
-METHODS = ("greedy", "relaxed", "exact")
+METHODS = ("perturbation", "greedy", "relaxed", "exact")
 
 
 def select_drills(
@@ -76,11 +90,12 @@ def select_drills(
     problem
         The selection problem.
     method
-        ``"greedy"``, ``"relaxed"`` or ``"exact"``.
+        ``"perturbation"``, ``"greedy"``, ``"relaxed"`` or ``"exact"``.
     rng
-        Random source of ``"greedy"`` (the others are deterministic and reject it).
+        Random source of ``"perturbation"`` (the others are deterministic and reject it).
     **options
-        Method options: greedy ``iterations, p, initial, refine_evals``; relaxed ``solver,
+        Method options: perturbation ``iterations, p, initial, refine_evals``; greedy
+        ``initial, refine_evals``; relaxed ``solver,
         fw_iters, refine_evals``; exact ``max_subsets``. Unknown names raise
         :class:`~aippms_opt.errors.ProblemError`.
 
@@ -98,7 +113,8 @@ def select_drills(
             f"least {problem.step_cost:g}."
         )
     allowed = {
-        "greedy": ("iterations", "p", "initial", "refine_evals"),
+        "perturbation": ("iterations", "p", "initial", "refine_evals"),
+        "greedy": ("initial", "refine_evals"),
         "relaxed": ("solver", "fw_iters", "refine_evals"),
         "exact": ("max_subsets",),
     }
@@ -109,10 +125,15 @@ def select_drills(
         raise ProblemError(
             f"unknown options {unknown} for method {method!r}; valid: {list(allowed[method])}."
         )
-    if method == "greedy":
-        return select_greedy(problem, rng=rng, **options)
+    if method == "perturbation":
+        return select_perturbation(problem, rng=rng, **options)
     if rng is not None:
-        raise ProblemError(f"method {method!r} is deterministic; do not pass rng.")
+        raise ProblemError(
+            f"method {method!r} is deterministic; do not pass rng (the random proposals of the "
+            "paper are method 'perturbation')."
+        )
+    if method == "greedy":
+        return select_greedy(problem, **options)
     if method == "relaxed":
         return select_relaxed(problem, **options)
     return select_exact(problem, **options)

@@ -302,7 +302,7 @@ class DrillSelection:
         A proven lower bound on ``min_S F(S)`` over every feasible selection (``exact``: the
         optimum itself; ``relaxed``: the convex relaxation's certified value), or ``None``.
     method
-        ``"greedy"``, ``"relaxed"`` or ``"exact"``.
+        ``"perturbation"``, ``"greedy"``, ``"relaxed"`` or ``"exact"``.
     n_keep
         Points visited (all of them unless ``shorten``).
     energy

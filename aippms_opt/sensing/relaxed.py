@@ -34,7 +34,7 @@ whitened cross-covariance after the spectrometer readings), and point drills are
 
 Rounding and repair. For every drill count ``k`` the ``k`` largest weights inside the kept prefix
 are drilled; the best of these, refined by the bounded neighbour search of
-:func:`~aippms_opt.sensing.greedy.refine_drills`, is returned.
+:func:`~aippms_opt.sensing.perturbation.refine_drills`, is returned.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from scipy.optimize import linprog
 
 from aippms_opt.errors import ProblemError, SolverError, SolverNotAvailableError
 from aippms_opt.gp import cholesky_escalating, tri_solve
-from aippms_opt.sensing.greedy import refine_drills
+from aippms_opt.sensing.perturbation import refine_drills
 from aippms_opt.sensing.problem import (
     DrillProblem,
     DrillSelection,
