@@ -312,11 +312,10 @@ class GPBelief:
         kernel) and log signal variance of the belief's stationary kernel (SE or Matern) (and, with
         ``learn_noise``, one log noise variance shared by the non-exact readings) with
         L-BFGS-B within the bounds, from the current kernel (warm start) and ``restarts``
-        log-uniform
-        starts from ``rng``; ``priors`` ``{"length_scale": (mu, sigma), ...}`` add normal priors on
-        the log-parameters (MAP). The same optimum as scikit-learn's ``GaussianProcessRegressor``
-        with ``ConstantKernel * RBF`` / ``* Matern`` (and ``+ WhiteKernel``) on the same bounds. See
-        :mod:`aippms_opt.hyper`.
+        log-uniform starts from ``rng``; ``priors`` ``{"length_scale": (mu, sigma), ...}`` add
+        normal priors on the log-parameters (MAP). The same optimum as scikit-learn's
+        ``GaussianProcessRegressor`` with ``ConstantKernel * RBF`` / ``* Matern`` (and
+        ``+ WhiteKernel``) on the same bounds. See :mod:`aippms_opt.hyper`.
 
         Returns
         -------

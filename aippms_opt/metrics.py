@@ -22,8 +22,7 @@ EI).
   smallest value observed so far (the prior mean before any reading);
 * ``integrated_variance``: the posterior variance integrated over the domain in closed form
   (:mod:`aippms_opt.gp_integrated`; on the unit square the limit of ``trace / 101^2`` as the grid
-  is refined), with
-  ``integrated_variance_reduction`` its (max - min) / max;
+  is refined), with ``integrated_variance_reduction`` its (max - min) / max;
 * ``variance_reduction``: (max - min) / max of the trace history;
 * ``n_drills``, ``drill_positions``, plan-time statistics and ``goal_reached``.
 """

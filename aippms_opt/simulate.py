@@ -20,8 +20,8 @@ Guarantees, whatever the planner does:
   world and the same command gives the same numbers;
 * the status says how the episode ended: ``completed`` (the planner stopped at the goal),
   ``goal_missed`` (it stopped outside the goal region), ``budget_stop``, ``obstacle_stop``,
-  ``max_steps``, or
-  ``interrupted`` (Ctrl-C: :class:`EpisodeInterrupted` carries the partial record).
+  ``max_steps``, or ``interrupted`` (Ctrl-C: :class:`EpisodeInterrupted` carries the partial
+  record).
 """
 
 from __future__ import annotations

@@ -87,8 +87,7 @@ def naive_value_and_grad(belief: GPBelief, Xq: np.ndarray, Xc: np.ndarray, nc: n
 
 def reference_value_and_grad(Xq: np.ndarray, Xc: np.ndarray, nc: np.ndarray, jitter: float):
     """The docs/method.md §7 calibration recipe with no prior data: kernel matrices, one Cholesky,
-    two
-    triangular solves (scipy), matrix products for the gradient; fresh arrays every call."""
+    two triangular solves (scipy), matrix products for the gradient; fresh arrays every call."""
     ls2 = KERNEL.length_scale**2
     Kcq = se_kernel(Xc, Xq, KERNEL.length_scale, KERNEL.variance)
     Kcc = se_kernel(Xc, Xc, KERNEL.length_scale, KERNEL.variance)

@@ -2,15 +2,13 @@
 
 Online: full episodes for b in {30, 60, 100}; every replanning call is timed (``record.plan_times``)
 and the median / 90th percentile / max over all calls of all seeds are reported, for the paper's
-line
-search ("halving": every search starts at step 100) and for "expand" (starts at twice the last
-accepted step). Offline: one 5000-iteration optimisation from the start (the stop rules of
-docs/method.md §3
-may end it earlier; the iterations actually run are reported).
+line search ("halving": every search starts at step 100) and for "expand" (starts at twice the
+last accepted step). Offline: one 5000-iteration optimisation from the start (the stop rules of
+docs/method.md §3 may end it earlier; the iterations actually run are reported).
 
-The paper's implementation: ~10 s per online call, ~30 s offline (docs/method.md §5). Target: <
-0.1 s per
-online call at b = 100 on this 2-core machine (shared with other jobs: compare rows of one run).
+The paper's implementation: ~10 s per online call, ~30 s offline (docs/method.md §5). Aim: < 0.1 s
+per online call at b = 100 on the machine the script prints (on a machine shared with other jobs,
+compare the rows of one run).
 
 Usage::
 

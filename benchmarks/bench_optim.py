@@ -1,10 +1,9 @@
 """Per-iteration cost of the projection-based optimiser on GP-PTO-shaped problems.
 
 The problem is docs/method.md §3's online replan: horizon T (b - 9 steps), straight-line initial
-plan from near
-(0, 0) to (1, 1), 3 drills at 0.25/0.5/0.75, variance over the 121 lattice points (sigma_s^2 =
-0.25), goal, control and boundary terms, 50 iterations. The belief already holds ``--obs``
-spectrometer readings (a replan mid-episode).
+plan from near (0, 0) to (1, 1), 3 drills at 0.25/0.5/0.75, variance over the 121 lattice points
+(sigma_s^2 = 0.25), goal, control and boundary terms, 50 iterations. The belief already holds
+``--obs`` spectrometer readings (a replan mid-episode).
 
 Usage::
 
@@ -22,9 +21,10 @@ Prints Markdown tables:
    vectorised over G step sizes at once (the batching alternative, kept here as a measurement);
 3. the variance term's cost, and (``--solvers``) every LQ backend at T = 51;
 4. with ``--planner``: GP-PTO online episodes (b = 30 / 60 / 100, ``--seeds`` seeds, paper
-   "halving" search) timed per replanning call, for the code before this change (reference trials
-   and a fresh ``threadpool_limits(1)`` in every ``plan`` and ``optimize``) and after, episode by
-   episode alternately; "same episodes" checks trajectories, drills and readings bitwise.
+   "halving" search) timed per replanning call on the reference path ("before": reference trials
+   and a fresh ``threadpool_limits(1)`` in every ``plan`` and ``optimize``) and on the default
+   fast path ("after"), episode by episode alternately; "same episodes" checks trajectories,
+   drills and readings bitwise.
 """
 
 from __future__ import annotations
@@ -199,7 +199,7 @@ def trial_table(n_obs: int, n: int = 50) -> list[str]:
 
 @contextlib.contextmanager
 def code_before():
-    """The planner as it was before the fast trials: reference trials and a fresh
+    """The reference path ("before" in the table): reference trials and a fresh
     ``threadpool_limits(1)`` (a library scan) in every ``plan`` and ``optimize`` call."""
     orig_pto, orig_blas = gp_pto.GPPTOSettings.pto, pto.single_threaded_blas
     gp_pto.GPPTOSettings.pto = lambda self: dataclasses.replace(
@@ -230,7 +230,7 @@ def _episode(b: float, seed: int, sigma: float):
 
 
 def planner_table(seeds: int, sigma: float) -> list[str]:
-    """Per-call planning time of GP-PTO online, before and after, episodes alternating."""
+    """Per-call planning time of GP-PTO online, reference and fast paths, episodes alternating."""
     lines = [
         "| b | code | calls | calls at 50 iters | median ms | p90 ms | max ms | same episodes |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |",

@@ -4,11 +4,10 @@ PIQP's form is ``min 1/2 x'Px + c'x`` s.t. ``Ax = b``, ``h_l <= Gx <= h_u``, ``x
 the dynamics rows are ``A``, the linear rows of ``E`` and ``F`` are ``G`` (one-sided), the box
 bounds are ``x_l, x_u``, and a norm ball arrives as its inscribed polygon (``ball_sides``). The
 variables are put in the stage-wise order ``[z_0, v_0, z_1, v_1, ..., z_T]``, so the KKT matrix is
-block-banded: PIQP's ``sparse_multistage`` KKT solver (``kkt_solver="sparse_multistage"``)
-exploits the horizon structure, and the default general sparse factorisation (``"sparse_ldlt"``)
-profits from the narrow band too; on the rover's small stages (n = m = 2) the latter measured
-faster. One solver is
-set up per (thread, shape, bound mask, rows, settings) and later calls ``update`` its data. An
+block-banded: PIQP's ``sparse_multistage`` KKT solver (``kkt_solver="sparse_multistage"``) exploits
+the horizon structure, and the default general sparse factorisation (``"sparse_ldlt"``) profits from
+the narrow band too; on the rover's small stages (n = m = 2) the latter measured faster. One solver
+is set up per (thread, shape, bound mask, rows, settings) and later calls ``update`` its data. An
 interior-point method gains nothing from a warm start, so none is taken.
 """
 

@@ -13,9 +13,8 @@ Every constraint is optional; :attr:`LQProblem.constraint_kinds` says which are 
 A polyhedral backend takes the ball as the inscribed regular polygon of :func:`ball_as_polygon`.
 
 The descent direction of projection-based trajectory optimisation (GP-PTO, docs/method.md §3) is
-this
-problem with ``Q_t = R_t = I``, ``q_t = a_t = dJ/dx_t``, ``r_t = b_t = dJ/du_t`` and ``z0 = 0``;
-:func:`descent_problem` builds it.
+this problem with ``Q_t = R_t = I``, ``q_t = a_t = dJ/dx_t``, ``r_t = b_t = dJ/du_t`` and
+``z0 = 0``; :func:`descent_problem` builds it.
 """
 
 from __future__ import annotations

@@ -180,9 +180,8 @@ def test_custom_hazard_objective_end_to_end():
     """Documented example: reach the goal while staying out of a disc (CasADi term).
 
     The linearisation ignores the speed clamp (docs/method.md §3: B = h I), so the plan needs some
-    speed
-    slack (T = 30 for a 1.1 path at 0.1 per step) and a moderate first step; with a saturated plan
-    the line search can fail at a point that is stationary only through the clamp.
+    speed slack (T = 30 for a 1.1 path at 0.1 per step) and a moderate first step; with a saturated
+    plan the line search can fail at a point that is stationary only through the clamp.
     """
     c, rad = np.array([0.5, 0.5]), 0.2
 

@@ -9,9 +9,7 @@ actuator limit (identity when it has none) and is applied whenever a control is 
 (``step``, ``rollout``, ``project``). ``jacobians`` is the derivative of the *unclamped* map
 evaluated at the clamped control: the clamp is treated as part of the projection, not of the
 linearisation (docs/method.md §3: for the rover ``A = I``, ``B = h I``). Differentiating through
-an active
-norm clamp would
-zero the radial component of ``B`` and stall the descent at full speed.
+an active norm clamp would zero the radial component of ``B`` and stall the descent at full speed.
 
 A model that gives no Jacobians gets them from CasADi automatic differentiation: implement
 ``symbolic(x, u)`` returning the next state as a CasADi expression (or use :class:`CasadiDynamics`).

@@ -26,10 +26,9 @@ Choices, each the authors' (Dressel's ErgodicControl.jl) unless said otherwise:
   the original sums ``cos^2`` over its histogram cells, which approximates the same value.
 * A target given on the ``n x n`` lattice is read as the piecewise-constant density that takes the
   value of the nearest lattice point (the map convention of docs/method.md §1: edge cells are half
-  cells), and
-  ``phi_k`` is its exact integral; the original used the midpoint rule on histogram cells. A
-  uniform lattice target therefore gives exactly ``phi_k = delta_k0 / L`` (``phi_0 = 1`` on the
-  unit square), as the continuous uniform density does.
+  cells), and ``phi_k`` is its exact integral; the original used the midpoint rule on histogram
+  cells. A uniform lattice target therefore gives exactly ``phi_k = delta_k0 / L`` (``phi_0 = 1`` on
+  the unit square), as the continuous uniform density does.
 
 The gradient (``dE/dx_t = 2/(T+1) sum_k Lambda_k (c_k - phi_k) grad F_k(x_t)``) is exact; every
 function here is pure and vectorised over states and wave numbers (O(T K^2)).

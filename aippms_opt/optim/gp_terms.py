@@ -3,13 +3,11 @@
 Both terms treat the trajectory's positions as hypothetical observations ("candidates"): every
 observed state is a spectrometer reading with noise ``noise_var``, and every state index in
 ``drills`` is a drill reading with noise ``drill_var`` (docs/method.md §3: 1e-9). Drill positions
-move with
-their states, and the gradient is exact for that model (the discrete drill assignment is held
-fixed, the drill's position is not).
+move with their states, and the gradient is exact for that model (the discrete drill assignment is
+held fixed, the drill's position is not).
 
 Observed states are ``x[1:]`` (the rover reads at each new position; docs/method.md §1), or
-``x[0:]`` with
-``include_x0=True``.
+``x[0:]`` with ``include_x0=True``.
 """
 
 from __future__ import annotations
@@ -278,12 +276,11 @@ class ExpectedImprovementTerm(_CandidateTerm):
 
     ``EI(mu, sigma) = (y_min - mu) Phi(z) + sigma phi(z)``, ``z = (y_min - mu) / sigma``
     (minimisation, docs/method.md §2). ``sigma_j`` is the posterior standard deviation at query
-    point ``j``
-    after observing the trajectory (as in :class:`GPVarianceTerm`); ``mu_j`` is the current
-    posterior mean, which is the expectation of the future mean over the unseen readings. EI grows
-    with ``sigma``, so minimising this term sends the rover to reduce uncertainty where the map
-    could still beat ``y_min``: a variance reduction weighted by ``dEI/dvar``. The exact gradient
-    is the weighted-trace gradient with weights ``w phi(z_j) / (2 sigma_j)``.
+    point ``j`` after observing the trajectory (as in :class:`GPVarianceTerm`); ``mu_j`` is the
+    current posterior mean, which is the expectation of the future mean over the unseen readings. EI
+    grows with ``sigma``, so minimising this term sends the rover to reduce uncertainty where the
+    map could still beat ``y_min``: a variance reduction weighted by ``dEI/dvar``. The exact
+    gradient is the weighted-trace gradient with weights ``w phi(z_j) / (2 sigma_j)``.
 
     Parameters are those of :class:`GPVarianceTerm`, with ``weight`` instead of ``q`` and
     ``y_min`` (default: the belief's smallest observation; required when it is empty).

@@ -16,9 +16,9 @@ same arrays:
   in another order). Such a candidate is one that ``term_values_below`` rejects too: the early
   rejection is used only when every term's ``lower_bound`` is >= 0, so the total is at least the
   boundary penalty (a term must honour its declared bound, as ``term_values_below`` already
-  assumes). Survivors are evaluated by
-  ``term_values_below`` on bit-identical arrays, so the accepted step, its trajectory and its term
-  values are those of the reference path (tests/test_optim_linesearch.py).
+  assumes). Survivors are evaluated by ``term_values_below`` on bit-identical arrays, so the
+  accepted step, its trajectory and its term values are those of the reference path
+  (tests/test_optim_linesearch.py).
 
 Why not project many step sizes at once: a rollout vectorised over the steps still loops over
 ``t`` and pays numpy's per-call overhead (~20 small array operations per time step), which costs as

@@ -13,11 +13,10 @@ One iteration from a feasible trajectory ``(x, u)`` with objective ``J``:
    ``D = sum a'z + b'v < 0`` is the directional derivative (:mod:`aippms_opt.optim.linesearch`).
 
 Stopping (docs/method.md §3, statuses :class:`PTOStatus`): ``max_iters`` ("max_iterations");
-``-D < dd_tol`` ("converged"); the watched term
-(``stall_term``,
-the variance) unchanged by ``stall_tol`` for ``stall_iters`` accepted iterations ("stalled"); no
-acceptable step ("line_search_failed"); the wall-clock ``time_limit`` ("time_limit", anytime:
-the best plan so far is returned). The best iterate (lowest total objective) is returned.
+``-D < dd_tol`` ("converged"); the watched term (``stall_term``, the variance) unchanged by
+``stall_tol`` for ``stall_iters`` accepted iterations ("stalled"); no acceptable step
+("line_search_failed"); the wall-clock ``time_limit`` ("time_limit", anytime: the best plan so far
+is returned). The best iterate (lowest total objective) is returned.
 
 Cost per iteration: one value-and-gradient at the accepted point (reused as the next linearisation),
 one LQ solve, and per line-search trial one projection and one value-only evaluation (cheap terms

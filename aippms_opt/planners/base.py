@@ -6,10 +6,9 @@ belief, never the true map; it returns a :class:`Plan`, a sequence of :class:`St
 the reading, conditions the belief and asks again.
 
 Energy model of a step (docs/method.md §1): a step moves the rover to ``position`` and takes a
-reading there
-with ``sensor``; it costs ``cost`` energy units. A GP-PTO step costs 1 (+3 with the drill); a grid
-move costs 1 or sqrt(2), a grid drill 3 (no motion). The simulator enforces the speed limit on
-the energy spent on motion, the cost less the sensor's own cost:
+reading there with ``sensor``; it costs ``cost`` energy units. A GP-PTO step costs 1 (+3 with the
+drill); a grid move costs 1 or sqrt(2), a grid drill 3 (no motion). The simulator enforces the
+speed limit on the energy spent on motion, the cost less the sensor's own cost:
 ``|position - previous| <= max_speed * (cost - sensor cost) / step_cost``.
 """
 

@@ -7,14 +7,14 @@ Grid actions (:data:`aippms_opt.problems.GRID_ACTIONS`) become :class:`~aippms_o
 * ``"drill"`` stays at the current position and reads with the drill (cost 3, no motion).
 
 The jittered start (docs/method.md §1: about 0.003-0.05 from the corner, not on the lattice) is
-treated as
-the cell nearest to it. A move's energy is its grid cost (1 or sqrt(2)) unless the straight line
-from the actual position to the target point is longer than that cost allows at ``max_speed``; then
-the move costs ``distance / max_speed * step_cost`` (e.g. 1.05 instead of 1 for the first move east
-from a start at (0.003, 0.045)). Only the first move of an episode can be stretched so, by at most a
-few hundredths, and the speed rule ``|dx| <= max_speed * cost / step_cost`` holds exactly for every
-step. Feasibility uses the actual cost: an action is allowed only if
-``cost + cost_to_goal(next cell) <= budget left``, so the walk can always reach the goal cell.
+treated as the cell nearest to it. A move's energy is its grid cost (1 or sqrt(2)) unless the
+straight line from the actual position to the target point is longer than that cost allows at
+``max_speed``; then the move costs ``distance / max_speed * step_cost`` (e.g. 1.05 instead of 1
+for the first move east from a start at (0.003, 0.045)). Only the first move of an episode can be
+stretched so, by at most a few hundredths, and the speed rule
+``|dx| <= max_speed * cost / step_cost`` holds exactly for every step. Feasibility uses the
+actual cost: an action is allowed only if ``cost + cost_to_goal(next cell) <= budget left``, so
+the walk can always reach the goal cell.
 """
 
 from __future__ import annotations

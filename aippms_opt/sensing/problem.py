@@ -6,8 +6,7 @@ at ``drill_cost`` energy each. Which points should get the drill so that the sum
 variance at the ``query`` points (``[q, d]``) is smallest, within the energy ``budget``?
 
 Budget accounting (docs/method.md §1 and §3). Every point is one step of ``step_cost``; a drill
-costs
-``drill_cost`` on top. Two modes:
+costs ``drill_cost`` on top. Two modes:
 
 * ``shorten=False`` (a fixed trajectory): all ``N`` points are visited, the drills are paid from
   what is left, ``N * step_cost + k * drill_cost <= budget``.
