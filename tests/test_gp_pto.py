@@ -47,7 +47,7 @@ def test_horizon_closed_form():
     assert gp_pto_horizon(2.5, 1, 1.0, 3.0) == 0
 
 
-def test_initial_plan_is_spec_straight_line_with_three_drills():
+def test_initial_plan_is_the_papers_straight_line_with_three_drills():
     x0, goal = np.array([0.01, 0.02]), np.array([1.0, 1.0])
     u, drills = initial_plan(x0, goal, 30.0, (0.25, 0.5, 0.75),
                              step_cost=1.0, drill_cost=3.0, max_speed=0.1)  # fmt: skip
