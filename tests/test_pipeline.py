@@ -2,7 +2,7 @@
 
 The scaled problem of a plan is built once (domain scaling of the descent metric, obstacles as a
 penalty or as hard constraints) and every optimisation goes through it, whichever drill strategy
-or horizon runs. Checked here end to end: the episode on a domain three times the unit square is
+or horizon runs. Checked here end to end: the episode on a domain four times the unit square is
 the unit-square one scaled, for every registered method and every drill strategy; no method
 crosses a disc, under both descents for the GP-PTO family, and under the constrained descent
 the optimiser itself keeps the plans off the disc (the guard's fallback route is never needed).
@@ -64,33 +64,33 @@ def _pair(L: float, budget: float = 20, sigma_s: float = 0.5, map_seed: int | No
     return unit, big
 
 
-#: ``(method, settings, L, world)``. The online methods warm-start each plan from the last one, and
-#: many warm-started iterations amplify round-off (a difference of 1e-12 grows by about 1000 per
-#: plan of 10 iterations), so those run either on a domain 4 times the unit square (a scaling
-#: exact in binary) or briefly; every other case runs on 3 times the unit square.
+#: ``(method, settings, L, world)``. Every case runs on a domain four times the unit square: a
+#: power of two scales positions, length scales and the descent metric exactly in binary, so the
+#: two episodes take the same near-tied decisions on any CPU (at L = 3 the round-off of the scaling
+#: flips a drill decision of gp-pto-joint on some machines). A missing scaling shows as a factor 4.
 PAPER = {"budget": 30, "sigma_s": 1.0, "map_seed": 1}  # a world where gp-pto-joint drills
 CASES = [
     ("gp-pto", {"max_iters": 10}, 4.0, {}),
-    ("gp-pto", {"max_iters": 10, "warm_start": False}, 3.0, {}),
-    ("gp-pto-offline", FAST["gp-pto-offline"], 3.0, {}),
-    ("gp-pto-joint", FAST["gp-pto-joint"], 3.0, {}),
-    ("mcts-dpw", FAST["mcts-dpw"], 3.0, {}),
-    ("ergodic", FAST["ergodic"], 3.0, {}),
-    ("ergodic-gp", FAST["ergodic-gp"], 3.0, {}),
-    ("random", FAST["random"], 3.0, {}),
-    ("lawnmower", FAST["lawnmower"], 3.0, {}),
-    ("spiral", FAST["spiral"], 3.0, {}),
+    ("gp-pto", {"max_iters": 10, "warm_start": False}, 4.0, {}),
+    ("gp-pto-offline", FAST["gp-pto-offline"], 4.0, {}),
+    ("gp-pto-joint", FAST["gp-pto-joint"], 4.0, {}),
+    ("mcts-dpw", FAST["mcts-dpw"], 4.0, {}),
+    ("ergodic", FAST["ergodic"], 4.0, {}),
+    ("ergodic-gp", FAST["ergodic-gp"], 4.0, {}),
+    ("random", FAST["random"], 4.0, {}),
+    ("lawnmower", FAST["lawnmower"], 4.0, {}),
+    ("spiral", FAST["spiral"], 4.0, {}),
     # the drill strategies: in-loop selection rounds (greedy, relaxed, exact) and the paper's
     # perturbation paid by slack, on a world where they drill
-    ("gp-pto-joint", {"max_iters": 30, "selection_every": 10}, 3.0, PAPER),
+    ("gp-pto-joint", {"max_iters": 30, "selection_every": 10}, 4.0, PAPER),
     ("gp-pto-joint", {"max_iters": 30, "selection_every": 10, "sensor_selection": "relaxed"},
-     3.0, PAPER),
+     4.0, PAPER),
     ("gp-pto-joint", {"max_iters": 30, "selection_every": 10, "sensor_selection": "exact",
-                      "max_subsets": 300}, 3.0, PAPER),
+                      "max_subsets": 300}, 4.0, PAPER),
     ("gp-pto", {"max_iters": 5, "drill_payment": "slack", "drill_probability": 0.5,
-                "warm_start": False}, 3.0, PAPER),
+                "warm_start": False}, 4.0, PAPER),
     # the receding horizon
-    ("gp-pto", {"max_iters": 10, "horizon": 5, "warm_start": False}, 3.0, PAPER),
+    ("gp-pto", {"max_iters": 10, "horizon": 5, "warm_start": False}, 4.0, PAPER),
 ]  # fmt: skip
 
 
