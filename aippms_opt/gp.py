@@ -375,14 +375,13 @@ class GPBelief:
         kernel) and log signal variance of the belief's stationary kernel (SE or Matern) (and, with
         ``learn_noise``, one log noise variance shared by the non-exact readings) with
         L-BFGS-B within the bounds, from the current kernel (warm start) and ``restarts``
-        log-uniform
-        starts from ``rng``; ``priors`` ``{"length_scale": (mu, sigma), ...}`` add normal priors on
-        the log-parameters (MAP). The same optimum as scikit-learn's ``GaussianProcessRegressor``
-        with ``ConstantKernel * RBF`` / ``* Matern`` (and ``+ WhiteKernel``) on the same bounds. A
-        learned mean (``"constant"``, ``"linear"``) is profiled out: its GLS coefficients at every
-        kernel value. ``normalise`` runs the optimiser on standardised readings (the same optimum
-        in any units); ``warn_at_bounds`` warns for each parameter that ends on a bound. See
-        :mod:`aippms_opt.hyper`.
+        log-uniform starts from ``rng``; ``priors`` ``{"length_scale": (mu, sigma), ...}`` add
+        normal priors on the log-parameters (MAP). The same optimum as scikit-learn's
+        ``GaussianProcessRegressor`` with ``ConstantKernel * RBF`` / ``* Matern`` (and
+        ``+ WhiteKernel``) on the same bounds. A learned mean (``"constant"``, ``"linear"``) is
+        profiled out: its GLS coefficients at every kernel value. ``normalise`` runs the optimiser
+        on standardised readings (the same optimum in any units); ``warn_at_bounds`` warns for each
+        parameter that ends on a bound. See :mod:`aippms_opt.hyper`.
 
         Returns
         -------
