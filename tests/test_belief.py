@@ -83,9 +83,10 @@ def test_normalising_does_not_move_the_optimum_and_follows_the_units():
             )
         )
     a, b = fits
-    assert b.length_scale == pytest.approx(a.length_scale, rel=1e-9)
-    assert b.variance == pytest.approx(2500.0**2 * a.variance, rel=1e-9)
-    assert b.mean_coefficients[0] == pytest.approx(2500.0 * a.mean_coefficients[0], rel=1e-9)
+    # the same optimum up to L-BFGS-B's stopping tolerance (the two runs' last digits differ)
+    assert b.length_scale == pytest.approx(a.length_scale, rel=1e-6)
+    assert b.variance == pytest.approx(2500.0**2 * a.variance, rel=1e-6)
+    assert b.mean_coefficients[0] == pytest.approx(2500.0 * a.mean_coefficients[0], rel=1e-6)
 
 
 def test_linear_mean_is_the_closed_form_gls_and_incremental_equals_batch():
