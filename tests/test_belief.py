@@ -316,3 +316,38 @@ def test_the_planners_objective_follows_the_beliefs_signal_variance(method):
     # a larger signal variance against the same noise: each reading is worth more, but the prior
     # is 4 times larger, so the trace grows (by less than 4 times)
     assert values[0] < values[1] < 4 * values[0]
+
+
+def test_the_planners_value_readings_with_the_beliefs_learned_noise():
+    from aippms_opt.optim import SingleIntegrator
+    from aippms_opt.planners import make_planner
+    from aippms_opt.planners.base import noise_variances
+    from aippms_opt.planners.coverage import CoverageSettings, best_coverage
+    from aippms_opt.planners.gp_pto import straight_controls
+
+    problem = RoverProblem(budget=30.0, sigma_s=0.5, seed=1)
+    facts = problem.make_facts()
+    rng = np.random.default_rng(2)
+    X, y = rng.uniform(size=(4, 2)), rng.normal(size=4)
+    belief = GPBelief(SquaredExponential(0.1, 1.0))
+    belief.add_many(X, y, 0.25)
+    assert noise_variances(facts, belief) == (0.25, facts.drill.noise_var)
+    belief.learned_noise = 0.04  # as a fit with learn_noise leaves it
+    assert noise_variances(facts, belief) == (0.04, facts.drill.noise_var)
+    # GP-PTO's variance term: the lattice trace after readings of noise 0.04, not the sensor's 0.25
+    planner = make_planner("gp-pto")
+    planner.reset(facts, problem.planner_rng())
+    x0 = np.array([0.3, 0.2])
+    u = straight_controls(x0, np.asarray(facts.goal), 8, 0.1)
+    x = SingleIntegrator(h=1.0, max_speed=facts.max_speed).rollout(x0, u)
+    term = planner.build_objective(facts, belief, ())["variance"]
+    post = belief.conditioned(x[1:], np.zeros(len(x) - 1), np.full(len(x) - 1, 0.04))
+    dense = float(post.predict(facts.lattice)[1].sum())
+    assert term.value(x, u) == pytest.approx(term.q * dense, rel=1e-9)
+    # the lawnmower's pattern choice: every candidate valued with the learned noise
+    best, scored = best_coverage(
+        "lawnmower", facts, belief, x0, 20, CoverageSettings(variance_objective="lattice")
+    )
+    for c in scored[:3]:
+        ref = belief.conditioned(c.points, np.zeros(20), np.full(20, 0.04))
+        assert c.value == pytest.approx(float(ref.predict(facts.lattice)[1].sum()), rel=1e-9)

@@ -27,9 +27,22 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from aippms_opt.gp import GPBelief
     from aippms_opt.problems import WorldFacts
 
-__all__ = ["SENSORS", "Step", "Plan", "RoverState", "Planner", "check_rng"]
+__all__ = ["SENSORS", "Step", "Plan", "RoverState", "Planner", "check_rng", "noise_variances"]
 
 SENSORS = SENSOR_NAMES  # ("spectrometer", "drill"), the names the world knows
+
+
+def noise_variances(facts: WorldFacts, belief: GPBelief) -> tuple[float, float]:
+    """The spectrometer's and the drill's noise variances a planner values future readings with.
+
+    The spectrometer's is the belief's learned one when the belief learns it
+    (``BeliefSettings(learn_noise=True)``, docs/method.md §2), else the world's sensor's; the
+    drill's is the world's (exact). One rule for every planner: GP-PTO's variance objective and
+    drill selection, the coverage baselines' pattern choice, Ergodic-GP's variance term.
+    """
+    learned = getattr(belief, "learned_noise", None)
+    spec = facts.spectrometer.noise_var if learned is None else learned
+    return float(spec), float(facts.drill.noise_var)
 
 
 @dataclass(frozen=True)

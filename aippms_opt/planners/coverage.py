@@ -28,7 +28,7 @@ from aippms_opt.errors import PlannerError
 from aippms_opt.gp_integrated import IntegratedVarianceObjective
 from aippms_opt.gp_objective import TraceObjective
 from aippms_opt.kernels import SquaredExponential
-from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
+from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng, noise_variances
 from aippms_opt.planners.coverage_paths import (
     CoveragePath,
     coverage_paths,
@@ -124,12 +124,6 @@ class CoverageSettings:
 
 # ----------------------------------------------------------------------------------------------
 # valuing candidates
-
-
-def noise_variances(facts: WorldFacts, belief: GPBelief) -> tuple[float, float]:
-    """The spectrometer's and the drill's noise variances the variance objective uses."""
-    del belief  # the world's sensors (the belief's own noise model is the same by default)
-    return float(facts.spectrometer.noise_var), float(facts.drill.noise_var)
 
 
 def variance_score(facts: WorldFacts, belief: GPBelief, objective: str = "integrated"):

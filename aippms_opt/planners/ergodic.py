@@ -49,7 +49,7 @@ from aippms_opt.optim import (
     optimize,
 )
 from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficients
-from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
+from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng, noise_variances
 from aippms_opt.planners.budget import gp_pto_horizon, straight_controls
 from aippms_opt.planners.grid_common import (
     build_settings,
@@ -416,9 +416,8 @@ class ErgodicGPPlanner(_ErgodicBase):
         box = f.domain
         term = ErgodicTerm(lattice_coefficients(var, s.K, box), K=s.K, bounds=box, q=f.scale**2)
         dyn = SingleIntegrator(h=1.0, max_speed=f.max_speed)
-        gp = GPVarianceTerm(
-            belief, f.lattice, noise_var=f.spectrometer.noise_var, drill_var=f.drill.noise_var
-        )
+        spec_var, drill_var = noise_variances(f, belief)
+        gp = GPVarianceTerm(belief, f.lattice, noise_var=spec_var, drill_var=drill_var)
         ratio = max(1, math.ceil(f.drill_cost / f.step_cost - _TOL))  # steps that pay a drill
         # drills are only ever added during one optimisation, each shortening the plan by `ratio`
         # steps, so the horizon identifies the drill set of any iterate the optimiser returns

@@ -34,8 +34,8 @@ Extension points:
 * the optimiser step: :func:`optimiser_step` returns the :class:`OptimiserStep` of the settings
   (today always :func:`~aippms_opt.optim.optimize`);
 * a final step after optimisation: :func:`after_optimisation` (today the identity);
-* the noise variances the objective uses: :func:`noise_variances` (today the sensors' noise
-  variances from the world's facts).
+* the noise variances the objective uses: :func:`~aippms_opt.planners.base.noise_variances`
+  (the belief's learned spectrometer noise when it learns one, else the world's sensors').
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ from aippms_opt.errors import PlannerError
 from aippms_opt.optim import ObjectiveTerm, PTOSettings, SingleIntegrator, optimize
 from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.pto import PTOResult
-from aippms_opt.planners.base import Plan, RoverState
+from aippms_opt.planners.base import Plan, RoverState, noise_variances
 from aippms_opt.planners.budget import gp_pto_horizon, initial_plan, warm_start_plan
 from aippms_opt.planners.gp_pto_settings import GPPTOSettings
 from aippms_opt.planners.obstacle_support import (
@@ -111,15 +111,6 @@ def optimiser_step(settings: GPPTOSettings) -> OptimiserStep:
     """The optimiser step of ``settings`` (extension point; today
     :func:`~aippms_opt.optim.optimize`, projection-based trajectory optimisation)."""
     return optimize
-
-
-def noise_variances(facts: WorldFacts, belief: GPBelief) -> tuple[float, float]:
-    """The spectrometer and drill noise variances the objective plans with (extension point).
-
-    Today the sensors' variances of the world's public facts; every part of the pipeline (the
-    variance terms, the in-loop selection, the receding horizon's tail) reads them from here.
-    """
-    return facts.spectrometer.noise_var, facts.drill.noise_var
 
 
 def scaled_pto(pto: PTOSettings, scale: float) -> PTOSettings:
