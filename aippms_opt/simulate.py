@@ -183,6 +183,8 @@ def run_episode(
         case["bounds"] = [list(b) for b in facts.domain]
     if problem.field is not None:
         case["field_source"] = problem.field.source
+        if problem.field.units:
+            case["field_units"] = problem.field.units
     name = method or planner.name
     record = EpisodeRecord(method=name, case=case, true_map=world.true_map)
     positions = [np.asarray(facts.start, dtype=float)]

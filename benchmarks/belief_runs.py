@@ -1,5 +1,5 @@
-"""Episodes for reproduction/belief.md: the learned belief on the paper's cases, on worlds the prior
-does not know, and on a map in metres against the same map rescaled.
+"""Episodes for benchmarks/results/belief.md: the learned belief on the paper's cases, on worlds the
+prior does not know, and on a map in metres against the same map rescaled.
 
 Usage::
 
@@ -9,7 +9,9 @@ Usage::
 
 Every run is one JSON line in ``OUT/<part>.jsonl`` (method, case, seed, belief, metrics and the
 belief's learned length scale after half the budget); finished runs are skipped on a rerun. The
-same seeds are used for every method and belief (paired). Summaries: ``belief_summary.py``.
+same seeds are used for every method and belief (paired). ``gp-pto-joint-offline`` is
+``gp-pto-joint`` planned once before the mission (``gp-pto-offline`` with gp-pto-joint's settings).
+Summaries: ``python benchmarks/belief_summary.py OUT``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,18 @@ from aippms_opt.problems.fields import _jacksboro_elevation
 from aippms_opt.simulate import run_episode
 
 METHODS = (*PAPER_METHODS, "gp-pto-joint")
+#: Methods of this script that are a registered planner with other settings.
+ALIASES = {
+    "gp-pto-joint-offline": (
+        "gp-pto-offline",
+        {
+            "sensor_selection": "greedy",
+            "variance_objective": "integrated",
+            "line_search": "expand",
+            "min_move": 1e-6,
+        },
+    ),
+}
 LEARN = BeliefSettings(hyperparameters="learn", mean="constant")
 BELIEFS = {"fixed": BeliefSettings(), "learn": LEARN}
 
@@ -167,7 +181,11 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                record = run_episode(problem, key[0], belief_settings=belief)
+                planner, settings = ALIASES.get(key[0], (key[0], {}))
+                record = run_episode(
+                    problem, planner, planner_settings=settings, belief_settings=belief
+                )
+                record.method = key[0]
             f.write(json.dumps(_row(record, args.part, key[1], key[2], key[3], **extra)) + "\n")
             f.flush()
             print(f"{time.time() - t0:7.1f}s {key} {record.metrics['final_rmse']:.4f}", flush=True)

@@ -166,14 +166,19 @@ class Field:
         (default the unit square).
     source
         Where the values came from (a file name, ``"array"``, ``"jacksboro"``); kept in the record.
+    units
+        What the values measure (``"m"``, ``"ppm"``; ``""``: not said); kept in the record as
+        ``case["field_units"]`` and written on the pictures' colour bars.
     """
 
     values: np.ndarray
     bounds: Bounds = UNIT_BOUNDS
     source: str = "array"
+    units: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "source", str(self.source))
+        object.__setattr__(self, "units", str(self.units))
         object.__setattr__(self, "values", frozen_array(_check_values(self.values, self.source)))
         object.__setattr__(self, "bounds", check_bounds(self.bounds))
 
@@ -195,7 +200,8 @@ class Field:
         return float(out) if arr.ndim == 1 else out
 
     def normalised(self, vmax: float = 0.9) -> Field:
-        """The field rescaled affinely to ``[0, vmax]`` (a constant field becomes 0)."""
+        """The field rescaled affinely to ``[0, vmax]`` (a constant field becomes 0; the values
+        are then in no unit)."""
         vmax = check_float("vmax", vmax, minimum=0.0, strict_min=True)
         lo, hi = float(self.values.min()), float(self.values.max())
         scaled = np.zeros(self.shape) if hi <= lo else (self.values - lo) / (hi - lo) * vmax
@@ -203,42 +209,56 @@ class Field:
 
     def with_bounds(self, bounds: object) -> Field:
         """The same values over another domain."""
-        return Field(self.values, check_bounds(bounds), self.source)
+        return Field(self.values, check_bounds(bounds), self.source, self.units)
 
     def resampled(self, shape: tuple[int, int]) -> Field:
         """The field sampled (nearest grid point) on a ``shape`` grid over the same bounds."""
         nx, ny = (check_int("shape", int(v), minimum=2) for v in shape)
         values = self.value_at(domain_points((nx, ny), self.bounds)).reshape(nx, ny)
-        return Field(values, self.bounds, self.source)
+        return Field(values, self.bounds, self.source, self.units)
 
     def to_dict(self) -> dict[str, object]:
         """A JSON-ready dictionary; :meth:`from_dict` inverts it."""
-        return {
+        out: dict[str, object] = {
             "values": self.values.tolist(),
             "bounds": [list(b) for b in self.bounds],
             "source": self.source,
         }
+        if self.units:
+            out["units"] = self.units
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, object]) -> Field:
         try:
-            return cls(data["values"], data.get("bounds", UNIT_BOUNDS), data.get("source", ""))
+            return cls(
+                data["values"],
+                data.get("bounds", UNIT_BOUNDS),
+                data.get("source", ""),
+                data.get("units", ""),
+            )
         except (KeyError, TypeError, AttributeError) as exc:
             raise ProblemError(f"malformed Field dictionary: {exc}.") from exc
 
     def save(self, path: str | Path) -> Path:
-        """Write the field to ``path`` (``.npz``: ``values``, ``bounds``, ``source``)."""
+        """Write the field to ``path`` (``.npz``: ``values``, ``bounds``, ``source``, ``units``)."""
         path = Path(path)
         if path.suffix.lower() != ".npz":
             raise ProblemError(f"Field.save writes .npz files, got {path.name!r}.")
-        np.savez(path, values=self.values, bounds=np.array(self.bounds), source=self.source)
+        np.savez(
+            path,
+            values=self.values,
+            bounds=np.array(self.bounds),
+            source=self.source,
+            units=self.units,
+        )
         return path
 
     def __repr__(self) -> str:
         (x0, x1), (y0, y1) = self.bounds
         return (
             f"Field(shape={self.shape}, bounds=(({x0:g}, {x1:g}), ({y0:g}, {y1:g})), "
-            f"source={self.source!r})"
+            f"source={self.source!r}" + (f", units={self.units!r})" if self.units else ")")
         )
 
 
@@ -259,6 +279,7 @@ def field_from_array(
     *,
     source: str = "array",
     orientation: str = "xy",
+    units: str = "",
 ) -> Field:
     """A :class:`Field` from an array ``[nx, ny]`` (``orientation="xy"``) or an image.
 
@@ -273,9 +294,11 @@ def field_from_array(
     orientation
         ``"xy"``: ``values[i, j]`` at the i-th x, j-th y; ``"image"``: rows are y from the top
         (north up), columns x, as rasters store them.
+    units
+        What the values measure (e.g. ``"m"``); kept in the record, on the colour bars.
     """
     arr = _check_values(values, source)
-    return Field(_oriented(arr, orientation), check_bounds(bounds), source)
+    return Field(_oriented(arr, orientation), check_bounds(bounds), source, units)
 
 
 def _read_csv(path: Path) -> np.ndarray:
@@ -336,6 +359,7 @@ def load_field(
     key: str | None = None,
     bounds: object | None = None,
     orientation: str | None = None,
+    units: str | None = None,
 ) -> Field:
     """Load a field from ``.npy``, ``.npz`` (array ``key``), ``.csv`` (a grid) or GeoTIFF.
 
@@ -349,6 +373,9 @@ def load_field(
         The domain; default the file's own (``Field.save``, GeoTIFF geo tags) or the unit square.
     orientation
         ``"xy"`` (default for npy/npz/csv) or ``"image"`` (default for GeoTIFF).
+    units
+        What the values measure (default: the ``units`` an ``.npz`` of :meth:`Field.save`
+        carries, else not said).
 
     Raises
     ------
@@ -361,6 +388,7 @@ def load_field(
         raise ProblemError(f"no field file at {path}; give the path of a .npy/.npz/.csv/.tif.")
     suffix = path.suffix.lower()
     source = path.name
+    file_units = ""
     file_bounds: object | None = None
     default_orientation = "xy"
     if suffix == ".npy":
@@ -386,6 +414,8 @@ def load_field(
                 file_bounds = data["bounds"]
             if "source" in names and key == "values":
                 source = str(data["source"])
+            if "units" in names and key == "values":
+                file_units = str(data["units"])
     elif suffix == ".csv":
         arr = _read_csv(path)
     elif suffix in (".tif", ".tiff"):
@@ -411,6 +441,7 @@ def load_field(
         UNIT_BOUNDS if chosen is None else chosen,
         source=source,
         orientation=orientation or default_orientation,
+        units=file_units if units is None else units,
     )
 
 

@@ -561,8 +561,9 @@ class RoverWorld:
     @property
     def field(self) -> Field:
         """The true map as a :class:`~aippms_opt.problems.Field` over the domain."""
-        source = self.problem.field.source if self.problem.field is not None else "generated"
-        return Field(self.true_map, self.facts.domain, source)
+        own = self.problem.field
+        source = own.source if own is not None else "generated"
+        return Field(self.true_map, self.facts.domain, source, own.units if own is not None else "")
 
     @property
     def spectrometer(self) -> Sensor:

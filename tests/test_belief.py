@@ -351,3 +351,41 @@ def test_the_planners_value_readings_with_the_beliefs_learned_noise():
     for c in scored[:3]:
         ref = belief.conditioned(c.points, np.zeros(20), np.full(20, 0.04))
         assert c.value == pytest.approx(float(ref.predict(facts.lattice)[1].sum()), rel=1e-9)
+
+
+def test_a_fields_units_reach_the_record_and_the_colour_bars(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    from aippms_opt.plotting import plot_episode, value_units
+    from aippms_opt.problems import field_from_array, load_field
+
+    rng = np.random.default_rng(4)
+    values = 236.0 + 796.0 * rng.uniform(size=(12, 12))
+    field = field_from_array(values, bounds=((0.0, 3000.0), (0.0, 3000.0)), units="m")
+    path = field.save(tmp_path / "dem.npz")
+    assert load_field(path).units == "m"  # kept in the file
+    assert load_field(path, units="ft").units == "ft"  # or given
+    assert load_field(path).with_bounds(((0.0, 1.0), (0.0, 1.0))).units == "m"
+    assert field.normalised().units == ""  # rescaled values are in no unit
+    problem = RoverProblem(
+        budget=20, sigma_s=79.6, seed=1, field=str(path), goal=None, max_speed=300.0
+    )
+    assert problem.make_world().field.units == "m"
+    record = run_episode(
+        problem, "random", belief_settings=BeliefSettings(hyperparameters="learn", mean="constant")
+    )
+    assert record.case["field_units"] == "m" and value_units(record) == "m"
+    fig = plot_episode(record)
+    truth = fig.axes[0].images[0]
+    # the true map's colour scale covers its whole range (236 to 1032 m here), labelled in metres
+    lo, hi = truth.get_clim()
+    assert lo <= values.min() and hi >= values.max()
+    labels = [ax.get_ylabel() for ax in fig.axes if ax.get_ylabel()]
+    assert "m" in labels
+    plt.close(fig)
+    # a field without units keeps the records as they were
+    plain = run_episode(RoverProblem(budget=15, sigma_s=0.1, seed=1), "random")
+    assert "field_units" not in plain.case
