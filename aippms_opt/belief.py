@@ -429,6 +429,24 @@ class BeliefLayer:
         self.check_mismatch(belief)
         return self.entry(step, belief, refit), fit_time
 
+    def planning_belief(self, belief: GPBelief) -> GPBelief:
+        """The belief a planner plans on.
+
+        With a learned belief in the readings' units (``units="readings"``): the belief in units
+        of its own signal standard deviation (:meth:`GPBelief.rescaled`: signal variance 1, the
+        noise and the readings relative to it, the spectrometer's future noise as
+        ``learned_noise``), so that a plan is the same for a map in metres as for the map
+        rescaled, and a planner's weights (tuned on the paper's signal variance 1) keep their
+        balance. Else the belief itself (the paper's).
+        """
+        s = self.settings
+        if not s.learn or s.units != "readings" or belief.kernel.variance == 1.0:
+            return belief
+        view = belief.rescaled(math.sqrt(belief.kernel.variance))
+        if view.learned_noise is None:  # the spectrometer's future readings, in the same units
+            view.learned_noise = self.sensor_noise / belief.kernel.variance
+        return view
+
     def entry(self, step: int, belief: GPBelief, refit: bool) -> dict[str, Any]:
         """The values the planner plans with (``record.hyperparameters``, one per call)."""
         noise = belief.learned_noise if belief.learned_noise is not None else self.sensor_noise

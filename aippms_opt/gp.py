@@ -44,6 +44,7 @@ The kernel lives in :mod:`aippms_opt.kernels` and the building blocks
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -346,6 +347,33 @@ class GPBelief:
         out.mean, out._p, out._beta = self.mean, self._p, self._beta.copy()
         out.learned_noise = self.learned_noise
         out._allocate(self._k + 16, source=self)  # headroom for a few more observations
+        return out
+
+    def rescaled(self, scale: float) -> GPBelief:
+        """The same belief with every value divided by ``scale`` > 0 (its units times ``scale``).
+
+        Readings, prior mean and mean coefficients are divided by ``scale``; the signal variance,
+        noise variances and jitters by ``scale^2``; the factor ``L`` by ``scale`` (``A / scale^2
+        = (L / scale)(L / scale)^T``), so the whitened residual is unchanged and nothing is
+        refactorised. Posterior means come out divided by ``scale``, variances by ``scale^2``.
+        """
+        c = check_scalar("scale", scale, minimum=0.0)
+        if not c > 0:
+            raise BeliefError(f"scale must be > 0, got {scale!r}.")
+        c2 = c * c
+        out = self.copy()
+        out.kernel = dataclasses.replace(self.kernel, variance=self.kernel.variance / c2)
+        out.prior_mean, out.jitter = self.prior_mean / c, self.jitter / c2
+        if self.learned_noise is not None:
+            out.learned_noise = self.learned_noise / c2
+        k = self._k
+        out._y[:k] /= c
+        out._noise[:k] /= c2
+        out._jit[:k] /= c2
+        out._L[:k, :k] /= c
+        # L^{-1} y keeps its value (both scale by 1 / c); L^{-1} H grows by c, so beta shrinks
+        out._Hw[:k] *= c
+        out._beta = self._beta / c
         return out
 
     def conditioned(self, X: object, y: object, noise_var: object) -> GPBelief:

@@ -211,7 +211,7 @@ def run_episode(
                 entry, fit_time = layer.before_plan(belief, len(positions) - 1)
                 record.hyperparameters.append(entry)
                 t0 = time.perf_counter()
-                plan = planner.plan(state, belief)
+                plan = planner.plan(state, layer.planning_belief(belief))
                 record.plan_times.append(time.perf_counter() - t0 + fit_time)
                 if len(plan.steps) == 0:
                     break

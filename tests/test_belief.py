@@ -240,17 +240,52 @@ def _metres_and_unit(tmp_path):
     )
 
 
-def test_a_map_in_metres_reads_the_same_places_as_the_rescaled_map(tmp_path):
+@pytest.mark.parametrize("mean", ["zero", "constant", "linear"])
+def test_a_rescaled_belief_is_the_belief_of_the_rescaled_readings(mean):
+    X, y = _data(k=25)
+    noise = np.r_[np.full(20, 0.01), np.full(5, 1e-9)]
+    belief = GPBelief(SquaredExponential(0.2, 0.7), prior_mean=0.3, mean=mean)
+    belief.add_many(X, y, noise)
+    belief.learned_noise = 0.02
+    c = 37.5
+    view = belief.rescaled(c)
+    # the independent reference: a fresh belief on the readings divided by c
+    ref = GPBelief(SquaredExponential(0.2, 0.7 / c**2), prior_mean=0.3 / c, jitter=1e-10 / c**2)
+    ref = GPBelief(ref.kernel, prior_mean=ref.prior_mean, jitter=ref.jitter, mean=mean)
+    ref.add_many(X, y / c, noise / c**2)
+    Xq = np.random.default_rng(0).uniform(size=(30, 2))
+    for got, want in zip(view.predict(Xq, True), ref.predict(Xq, True), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-12 * np.abs(want).max())
+    np.testing.assert_allclose(view.whitened_residual, ref.whitened_residual, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(view.mean_coefficients, ref.mean_coefficients, rtol=1e-7)
+    assert view.kernel.variance == pytest.approx(0.7 / c**2, rel=1e-12)
+    assert view.learned_noise == pytest.approx(0.02 / c**2, rel=1e-12)
+    # the belief itself is untouched, and the view conditions on like any belief
+    np.testing.assert_array_equal(belief.y, y)
+    view.add(np.array([0.5, 0.5]), 0.1, 1e-4)
+    assert view.n_obs == 26 and belief.n_obs == 25
+    with pytest.raises(BeliefError, match="scale must be > 0"):
+        belief.rescaled(0.0)
+
+
+@pytest.mark.parametrize(
+    "method", ["random", "lawnmower", "mcts-dpw", "ergodic-gp", "gp-pto", "gp-pto-joint"]
+)
+def test_a_map_in_metres_reads_the_same_places_as_the_rescaled_map(tmp_path, method):
     in_metres, rescaled = _metres_and_unit(tmp_path)
     settings = BeliefSettings(hyperparameters="learn", mean="constant")
-    a = run_episode(in_metres, "random", belief_settings=settings)
-    b = run_episode(rescaled, "random", belief_settings=settings)
-    np.testing.assert_allclose(a.trajectory, b.trajectory, rtol=0, atol=1e-9)
+    a = run_episode(in_metres, method, belief_settings=settings)
+    b = run_episode(rescaled, method, belief_settings=settings)
+    assert a.drills == b.drills
+    # the fits agree to L-BFGS-B's tolerance (1e-6), the continuous plans (GP-PTO's 50 descent
+    # steps per call) to 2e-5 of the side: 1e-4 of it here
+    np.testing.assert_allclose(a.trajectory, b.trajectory, rtol=0, atol=0.3)
+    # the same variance reduction under the learned model (acceptance: within 1 point; 0.01 here)
     assert a.metrics["belief_variance_reduction"] == pytest.approx(
-        b.metrics["belief_variance_reduction"], abs=1e-6
+        b.metrics["belief_variance_reduction"], abs=1e-4
     )
     assert a.hyperparameters[-1]["length_scale"] == pytest.approx(
-        b.hyperparameters[-1]["length_scale"], rel=1e-6
+        b.hyperparameters[-1]["length_scale"], rel=1e-4
     )
 
 

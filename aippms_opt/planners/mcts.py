@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from aippms_opt.errors import PlannerError
-from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
+from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng, noise_variances
 from aippms_opt.planners.grid_common import (
     GridStep,
     GridWorld,
@@ -206,10 +206,16 @@ class MCTSDPWPlanner(Planner):
         check_rng(rng)
         grid = GridWorld(facts)
         self._grid, self._rng, self._budget = grid, rng, float(facts.budget)
-        self._noise = {"spectrometer": facts.spectrometer.noise_var, "drill": facts.drill.noise_var}
-        # lattice transitions per cell: (action, next cell, cost, read cell, noise)
+        self._facts = facts
         model, n = grid.model, grid.n
         self._ctg = np.array([model.cost_to_goal((i, j)) for i in range(n) for j in range(n)])
+        self._build_moves(grid, facts.spectrometer.noise_var, facts.drill.noise_var)
+
+    def _build_moves(self, grid: GridWorld, spec_var: float, drill_var: float) -> None:
+        """The lattice transitions per cell, (action, next cell, cost, read cell, noise), for
+        readings of these noise variances."""
+        model, n = grid.model, grid.n
+        self._noise = {"spectrometer": spec_var, "drill": drill_var}
         self._moves: list[list[tuple]] = []
         for i in range(n):
             for j in range(n):
@@ -228,6 +234,9 @@ class MCTSDPWPlanner(Planner):
         if self._grid is None or self._rng is None:
             raise PlannerError("call reset(facts, rng) before plan(); the planner has no world.")
         grid, st = self._grid, self.settings
+        noise = noise_variances(self._facts, belief)  # the belief's learned noise, if any
+        if noise != (self._noise["spectrometer"], self._noise["drill"]):
+            self._build_moves(grid, *noise)
         cell = grid.model.cell_of(state.position)
         options = grid.feasible(state.position, cell, state.budget_left)
         if not options:
