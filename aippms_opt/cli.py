@@ -112,6 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="check the method, its settings, the world and the output folder, then stop",
     )
+    run.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite episode files in --out that aippms did not write (default: refuse)",
+    )
     run.set_defaults(func=_cmd_run)
 
     methods = sub.add_parser(
@@ -143,7 +148,6 @@ def _run_conflicts(args: argparse.Namespace) -> list[str]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from aippms_opt.planners import make_planner
     from aippms_opt.problems import RoverProblem
     from aippms_opt.simulate import EpisodeInterrupted, HyperparameterSettings, run_episode
 
@@ -164,8 +168,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     settings.update(belief_options(args))
     # fail on a bad method, setting or output folder before the episode, not after it
     _, planner_settings = HyperparameterSettings.split(settings)
-    make_planner(args.method, **planner_settings).reset(problem.make_facts(), problem.planner_rng())
+    _check_planner(args.method, planner_settings, problem)
     out = Path(args.out)
+    _refuse_foreign_outputs(out, () if args.no_plot else formats, args.force)
     writable_folder(out)
     if args.dry_run:
         print(
@@ -191,6 +196,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
+    except AippmsError:
+        raise
+    except Exception as exc:  # a plug-in's bug (plan() returning None, ...): one line, exit 2
+        hint = " (does its plan() return a Plan?)" if "NoneType" in str(exc) else ""
+        raise PlannerError(
+            f"method {args.method!r} failed during the episode: {type(exc).__name__}: {exc}{hint}."
+        ) from None
+    invalid = _record_problem(record)
+    if invalid:
+        record.status, record.error = "error", f"InvalidRecord: {invalid}"
+        record.save(out / "episode.json")
+        raise RecordError(
+            f"the episode finished but its record fails the record checks ({invalid}); it is "
+            f"saved as an error record in {out / 'episode.json'}. Rescale the field if its values "
+            "are huge."
+        )
     record.save(out / "episode.json")
     m = record.metrics
     print(f"method {record.method}  b={args.budget:g}  sigma_s={args.sigma:g}  seed={args.seed}")
@@ -218,6 +239,73 @@ def _cmd_run(args: argparse.Namespace) -> int:
         for path in save_figure(plot_episode(record), out / "episode", formats=formats):
             print(f"wrote {path}")
     return 0
+
+
+def _check_planner(method: str, settings: dict, problem: object) -> None:
+    """Build ``method`` with ``settings`` and reset it on the world, every failure (a plug-in that
+    needs constructor arguments, raises in ``reset``, or names no installed solver) one line."""
+    from aippms_opt.experiments.spec import check_solver_setting
+    from aippms_opt.planners import make_planner
+
+    try:
+        planner = make_planner(method, **settings)
+    except AippmsError:
+        raise
+    except TypeError as exc:
+        raise PlannerError(f"bad settings for method {method!r}: {exc}.") from None
+    except Exception as exc:  # noqa: BLE001 - a plug-in's constructor may raise anything
+        raise PlannerError(
+            f"method {method!r} failed to build: {type(exc).__name__}: {exc}."
+        ) from None
+    check_solver_setting(method, planner)
+    try:
+        planner.reset(problem.make_facts(), problem.planner_rng())  # type: ignore[attr-defined]
+    except AippmsError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise PlannerError(
+            f"method {method!r} failed in reset on this world: {type(exc).__name__}: {exc}."
+        ) from None
+
+
+def _is_aippms_record(path: Path) -> bool:
+    from aippms_opt.record import load_record_dict
+
+    try:
+        data = load_record_dict(path, check=False)
+    except RecordError:
+        return False
+    return isinstance(data.get("method"), str) and isinstance(data.get("case"), dict)
+
+
+def _refuse_foreign_outputs(out: Path, formats: Sequence[str], force: bool) -> None:
+    """``aippms run --out`` overwrites only its own files: an ``episode.json`` that is an aippms
+    record, and the pictures beside one; anything else needs ``--force``."""
+    from aippms_opt.experiments.cli import refuse_overwrite
+
+    record = out / "episode.json"
+    ours = not record.exists() or _is_aippms_record(record)
+    refuse_overwrite(record, force=force, ours=ours, what="the episode record", flag="--out")
+    for fmt in formats:
+        picture = out / f"episode.{fmt}"
+        refuse_overwrite(
+            picture,
+            force=force,
+            ours=record.exists() and ours,
+            what="the episode picture",
+            flag="--out",
+        )
+
+
+def _record_problem(record: object) -> str:
+    """Why a finished episode's record fails the record checks ("" when it passes)."""
+    from aippms_opt.record import check_record
+
+    try:
+        check_record(record.to_dict())  # type: ignore[attr-defined]
+    except RecordError as exc:
+        return str(exc)
+    return ""
 
 
 def _cmd_methods(args: argparse.Namespace) -> int:
@@ -267,6 +355,10 @@ def _cmd_animate(args: argparse.Namespace) -> int:
         raise RecordError(
             f"no episode record at {source}; run 'aippms run --out {args.dir}' first."
         )
+    if args.dpi < 1:
+        raise UsageError(f"--dpi must be an integer >= 1, got {args.dpi}.")
+    if not (args.fps > 0 and args.fps < 1000):
+        raise UsageError(f"--fps must be a number in (0, 1000), got {args.fps:g}.")
     out = Path(args.out) if args.out else source.with_suffix(".gif")
     path = animate_episode(EpisodeRecord.load(source), out, fps=args.fps, dpi=args.dpi)
     print(f"wrote {path}")

@@ -111,7 +111,9 @@ def register_planners(items: Sequence[str] | None) -> list[str]:
                 f"--register {item!r}: cannot import module {module_name!r} ({exc}); check the "
                 "name, and run with PYTHONPATH=. when the module is a file in the current folder."
             ) from None
-        except Exception as exc:  # the module itself is broken: say so in one line
+        except (Exception, SystemExit) as exc:  # the module itself is broken: one line
+            if isinstance(exc, SystemExit):
+                exc = RuntimeError(f"it called sys.exit({exc.code!r}) at import")
             raise PlannerError(
                 f"--register {item!r}: importing module {module_name!r} failed with "
                 f"{type(exc).__name__}: {exc}."

@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,9 +55,17 @@ __all__ = [
     "STATUSES",
     "check_record",
     "load_record_dict",
+    "read_bounded",
+    "MAX_RECORD_BYTES",
+    "GOAL_TOLERANCE",
 ]
 
 RECORD_VERSION = 1
+#: The largest record file :func:`load_record_dict` reads (256 MiB; a b = 100 record is ~0.1 MiB).
+MAX_RECORD_BYTES = 256 * 2**20
+#: The goal region of the ``completed`` status: within this fraction of the domain's longer side
+#: of the goal (docs/method.md §2, the evaluation's ``goal_tolerance``).
+GOAL_TOLERANCE = 0.05
 #: Every ``status`` a record may have: ``completed`` (the planner stopped at the goal),
 #: ``goal_missed`` (it stopped off the goal), ``budget_stop``, ``obstacle_stop`` (the simulator
 #: refused a step into an obstacle; ``error`` says which), ``max_steps``, ``interrupted`` (a
@@ -288,12 +297,13 @@ def load_record_dict(
         names the file and the first problem found.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise RecordError(f"no episode record at {path}.") from None
+    raw = read_bounded(path, MAX_RECORD_BYTES, what="episode record")
     try:
         data = json.loads(raw.decode("utf-8"))
+    except RecursionError:
+        raise RecordError(
+            f"{path} nests its JSON too deeply to be an episode record; rerun the episode."
+        ) from None
     except UnicodeDecodeError as exc:
         raise RecordError(
             f"{path} is not text (binary bytes at offset {exc.start}); rerun the episode."
@@ -301,6 +311,10 @@ def load_record_dict(
     except json.JSONDecodeError as exc:
         raise RecordError(
             f"{path} is not valid JSON ({exc}; truncated?); rerun the episode."
+        ) from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise RecordError(
+            f"{path} holds a value no record has ({exc}); rerun the episode."
         ) from None
     if check:
         try:
@@ -310,6 +324,37 @@ def load_record_dict(
     elif not isinstance(data, dict):
         raise RecordError(f"{path} holds a JSON {type(data).__name__}, not an episode record.")
     return data
+
+
+def read_bounded(path: Path, limit: int, *, what: str = "file") -> bytes:
+    """The bytes of the regular file ``path``, refusing anything else before reading it.
+
+    A FIFO, a device (e.g. a symlink to ``/dev/zero``), a folder or a file larger than ``limit``
+    bytes raises a :class:`RecordError` naming the path, so that no read hangs or grows without
+    bound. The file is opened without blocking and checked on its open descriptor.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        raise RecordError(f"no {what} at {path}.") from None
+    except OSError as exc:
+        raise RecordError(f"cannot read the {what} {path} ({exc.strerror}).") from None
+    with os.fdopen(fd, "rb") as fh:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise RecordError(
+                f"{path} is not a regular file (a FIFO, a device or a folder); an {what} is a "
+                "plain file: move it away and rerun."
+            )
+        if st.st_size > limit:
+            raise RecordError(
+                f"{path} is {st.st_size} bytes, more than the {limit} an {what} may have; "
+                "move it away and rerun."
+            )
+        raw = fh.read(limit + 1)
+    if len(raw) > limit:
+        raise RecordError(f"{path} grew past {limit} bytes while being read; move it away.")
+    return raw
 
 
 def _finite(value: object) -> bool:
@@ -344,7 +389,12 @@ def _series(m: dict[str, Any], key: str, length: int, budget: float) -> list[flo
     return [float(v) for v in values]
 
 
-def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
+def check_record(
+    data: object,
+    *,
+    expect: dict[str, Any] | None = None,
+    goal_tolerance: float = GOAL_TOLERANCE,
+) -> None:
     """Check that ``data`` is a whole, self-consistent episode record (schema and ranges).
 
     Checked: the keys and their types; ``status`` is one of :data:`STATUSES`; ``case`` matches
@@ -354,6 +404,15 @@ def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
     have one finite value >= 0 per budget unit 0..b with ``trace`` never above its prior value,
     and the statistics are finite and in range (``variance_reduction`` in [0, 1] and equal to the
     history's (max - min) / max, ``final_*`` equal to the histories' last values).
+
+    What the record means is checked too: every observation lies on its trajectory row (reading
+    k on row k + 1), ``drills`` are integer indices of exactly the rows read with the drill, the
+    trajectory stays in the domain (``case["bounds"]``, else the unit square) and starts at
+    ``case["start"]``, no step moves farther than its energy allows (the simulator's speed rule:
+    ``max_speed`` per ``step_cost`` of the step's energy less its sensor's cost, each step's energy
+    being the rise of ``budget_spent``), ``status = "completed"`` ends within ``goal_tolerance``
+    times the domain's longer side of ``case["goal"]``, and ``metrics.budget_spent`` is the last
+    observation's.
 
     Raises
     ------
@@ -388,6 +447,11 @@ def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
     )
     if missing:
         raise RecordError(f"the record is missing keys {missing} (a stub or a cut-off file).")
+    drills = data["drills"]
+    if not isinstance(drills, list) or not all(
+        isinstance(d, int) and not isinstance(d, bool) for d in drills
+    ):
+        raise RecordError(f"drills must be a list of integer row indices, got {drills!r}.")
     try:
         rec = EpisodeRecord.from_dict(data)
     except (RecordError, TypeError, ValueError) as exc:
@@ -411,6 +475,7 @@ def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
     b = float(budget)  # type: ignore[arg-type]
     if spent and spent[-1] > b + 1e-6:
         raise RecordError(f"the record spends {spent[-1]:g}, more than its budget {b:g}.")
+    _check_meaning(rec, case, status, data.get("goal_reached"), goal_tolerance)
     times = data.get("plan_times")
     if not isinstance(times, list) or not all(_finite(t) and t >= 0 for t in times):
         raise RecordError("plan_times must be a list of finite seconds >= 0.")
@@ -434,7 +499,13 @@ def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
         value = _number(m, key, 0.0)
         if abs(value - float(m[series][-1])) > 1e-9 * max(1.0, abs(value)):
             raise RecordError(f"metric {key!r} = {value:g} is not the last value of {series!r}.")
-    _number(m, "budget_spent", 0.0, b + 1e-6)
+    spent_metric = _number(m, "budget_spent", 0.0, b + 1e-6)
+    last = spent[-1] if spent else 0.0
+    if abs(spent_metric - last) > 1e-9 * max(1.0, b):
+        raise RecordError(
+            f"metric 'budget_spent' = {spent_metric:g}, but the last observation's budget_spent "
+            f"is {last:g}."
+        )
     for key in ("plan_time_mean", "plan_time_median", "plan_time_p90", "plan_time_max"):
         if key in m:
             _number(m, key, 0.0)
@@ -444,6 +515,99 @@ def check_record(data: object, *, expect: dict[str, Any] | None = None) -> None:
         raise RecordError(
             f"metric n_drills = {m['n_drills']!r}, but {rec.n_drills} readings are drills."
         )
+
+
+def _case_number(case: dict[str, Any], key: str, default: float) -> float:
+    value = case.get(key, default)
+    if not _finite(value):
+        raise RecordError(f"case {key} must be a finite number, got {value!r}.")
+    return float(value)
+
+
+def _case_point(case: dict[str, Any], key: str) -> np.ndarray | None:
+    value = case.get(key)
+    if value is None:
+        return None
+    if not (isinstance(value, list) and len(value) == 2 and all(_finite(v) for v in value)):
+        raise RecordError(f"case {key} must be a point [x, y], got {value!r}.")
+    return np.array(value, dtype=float)
+
+
+def _check_meaning(
+    rec: EpisodeRecord,
+    case: dict[str, Any],
+    status: str,
+    goal_reached: object,
+    goal_tolerance: float,
+) -> None:
+    """The physical checks of :func:`check_record` (positions, drills, domain, speed, goal)."""
+    traj = rec.trajectory
+    X, _, _, spent = rec.observation_arrays()
+    bounds = case.get("bounds")
+    if bounds is None:
+        lo, hi = np.zeros(2), np.ones(2)
+    else:
+        try:
+            arr = np.asarray(bounds, dtype=float).reshape(2, 2)
+        except (TypeError, ValueError):
+            raise RecordError(
+                f"case bounds must be [[x_min, x_max], [y_min, y_max]], got {bounds!r}."
+            ) from None
+        if not (np.isfinite(arr).all() and (arr[:, 1] > arr[:, 0]).all()):
+            raise RecordError(f"case bounds must be finite with min < max, got {bounds!r}.")
+        lo, hi = arr[:, 0], arr[:, 1]
+    scale = float(np.max(hi - lo))
+    tol = 1e-9 * max(scale, float(np.abs(np.concatenate([lo, hi])).max()))
+    if len(X):
+        off = np.abs(X - traj[1:]).max(axis=1) > tol
+        if off.any():
+            k = int(np.argmax(off))
+            raise RecordError(
+                f"observation {k} was taken at {X[k].tolist()}, but trajectory row {k + 1} (where "
+                f"reading {k} is taken) is {traj[k + 1].tolist()}."
+            )
+    outside = ((traj < lo - tol) | (traj > hi + tol)).any(axis=1)
+    if outside.any():
+        k = int(np.argmax(outside))
+        raise RecordError(
+            f"trajectory row {k} {traj[k].tolist()} is outside the domain "
+            f"{[[float(lo[0]), float(hi[0])], [float(lo[1]), float(hi[1])]]}."
+        )
+    start = _case_point(case, "start")
+    if start is not None and np.abs(traj[0] - start).max() > tol:
+        raise RecordError(f"trajectory row 0 {traj[0].tolist()} is not the start {start.tolist()}.")
+    drill_rows = [k + 1 for k, o in enumerate(rec.observations) if o.sensor == "drill"]
+    if sorted(rec.drills) != drill_rows:
+        raise RecordError(
+            f"drills {rec.drills} are not the rows read with the drill {drill_rows} (reading k "
+            "is on row k + 1)."
+        )
+    if len(X):
+        step_cost = _case_number(case, "step_cost", 1.0)
+        max_speed = _case_number(case, "max_speed", 0.1 * scale)
+        drill_cost = _case_number(case, "drill_cost", 3.0)
+        energy = np.diff(np.concatenate([[0.0], spent]))
+        sensor = np.array([drill_cost if o.sensor == "drill" else 0.0 for o in rec.observations])
+        limit = max_speed * np.maximum(energy - sensor, 0.0) / max(step_cost, 1e-300)
+        moved = np.linalg.norm(np.diff(traj, axis=0), axis=1)
+        fast = moved > limit * (1 + 1e-6) + 1e-9 * max(scale, 1.0)
+        if fast.any():
+            k = int(np.argmax(fast))
+            raise RecordError(
+                f"step {k + 1} moves {moved[k]:.6g} for {energy[k]:.6g} energy, beyond the speed "
+                f"limit {limit[k]:.6g} (max_speed {max_speed:g} per step_cost {step_cost:g})."
+            )
+    if status == "completed":
+        goal = _case_point(case, "goal")
+        if goal_reached is False:
+            raise RecordError("status is 'completed' but goal_reached is false.")
+        if goal is not None:
+            dist = float(np.linalg.norm(traj[-1] - goal))
+            if dist > goal_tolerance * scale * (1 + 1e-9) + tol:
+                raise RecordError(
+                    f"status is 'completed', but the trajectory ends {dist:.4g} from the goal "
+                    f"{goal.tolist()}, outside its radius {goal_tolerance * scale:g}."
+                )
 
 
 def _check_expected(method: str, case: dict[str, Any], expect: dict[str, Any]) -> None:

@@ -32,6 +32,7 @@ from ._checks import check_float, check_int, frozen_array
 
 __all__ = [
     "UNIT_BOUNDS",
+    "MAX_FIELD_BYTES",
     "Bounds",
     "Field",
     "check_bounds",
@@ -278,12 +279,38 @@ def field_from_array(
     return Field(_oriented(arr, orientation), check_bounds(bounds), source)
 
 
+#: The largest field file :func:`load_field` reads, and the largest array it decodes (1 GiB:
+#: a 11585 x 11585 grid of float64). Larger maps: crop or resample them first.
+MAX_FIELD_BYTES = 2**30
+
+
+def _check_size(path: Path, nbytes: int, what: str = "") -> None:
+    if nbytes > MAX_FIELD_BYTES:
+        raise ProblemError(
+            f"{path.name}{what} holds {nbytes} bytes, more than the {MAX_FIELD_BYTES} a field may "
+            "have; crop or resample the map first."
+        )
+
+
 def _read_csv(path: Path) -> np.ndarray:
-    with path.open(newline="") as fh:
-        sample = fh.read(4096)
-        fh.seek(0)
-        delimiter = ";" if sample.count(";") > sample.count(",") else ","
-        rows = [row for row in csv.reader(fh, delimiter=delimiter) if any(c.strip() for c in row)]
+    _check_size(path, path.stat().st_size)
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            sample = fh.read(4096)
+            fh.seek(0)
+            delimiter = ";" if sample.count(";") > sample.count(",") else ","
+            rows = [
+                row for row in csv.reader(fh, delimiter=delimiter) if any(c.strip() for c in row)
+            ]
+    except UnicodeDecodeError as exc:
+        raise ProblemError(
+            f"{path} is not UTF-8 text (a byte 0x{exc.object[exc.start]:02x} at offset "
+            f"{exc.start}); save the CSV as UTF-8 (plain numbers need no other encoding)."
+        ) from None
+    except csv.Error as exc:
+        raise ProblemError(
+            f"{path} is not a grid of numbers ({exc}); a field CSV holds one number per cell."
+        ) from None
     if not rows:
         raise ProblemError(f"{path} holds no values; a field CSV is a grid of numbers.")
     widths = {len(r) for r in rows}
@@ -302,21 +329,74 @@ def _read_csv(path: Path) -> np.ndarray:
         ) from exc
 
 
-def _np_load(path: Path):  # noqa: ANN202 - an array or an NpzFile
-    """``np.load`` without pickles, its failures as one clear error."""
+def _npy_header(fh, path: Path, what: str) -> None:  # noqa: ANN001 - a binary file object
+    """Check the header of the ``.npy`` stream ``fh`` (rewound after): a plain numeric array of
+    at most :data:`MAX_FIELD_BYTES`, before any of it is decoded."""
+    start = fh.tell()
     try:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+        else:
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as exc:
+        raise ProblemError(
+            f"cannot read {path.name}{what} as a numpy array ({exc}); save the field with np.save "
+            "or np.savez."
+        ) from None
+    if dtype.hasobject:
+        where = (
+            f"the array{what.removeprefix(' (array').removesuffix(')')} of {path.name}"
+            if what
+            else f"{path.name} as a numpy array"
+        )
+        raise ProblemError(
+            f"cannot read {where}: it is an object array (a pickle), which is not loaded; store "
+            "it as a plain numeric (or string) array."
+        )
+    _check_size(path, math.prod(int(v) for v in shape) * dtype.itemsize, what)
+    fh.seek(start)
+
+
+def _np_load(path: Path):  # noqa: ANN202 - an array or an NpzFile
+    """``np.load`` without pickles, its failures as one clear error; the sizes are checked from
+    the headers first (a zip bomb or a header claiming a huge array is refused unread)."""
+    _check_size(path, path.stat().st_size)
+    try:
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as zf:
+                for info in zf.infolist():
+                    what = f" (array {info.filename.removesuffix('.npy')!r})"
+                    _check_size(path, info.file_size, what)
+                    with zf.open(info) as member:
+                        _npy_header(member, path, what)
+        else:
+            with path.open("rb") as fh:
+                _npy_header(fh, path, "")
         return np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+    except ProblemError:
+        raise
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, NotImplementedError) as exc:
         raise ProblemError(
             f"cannot read {path.name} as a numpy array ({exc}); save the field with np.save or "
             "np.savez as a plain numeric array (object arrays and pickles are not loaded)."
-        ) from exc
+        ) from None
+
+
+def _npz_member(data, path: Path, name: str):  # noqa: ANN001, ANN202 - NpzFile, an array
+    try:
+        return data[name]
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise ProblemError(
+            f"cannot read the array {name!r} of {path.name} ({exc}); store it as a plain numeric "
+            "array."
+        ) from None
 
 
 def _geotiff_bounds(tif: object, shape: tuple[int, int]) -> Bounds | None:
-    """Bounds from the GeoTIFF pixel-scale and tie-point tags, if both are present."""
+    """Bounds from the GeoTIFF pixel-scale and tie-point tags of a page, if both are present."""
     try:
-        tags = tif.pages[0].tags  # type: ignore[attr-defined]
+        tags = tif.tags  # type: ignore[attr-defined]
         scale = tags["ModelPixelScaleTag"].value
         tie = tags["ModelTiepointTag"].value
     except (KeyError, IndexError, AttributeError):
@@ -328,6 +408,44 @@ def _geotiff_bounds(tif: object, shape: tuple[int, int]) -> Bounds | None:
     return check_bounds(
         ((x0 + 0.5 * sx, x0 + (cols - 0.5) * sx), (y_top - (rows - 0.5) * sy, y_top - 0.5 * sy))
     )
+
+
+def _read_tiff(tifffile, path: Path, key: str | None):  # noqa: ANN001, ANN202
+    """The pixels of one page of a TIFF and its geo bounds; several pages need ``key`` (the page
+    index), a damaged file is one clear error."""
+    _check_size(path, path.stat().st_size)
+    try:
+        with tifffile.TiffFile(path) as tif:
+            pages = len(tif.pages)
+            if pages == 0:
+                raise ValueError("no readable page")
+            if key is None and pages > 1:
+                raise ProblemError(
+                    f"{path} holds {pages} pages (bands or layers); choose one with key='PAGE' "
+                    f"(--field-key PAGE, 0..{pages - 1})."
+                )
+            try:
+                page_index = 0 if key is None else int(key)
+            except ValueError:
+                raise ProblemError(
+                    f"the page of a TIFF is an index 0..{pages - 1}, got key={key!r}."
+                ) from None
+            if not 0 <= page_index < pages:
+                raise ProblemError(f"{path} has pages 0..{pages - 1}, got page {page_index}.")
+            page = tif.pages[page_index]
+            _check_size(path, math.prod(page.shape) * page.dtype.itemsize)
+            arr = page.asarray()
+            if arr.ndim == 3 and arr.shape[-1] == 1:
+                arr = arr[..., 0]
+            bounds = _geotiff_bounds(page, arr.shape[:2]) if arr.ndim == 2 else None
+    except ProblemError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - tifffile raises many kinds for a damaged file
+        raise ProblemError(
+            f"cannot read {path.name} as a TIFF ({type(exc).__name__}: {exc}); the file is "
+            "damaged or not a TIFF."
+        ) from None
+    return arr, bounds
 
 
 def load_field(
@@ -344,7 +462,8 @@ def load_field(
     path
         The file. ``.npz`` files written by :meth:`Field.save` carry their bounds and source.
     key
-        The array of an ``.npz`` holding several (default: ``"values"`` or the only array).
+        The array of an ``.npz`` holding several (default: ``"values"`` or the only array); the
+        page index of a TIFF with several pages (refused without one).
     bounds
         The domain; default the file's own (``Field.save``, GeoTIFF geo tags) or the unit square.
     orientation
@@ -354,7 +473,9 @@ def load_field(
     ------
     ProblemError
         For a missing file, an unknown suffix, a missing ``key``, a ragged, empty, non-finite or
-        non-2-D grid, or a GeoTIFF without ``tifffile`` installed.
+        non-2-D grid, a GeoTIFF without ``tifffile`` installed, a file that is damaged (a
+        corrupt TIFF, a CSV that is not UTF-8 or has a cell over the CSV reader's limit), holds
+        object arrays, or is (or claims to be) larger than :data:`MAX_FIELD_BYTES`.
     """
     path = Path(path)
     if not path.is_file():
@@ -375,17 +496,22 @@ def load_field(
                     f"{path} holds the arrays {names}; name the field's array with key=... "
                     "(--field-key on the command line)."
                 )
-            try:
-                arr = data[key]
-            except ValueError as exc:  # an object array (a pickle) inside the archive
-                raise ProblemError(
-                    f"cannot read the array {key!r} of {path.name} ({exc}); store the field as a "
-                    "plain numeric array."
-                ) from exc
+            arr = _npz_member(data, path, key)
             if key == "values" and "bounds" in names:
-                file_bounds = data["bounds"]
+                file_bounds = _npz_member(data, path, "bounds")
+                if file_bounds.dtype.kind not in "biuf":
+                    raise ProblemError(
+                        f"the bounds of {path.name} are {file_bounds.dtype} values, not numbers; "
+                        "store them as [[x_min, x_max], [y_min, y_max]] (Field.save does)."
+                    )
             if "source" in names and key == "values":
-                source = str(data["source"])
+                raw = _npz_member(data, path, "source")
+                if raw.dtype.kind not in "US" or raw.size != 1:
+                    raise ProblemError(
+                        f"the source of {path.name} is not one string (got {raw.dtype} of shape "
+                        f"{raw.shape}); store a single string (Field.save does)."
+                    )
+                source = str(raw.reshape(-1)[0])
     elif suffix == ".csv":
         arr = _read_csv(path)
     elif suffix in (".tif", ".tiff"):
@@ -395,11 +521,7 @@ def load_field(
             raise ProblemError(
                 "reading GeoTIFF needs tifffile: pip install 'aippms_opt[geotiff]'."
             ) from exc
-        with tifffile.TiffFile(path) as tif:
-            arr = tif.asarray()
-            if arr.ndim == 3 and arr.shape[-1] == 1:
-                arr = arr[..., 0]
-            file_bounds = _geotiff_bounds(tif, arr.shape[:2]) if arr.ndim == 2 else None
+        arr, file_bounds = _read_tiff(tifffile, path, key)
         default_orientation = "image"
     else:
         raise ProblemError(

@@ -7,12 +7,14 @@ Examples::
         -O mcts-dpw:n_iterations=20
     aippms bench --out runs/paper --scheduler tcp://10.0.0.5:8786  # on a Dask cluster
     aippms plot runs/paper                                         # figures + runs/paper/report.md
-    aippms report runs/paper --out REPRODUCTION.md
+    aippms report runs/paper --out runs/paper/REPORT.md
+    aippms bench --methods gp-pto,ergodic --seeds 101-150 --out runs/unseen   # unseen worlds
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +28,16 @@ from aippms_opt.cli_options import (
 )
 from aippms_opt.errors import AippmsError, PlannerError, ProblemError, UsageError
 
-__all__ = ["add_parsers", "parse_method_options", "parse_list", "parse_example"]
+__all__ = [
+    "add_parsers",
+    "parse_method_options",
+    "parse_list",
+    "parse_example",
+    "parse_seeds",
+    "refuse_overwrite",
+    "check_scheduler_address",
+    "FIGURE_MARKER",
+]
 
 
 def parse_list(text: str, label: str, kind: type = float) -> tuple:
@@ -82,6 +93,82 @@ _PARTIAL_HELP = (
 )
 
 
+_FORCE_HELP = (
+    "overwrite an existing output that this command did not write (default: refuse; outputs in "
+    "the sweep folder and reports/figure folders written by aippms are always overwritten)"
+)
+#: Left in a figure folder by ``aippms plot``: the folder's figures are its own to overwrite.
+FIGURE_MARKER = ".aippms-figures"
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"101-150"`` -> ``(101, ..., 150)``; ``"1-3,7"`` -> ``(1, 2, 3, 7)`` (``--seeds``)."""
+    import re
+
+    seeds: list[int] = []
+    for item in (t.strip() for t in text.split(",")):
+        m = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", item)
+        if m is None or len(item) > 40:
+            raise UsageError(
+                f"--seeds takes seeds >= 0 as ranges and lists, e.g. 101-150 or 1-3,7; got "
+                f"{text!r}."
+            )
+        lo, hi = int(m[1]), int(m[2] or m[1])
+        if hi < lo or hi - lo >= 1_000_000:
+            raise UsageError(f"--seeds range {item!r} must run upwards (e.g. 101-150).")
+        seeds.extend(range(lo, hi + 1))
+    if len(set(seeds)) != len(seeds):
+        raise UsageError(f"--seeds {text!r} names a seed twice.")
+    return tuple(seeds)
+
+
+def refuse_overwrite(path: Path, *, force: bool, ours: bool, what: str, flag: str) -> None:
+    """Refuse to overwrite the existing ``path`` that this command did not write (``ours``)
+    unless ``force``; the message names the file and the two ways forward."""
+    if force or ours or not (path.exists() or path.is_symlink()):
+        return
+    raise UsageError(
+        f"{path} exists and was not written by aippms; refusing to overwrite it with {what}. "
+        f"Choose another {flag}, or add --force to overwrite it."
+    )
+
+
+def _report_is_ours(path: Path, folder: Path) -> bool:
+    """A report path is ours to overwrite when it is inside the sweep folder or ends with the
+    marker line of a report written by aippms."""
+    from aippms_opt.experiments.report import REPORT_MARKER
+
+    if _inside(path, folder):
+        return True
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(max(0, path.stat().st_size - 4096))
+            tail = fh.read(4096)
+    except OSError:
+        return False
+    return path.is_file() and REPORT_MARKER.encode() in tail
+
+
+def _figures_are_ours(fig_dir: Path, folder: Path) -> bool:
+    if not fig_dir.exists() or _inside(fig_dir, folder) or (fig_dir / FIGURE_MARKER).exists():
+        return True
+    return fig_dir.is_dir() and not any(fig_dir.iterdir())
+
+
+def check_scheduler_address(address: str) -> None:
+    """Refuse a ``--scheduler`` that is not ``[PROTOCOL://]HOST:PORT`` before connecting."""
+    import re
+
+    if re.fullmatch(r"inproc://\S+", address):  # a scheduler in this process (tests, notebooks)
+        return
+    m = re.fullmatch(r"(?:(tcp|tls|ucx|ws|wss)://)?([^\s:/]+|\[[0-9a-fA-F:]+\]):(\d{1,5})", address)
+    if m is None or not 0 < int(m[3]) < 65536:
+        raise UsageError(
+            f"--scheduler takes a Dask scheduler address PROTOCOL://HOST:PORT (e.g. "
+            f"tcp://10.0.0.5:8786), got {address!r}."
+        )
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add the ``bench``, ``plot`` and ``report`` subcommands to the ``aippms`` parser."""
     from aippms_opt.experiments.spec import PAPER_METHODS
@@ -101,6 +188,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     bench.add_argument("--budgets", default="30,60,100", help="budgets b (default 30,60,100)")
     bench.add_argument("--sigmas", default="0.1,0.5,1.0", help="sigma_s values (0.1,0.5,1.0)")
     bench.add_argument("--trials", type=int, default=50, help="seeds 0..trials-1 per case (50)")
+    bench.add_argument(
+        "--seeds",
+        default=None,
+        metavar="LIST",
+        help="the seeds instead of --trials: ranges and lists, e.g. 101-150 or 1-3,7 (worlds "
+        "the methods were not tuned on)",
+    )
     bench.add_argument("--out", required=True, help="sweep folder (created or resumed)")
     bench.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     bench.add_argument(
@@ -167,6 +261,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="figure formats, comma-separated: png, svg, pdf (default png)",
     )
     plot.add_argument("--allow-partial", action="store_true", help=_PARTIAL_HELP)
+    plot.add_argument("--force", action="store_true", help=_FORCE_HELP)
     plot.set_defaults(func=cmd_plot)
 
     report = sub.add_parser("report", help="only the Markdown report (links existing figures)")
@@ -175,6 +270,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     report.add_argument("--reference", default=None, help="paired-comparison reference method")
     report.add_argument("--title", default="Benchmark sweep", help="report title")
     report.add_argument("--allow-partial", action="store_true", help=_PARTIAL_HELP)
+    report.add_argument("--force", action="store_true", help=_FORCE_HELP)
     report.set_defaults(func=cmd_report)
 
 
@@ -206,6 +302,20 @@ def bench_conflicts(args: argparse.Namespace, spec: Any, targets: dict[str, str]
     found = []
     if args.workers < 1:
         found.append(f"--workers must be an integer >= 1, got {args.workers}.")
+    out = Path(args.out)
+    probe = out
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        found.append(
+            f"cannot write into {probe}{'' if probe == out else f' (to create {out})'}: check "
+            "the path and its permissions, or choose another --out."
+        )
+    elif out.is_dir() and (out / "records").is_dir():
+        for sub_dir in [out / "records", *sorted((out / "records").glob("*/*"))]:
+            if not os.access(sub_dir, os.W_OK | os.X_OK):
+                found.append(f"cannot write into {sub_dir}: check its permissions.")
+                break
     if args.scheduler is not None:
         try:
             import dask.distributed  # noqa: F401
@@ -227,15 +337,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from aippms_opt.experiments.store import record_state
     from aippms_opt.experiments.sweep import run_sweep
 
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
     register_planners(args.register)
     methods = parse_list(args.methods, "methods", str)
+    seeds = None if args.seeds is None else parse_seeds(args.seeds)
     spec = SweepSpec(
         methods=methods,
         budgets=parse_list(args.budgets, "budgets"),
         sigmas=parse_list(args.sigmas, "sigmas"),
-        trials=args.trials,
+        trials=args.trials if seeds is None else len(seeds),
         options=_with_belief_options(parse_method_options(args.option, methods), methods, args),
         world=_world(args),
+        seeds=seeds,
     )
     out = Path(args.out)
     if args.dry_run:
@@ -365,6 +479,20 @@ def cmd_plot(args: argparse.Namespace) -> int:
     folder = _sweep_dir(args.dir)
     fig_dir = Path(args.figures) if args.figures else folder / "figures"
     report_path = Path(args.report) if args.report else folder / "report.md"
+    refuse_overwrite(
+        fig_dir,
+        force=args.force,
+        ours=_figures_are_ours(fig_dir, folder),
+        what="the sweep's figures",
+        flag="--figures folder",
+    )
+    refuse_overwrite(
+        report_path,
+        force=args.force,
+        ours=_report_is_ours(report_path, folder),
+        what="the report",
+        flag="--report path",
+    )
     tables, audit = _audited_tables(folder, args.allow_partial, [fig_dir, report_path])
     paths = plot_sweep(
         folder,
@@ -374,6 +502,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
         dpi=args.dpi,
         formats=formats,
     )
+    if not _inside(fig_dir, folder):
+        (fig_dir / FIGURE_MARKER).write_text(f"figures of the sweep {folder.resolve()}\n")
     report = write_report(
         folder, report_path, tables=tables, figures=paths, reference=args.reference, audit=audit
     )
@@ -390,6 +520,13 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     folder = _sweep_dir(args.dir)
     report_path = Path(args.out) if args.out else folder / "report.md"
+    refuse_overwrite(
+        report_path,
+        force=args.force,
+        ours=_report_is_ours(report_path, folder),
+        what="the report",
+        flag="--out path",
+    )
     tables, audit = _audited_tables(folder, args.allow_partial, [report_path])
     if not len(tables.runs):
         raise SweepFolderError(

@@ -25,6 +25,7 @@ from aippms_opt.experiments.store import load_manifest
 from aippms_opt.experiments.table import FolderAudit, SweepTables, checked_tables
 
 __all__ = [
+    "REPORT_MARKER",
     "markdown_table",
     "summary_table",
     "paired_comparison",
@@ -33,6 +34,10 @@ __all__ = [
     "render_report",
     "write_report",
 ]
+
+#: The last line of every report written here: how ``aippms report``/``plot`` know a file is theirs
+#: to overwrite (any other existing file is refused without ``--force``).
+REPORT_MARKER = "<!-- written by aippms report; rerunning the command overwrites this file -->"
 
 _CASE = ["budget", "sigma_s"]
 
@@ -204,6 +209,20 @@ def _fmt_pairs(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
+def _seed_text(spec: dict[str, Any]) -> str:
+    """``"0..49"`` or the runs of ``spec["seeds"]`` as ranges (``"1..3, 7, 101..150"``)."""
+    seeds = spec.get("seeds")
+    if seeds is None:
+        return f"0..{int(spec['trials']) - 1}"
+    runs: list[list[int]] = []
+    for k in sorted(seeds):
+        if runs and k == runs[-1][1] + 1:
+            runs[-1][1] = k
+        else:
+            runs.append([k, k])
+    return ", ".join(f"{a}..{b}" if b > a else f"{a}" for a, b in runs)
+
+
 def render_report(
     tables: SweepTables,
     *,
@@ -240,10 +259,18 @@ def render_report(
         parts += [
             f"Methods: {', '.join(spec['methods'])}. Budgets: {_nums(spec['budgets'])}. "
             f"σ_s: {_nums(spec['sigmas'])}. {spec['trials']} trials "
-            f"(seeds 0..{spec['trials'] - 1}) per case asked; {len(runs)} runs recorded; seed k "
+            f"(seeds {_seed_text(spec)}) per case asked; {len(runs)} runs recorded; seed k "
             "is the same world for every method.",
             "",
         ]
+        inputs = manifest.get("inputs") or {}
+        if isinstance(inputs, dict) and isinstance(inputs.get("field"), dict):
+            f = inputs["field"]
+            parts += [
+                f"Field: {f.get('path')} (sha256 {str(f.get('sha256'))[:16]}..., "
+                f"{f.get('bytes')} bytes).",
+                "",
+            ]
         opts = {m: o for m, o in spec.get("options", {}).items() if o}
         if opts:
             parts += [
@@ -337,7 +364,7 @@ def render_report(
         parts += [markdown_table(shown[["method", "case", "seed", "error", "record"]]), ""]
         if len(errors) > max_errors:
             parts += [f"... and {len(errors) - max_errors} more (see table.csv).", ""]
-    return "\n".join(parts).rstrip() + "\n"
+    return "\n".join(parts).rstrip() + "\n\n" + REPORT_MARKER + "\n"
 
 
 def write_report(

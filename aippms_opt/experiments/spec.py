@@ -30,6 +30,7 @@ __all__ = [
     "case_name",
     "record_path",
     "planner_target",
+    "check_solver_setting",
 ]
 
 #: The six methods of the paper, in the order of its tables.
@@ -68,6 +69,22 @@ def planner_target(name: str) -> str:
             "move the class into an importable module and register it from there."
         )
     return target
+
+
+def check_solver_setting(method: str, planner: object) -> None:
+    """Refuse a planner whose ``settings.solver`` names no installed LQ backend, before any run
+    (the planner itself would find out only at its first plan)."""
+    from aippms_opt.solvers import available_solvers
+
+    name = getattr(getattr(planner, "settings", None), "solver", None)
+    if not isinstance(name, str):
+        return
+    installed = available_solvers()
+    if name.lower() not in installed:
+        raise PlannerError(
+            f"method {method!r}: solver {name!r} is not an installed LQ backend; installed: "
+            f"{', '.join(installed)} (see solver_info and 'aippms methods {method}')."
+        )
 
 
 def _freeze(d: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
@@ -149,7 +166,8 @@ def _numbers(label: str, values: Sequence[float], minimum: float, strict: bool) 
 
 @dataclass(frozen=True)
 class SweepSpec:
-    """A benchmark sweep: every method on every (budget, sigma_s) case for seeds ``0..trials-1``.
+    """A benchmark sweep: every method on every (budget, sigma_s) case for seeds ``0..trials-1``
+    (or the given ``seeds``).
 
     Parameters
     ----------
@@ -158,7 +176,10 @@ class SweepSpec:
     budgets, sigmas
         The case grid (paper defaults: b in {30, 60, 100}, sigma_s in {0.1, 0.5, 1.0}).
     trials
-        Number of seeds per case (>= 1; paper: 50).
+        Number of seeds per case (>= 1; paper: 50): seeds ``0..trials-1``.
+    seeds
+        The seeds themselves instead (e.g. ``range(101, 151)``, worlds the methods were not tuned
+        on); ``trials`` is then their count. Seeds ``0..k-1`` are stored as ``trials = k``.
     options
         Per-method planner settings ``{method: {key: value}}`` (e.g. fewer iterations).
     world
@@ -172,6 +193,7 @@ class SweepSpec:
     trials: int = TRIALS
     options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     world: Mapping[str, Any] = field(default_factory=dict)
+    seeds: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         methods = tuple(self.methods)
@@ -188,6 +210,19 @@ class SweepSpec:
         object.__setattr__(self, "methods", methods)
         object.__setattr__(self, "budgets", _numbers("budgets", self.budgets, 0.0, True))
         object.__setattr__(self, "sigmas", _numbers("sigmas", self.sigmas, 0.0, False))
+        if self.seeds is not None:
+            seeds = tuple(self.seeds)
+            bad = [k for k in seeds if isinstance(k, bool) or not isinstance(k, int) or k < 0]
+            if bad or not seeds:
+                raise ProblemError(
+                    f"seeds must be integers >= 0 (e.g. 101-150 or 1-3,7), got {list(seeds)!r}."
+                )
+            if len(set(seeds)) != len(seeds):
+                raise ProblemError(f"seeds contain duplicates: {list(seeds)}.")
+            seeds = tuple(sorted(seeds))
+            object.__setattr__(self, "trials", len(seeds))
+            # seeds 0..k-1 are just trials = k (the same sweep, the same sweep.json)
+            object.__setattr__(self, "seeds", None if seeds == tuple(range(len(seeds))) else seeds)
         if isinstance(self.trials, bool) or not isinstance(self.trials, int) or self.trials < 1:
             raise ProblemError(f"trials must be an integer >= 1, got {self.trials!r}.")
         unknown = sorted(set(self.options) - set(methods))
@@ -215,6 +250,11 @@ class SweepSpec:
         for b in self.budgets:
             for s in self.sigmas:
                 RoverProblem(budget=b, sigma_s=s, seed=0, **world)
+
+    @property
+    def seed_list(self) -> tuple[int, ...]:
+        """The seeds of every case: ``seeds`` when given, else ``0..trials-1``."""
+        return self.seeds if self.seeds is not None else tuple(range(self.trials))
 
     @property
     def n_tasks(self) -> int:
@@ -252,13 +292,25 @@ class SweepSpec:
                 ) from exc
             except TypeError as exc:
                 raise PlannerError(f"bad settings for method {m!r}: {exc}.") from exc
+            except AippmsError:
+                raise
+            except Exception as exc:  # a plug-in whose constructor fails: one line, not a trace
+                raise PlannerError(
+                    f"method {m!r} ({targets[m]}) failed to build: {type(exc).__name__}: {exc}."
+                ) from exc
+            check_solver_setting(m, planner)
             for f in facts:
                 try:
                     planner.reset(f, np.random.default_rng(0))
-                except AippmsError as exc:
+                except Exception as exc:  # noqa: BLE001 - a plug-in's reset may raise anything
                     raise PlannerError(
                         f"method {m!r} cannot run on the worlds of this sweep (b = {f.budget:g}, "
-                        f"sigma_s = {f.sigma_s:g}, n = {f.n}): {exc}"
+                        f"sigma_s = {f.sigma_s:g}, n = {f.n}): "
+                        + (
+                            str(exc)
+                            if isinstance(exc, AippmsError)
+                            else f"{type(exc).__name__}: {exc}"
+                        )
                     ) from exc
         return targets
 
@@ -271,7 +323,7 @@ class SweepSpec:
             dict(targets) if targets is not None else {m: planner_target(m) for m in self.methods}
         )
         world = _freeze(self.world)
-        for seed in range(self.trials):
+        for seed in self.seed_list:
             for b in self.budgets:
                 for s in self.sigmas:
                     for m in self.methods:
@@ -285,7 +337,7 @@ class SweepSpec:
             "trials": self.trials,
             "options": {m: dict(v) for m, v in self.options.items()},
             "world": dict(self.world),
-        }
+        } | ({} if self.seeds is None else {"seeds": list(self.seeds)})
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> SweepSpec:
@@ -297,6 +349,7 @@ class SweepSpec:
                 trials=int(d["trials"]),
                 options=dict(d.get("options", {})),
                 world=dict(d.get("world", {})),
+                seeds=None if d.get("seeds") is None else tuple(d["seeds"]),
             )
         except KeyError as exc:
             raise AippmsError(f"sweep description is missing {exc}; is this a sweep.json?") from exc

@@ -3,6 +3,8 @@
 Layout of a sweep folder ``DIR``::
 
     DIR/sweep.json                               what was asked (methods, cases, options, world)
+                                                 and what it ran on (``inputs``: the field
+                                                 file's SHA-256, the obstacles, the code version)
     DIR/.lock                                    held by the process running a sweep here
     DIR/records/<method>/<case>/seed<k>.json     one episode record per run (the source of truth)
     DIR/table.csv, DIR/table.parquet             one row per run, rebuilt from the records
@@ -12,12 +14,14 @@ Every file is written atomically (temporary file + rename), so an interrupted sw
 whole files. A rerun with the same settings skips the runs whose record exists and passes the record
 checks (:func:`record_status`; a corrupt file is named and run again); a rerun with
 *different* planner options or world settings for a method already in the folder is refused, because
-it would mix two experiments in one table.
+it would mix two experiments in one table; so is a rerun after the ``--field`` file changed content
+(its SHA-256 is pinned in ``sweep.json``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
 import os
@@ -29,7 +33,12 @@ from typing import Any
 
 from aippms_opt.errors import AippmsError, RecordError
 from aippms_opt.experiments.spec import SweepSpec, Task, record_path
-from aippms_opt.record import atomic_write_text, load_record_dict
+from aippms_opt.record import (
+    MAX_RECORD_BYTES,
+    atomic_write_text,
+    load_record_dict,
+    read_bounded,
+)
 
 __all__ = [
     "SWEEP_FILE",
@@ -44,6 +53,9 @@ __all__ = [
     "record_status",
     "RecordState",
     "sweep_running",
+    "sweep_inputs",
+    "file_digest",
+    "remove_stale_temporaries",
 ]
 
 SWEEP_FILE = "sweep.json"
@@ -99,19 +111,41 @@ def load_manifest(out: str | Path) -> dict[str, Any] | None:
     if not path.exists():
         return None
     try:
-        data = json.loads(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as exc:
+        raw = read_bounded(path, MAX_RECORD_BYTES, what="sweep description")
+    except RecordError as exc:
+        raise SweepFolderError(str(exc)) from None
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except (RecursionError, ValueError) as exc:
+        if isinstance(exc, UnicodeDecodeError):
+            raise SweepFolderError(
+                f"{path} is not text (binary bytes at offset {exc.start}): the file is damaged; "
+                "restore it from a copy or start a new --out folder."
+            ) from None
+        if isinstance(exc, json.JSONDecodeError):
+            raise SweepFolderError(
+                f"{path} is not valid JSON ({exc}); restore it or start a new --out folder."
+            ) from None
         raise SweepFolderError(
-            f"{path} is not text (binary bytes at offset {exc.start}): the file is damaged; "
-            "restore it from a copy or start a new --out folder."
-        ) from None
-    except json.JSONDecodeError as exc:
-        raise SweepFolderError(
-            f"{path} is not valid JSON ({exc}); restore it or start a new --out folder."
+            f"{path} is damaged ({type(exc).__name__}: {str(exc)[:200]}); restore it or start a "
+            "new --out folder."
         ) from None
     if not isinstance(data, dict) or "spec" not in data:
         raise SweepFolderError(f"{path} is not an aippms sweep description.")
     _check_spec(path, data["spec"])
+    targets, sessions = data.get("targets", {}), data.get("sessions", [])
+    if not isinstance(targets, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in targets.items()
+    ):
+        raise SweepFolderError(
+            f"{path} is damaged: targets should map method names to 'module:Class', got "
+            f"{targets!r}; restore the file from a copy or start a new --out folder."
+        )
+    if not isinstance(sessions, list) or not all(isinstance(x, dict) for x in sessions):
+        raise SweepFolderError(
+            f"{path} is damaged: sessions should be a list of objects, got {sessions!r}; restore "
+            "the file from a copy or start a new --out folder."
+        )
     return data
 
 
@@ -144,6 +178,12 @@ def _check_spec(path: Path, spec: Any) -> None:
     for field in ("options", "world"):
         if not isinstance(spec.get(field, {}), dict):
             raise damaged(field, "an object")
+    seeds = spec.get("seeds")
+    if seeds is not None and not (
+        isinstance(seeds, list)
+        and all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in seeds)
+    ):
+        raise damaged("seeds", "a list of integers >= 0")
 
 
 def _write_manifest(out: Path, data: dict[str, Any]) -> None:
@@ -162,9 +202,29 @@ def prepare_folder(out: str | Path, spec: SweepSpec, targets: dict[str, str]) ->
         When ``out`` was made with other settings for a method of ``spec`` or other world settings.
     """
     data, merged = check_folder(Path(out), spec, targets)
+    remove_stale_temporaries(out)
     _write_manifest(Path(out), data)
     (Path(out) / "records").mkdir(exist_ok=True)
     return merged
+
+
+def remove_stale_temporaries(out: str | Path) -> list[Path]:
+    """Delete the temporary files a killed writer left in ``out`` (``.sweep.json.*.tmp``, and
+    ``.seed<k>.json.*.tmp`` under ``records``); call it only while holding :func:`folder_lock`
+    (no other writer can then be mid-write). Returns what was removed."""
+    out = Path(out)
+    found = list(out.glob(f".{SWEEP_FILE}.*.tmp"))
+    if (out / "records").is_dir():
+        found += list((out / "records").glob("*/*/.seed*.json.*.tmp"))
+    removed = []
+    for path in found:
+        try:
+            if path.is_file() and not path.is_symlink():
+                path.unlink()
+                removed.append(path)
+        except OSError:
+            pass
+    return removed
 
 
 def check_folder(
@@ -206,13 +266,70 @@ def check_folder(
                     f"{targets[m]}; use a new --out folder."
                 )
         merged = _merge(raw, spec)
+    inputs = sweep_inputs(spec)
+    if old is not None:
+        old_inputs = old.get("inputs")
+        if old_inputs is not None and not isinstance(old_inputs, dict):
+            raise SweepFolderError(
+                f"{out / SWEEP_FILE} is damaged: inputs should be an object, got "
+                f"{old_inputs!r}; restore the file from a copy or start a new --out folder."
+            )
+        if old_inputs:
+            _check_inputs(out, old_inputs, inputs)
+            inputs = {**inputs, "code_version": old_inputs.get("code_version")}
     data = {
         "version": MANIFEST_VERSION,
         "spec": merged.to_dict(),
         "targets": {**stored_targets, **targets},
+        "inputs": inputs,
         "sessions": sessions,
     }
     return data, merged
+
+
+def file_digest(path: str | Path) -> str:
+    """The SHA-256 of the file at ``path`` (hex), read in chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(2**20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sweep_inputs(spec: SweepSpec) -> dict[str, Any]:
+    """What the runs of ``spec`` are made from beyond its settings: the content of a ``--field``
+    file (``{"path", "sha256", "bytes"}``), the obstacles and the code version."""
+    from aippms_opt import __version__
+
+    field = spec.world.get("field")
+    pinned: dict[str, Any] = {"code_version": __version__, "field": None}
+    if isinstance(field, str):
+        path = Path(field.partition("::")[0])
+        try:
+            pinned["field"] = {
+                "path": str(path),
+                "sha256": file_digest(path),
+                "bytes": path.stat().st_size,
+            }
+        except OSError as exc:
+            raise SweepFolderError(f"cannot read the field file {path} ({exc}).") from None
+    pinned["obstacles"] = spec.world.get("obstacles", [])
+    return pinned
+
+
+def _check_inputs(out: Path, old: dict[str, Any], new: dict[str, Any]) -> None:
+    """Refuse to extend a sweep whose field file changed content since its runs were made."""
+    was, now = old.get("field"), new.get("field")
+    if not isinstance(was, dict) or not isinstance(now, dict):
+        return
+    if was.get("sha256") != now.get("sha256"):
+        raise SweepFolderError(
+            f"the field file {now['path']} has changed since the runs in {out} were made "
+            f"(sha256 {str(was.get('sha256'))[:12]}..., {was.get('bytes')} bytes then; "
+            f"{now['sha256'][:12]}..., {now['bytes']} bytes now): its runs would mix two maps. "
+            f"Restore the original file to finish the sweep, or run the new map in a new --out "
+            "folder."
+        )
 
 
 def _as_json(settings: Any) -> Any:
@@ -230,10 +347,19 @@ def _merge(raw: dict[str, Any], spec: SweepSpec) -> SweepSpec:
         methods=tuple(methods),
         budgets=tuple(sorted(set(raw["budgets"]) | set(spec.budgets))),
         sigmas=tuple(sorted(set(raw["sigmas"]) | set(spec.sigmas))),
-        trials=max(int(raw["trials"]), spec.trials),
         options=options,
         world=dict(spec.world),
+        **_merged_seeds(raw, spec),
     )
+
+
+def _merged_seeds(raw: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
+    """``{"trials": k}`` or ``{"seeds": [...]}``: the union of the folder's seeds and ``spec``'s."""
+    old = raw.get("seeds")
+    if old is None and spec.seeds is None:
+        return {"trials": max(int(raw["trials"]), spec.trials)}
+    seeds = set(range(int(raw["trials"])) if old is None else old) | set(spec.seed_list)
+    return {"seeds": tuple(sorted(seeds)), "trials": len(seeds)}
 
 
 def add_session(out: str | Path, session: dict[str, Any]) -> None:

@@ -16,7 +16,8 @@ Guarantees
   dies (SIGKILL included): ``PR_SET_PDEATHSIG`` on Linux plus a watchdog thread polling the
   parent's process id (:func:`~aippms_opt.experiments.worker.exit_with_parent`).
 * **A failing run does not stop the sweep.** An exception inside a run becomes an error record
-  (``status = "error"``); a worker process that dies (killed, out of memory, a crash in native
+  (``status = "error"``); every run runs in a worker process (one with ``workers=1``), and a worker
+  process that dies (killed, out of memory, a crash in native
   code) is replaced, the runs it took down are retried one at a time (with a warning naming them),
   and a run that kills its worker again is recorded as an error. Reruns skip error records unless
   ``retry_failed=True`` and say how many there are.
@@ -53,7 +54,13 @@ from aippms_opt.experiments.store import add_session, folder_lock, prepare_folde
 from aippms_opt.experiments.worker import error_record, execute_task, init_worker
 from aippms_opt.record import atomic_write_text
 
-__all__ = ["SweepSummary", "run_sweep", "DaskNotAvailableError", "WORKER_DIED"]
+__all__ = [
+    "SweepSummary",
+    "run_sweep",
+    "DaskNotAvailableError",
+    "WORKER_DIED",
+    "DASK_WORKER_TIMEOUT",
+]
 
 #: The error message of a run whose worker process died twice while running it.
 WORKER_DIED = (
@@ -128,6 +135,7 @@ def run_sweep(
     write_tables: bool = True,
     on_result: ResultHandler | None = None,
     mp_context: str | None = None,
+    in_process: bool = False,
 ) -> SweepSummary:
     """Run every task of ``spec`` whose record is not yet in ``out``.
 
@@ -138,7 +146,9 @@ def run_sweep(
     out
         The sweep folder (created if needed; see :mod:`aippms_opt.experiments.store`).
     workers
-        Worker processes on this machine (1 = run in this process).
+        Worker processes on this machine (1 = one worker process, so that a run that crashes
+        its process, in native code or by ``os._exit``, is recorded as failed like any worker's
+        and the sweep goes on).
     scheduler
         A Dask scheduler address (``"tcp://host:8786"``) or a ``dask.distributed.Client``; when
         given, ``workers`` is ignored and the cluster runs the tasks.
@@ -153,6 +163,9 @@ def run_sweep(
     mp_context
         Multiprocessing start method for ``workers > 1`` (default ``"forkserver"`` where available,
         else ``"spawn"``; never ``"fork"``, which is unsafe with threads).
+    in_process
+        Run every task in this process instead (no worker start-up; for debugging a planner
+        under a debugger). A run that crashes the process then ends the sweep.
 
     Raises
     ------
@@ -177,6 +190,7 @@ def run_sweep(
                 write_tables=write_tables,
                 on_result=on_result,
                 mp_context=mp_context,
+                in_process=in_process,
             )
     finally:
         if own_client:
@@ -195,6 +209,7 @@ def _sweep(
     write_tables: bool,
     on_result: ResultHandler | None,
     mp_context: str | None,
+    in_process: bool = False,
 ) -> SweepSummary:
     prepare_folder(out, spec, targets)
     started = time.perf_counter()
@@ -246,10 +261,10 @@ def _sweep(
     try:
         if client is not None:
             _run_dask(todo, client, handle)
-        elif workers == 1 or len(todo) <= 1:
+        elif in_process:
             for task in todo:
                 handle(task, execute_task(task))
-        else:
+        elif todo:
 
             def died(tasks: list[Task]) -> None:
                 summary.worker_deaths.extend(t.key for t in tasks)
@@ -304,7 +319,10 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 
 
 def _session(summary: SweepSummary, workers: int, scheduler: Any) -> dict[str, Any]:
+    from aippms_opt import __version__
+
     return {
+        "code_version": __version__,
         "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "elapsed": summary.elapsed,
         "ran": summary.ran,
@@ -458,9 +476,35 @@ def _connect(scheduler: Any, timeout: float = 10.0):
         ) from exc
 
 
+#: Seconds a sweep waits for a Dask cluster without workers to get one before giving up.
+DASK_WORKER_TIMEOUT = 60.0
+
+
+def _wait_for_workers(client: Any) -> None:
+    """Return once the cluster has a worker; say that it is waiting, and give up with a message
+    after :data:`DASK_WORKER_TIMEOUT` seconds."""
+    try:
+        if client.scheduler_info().get("workers"):
+            return
+    except Exception:  # noqa: BLE001 - the wait below reports a dead scheduler as well
+        pass
+    address = getattr(getattr(client, "scheduler", None), "address", "the scheduler")
+    _warn(f"the Dask cluster at {address} has no workers yet; waiting up to "
+          f"{DASK_WORKER_TIMEOUT:g} s for one")  # fmt: skip
+    try:
+        client.wait_for_workers(1, timeout=DASK_WORKER_TIMEOUT)
+    except Exception as exc:  # noqa: BLE001 - dask raises TimeoutError (or its own) here
+        raise AippmsError(
+            f"the Dask cluster at {address} has no workers (waited {DASK_WORKER_TIMEOUT:g} s; "
+            f"{type(exc).__name__}); start some with 'dask worker {address}' and rerun."
+        ) from None
+
+
 def _run_dask(tasks: list[Task], client: Any, handle: ResultHandler) -> None:
     """Run ``tasks`` on a Dask cluster (its workers need aippms_opt and any custom planner)."""
     dd = _import_dask()
+    if tasks:
+        _wait_for_workers(client)
     futures: dict[Any, Task] = {}
     try:
         stamp = f"{time.time_ns():x}"

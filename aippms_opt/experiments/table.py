@@ -217,7 +217,9 @@ def audit_folder(out: str | Path) -> FolderAudit:
         world, options = dict(spec.get("world", {})), dict(spec.get("options", {}))
         expected = {
             f"{m}/{case_name(float(b), float(s))}/seed{k}": (m, float(b), float(s), k)
-            for k in range(int(spec["trials"]))
+            for k in (
+                spec["seeds"] if spec.get("seeds") is not None else range(int(spec["trials"]))
+            )
             for b in spec["budgets"]
             for s in spec["sigmas"]
             for m in spec["methods"]
@@ -299,7 +301,9 @@ def _mismatch(data: dict[str, Any], world: dict[str, Any], options: dict[str, An
     """Why a record was made with other world or planner settings than the sweep's ("" if not)."""
     case, settings = data["case"], data.get("settings") or {}
     for k, v in world.items():
-        if k in case and _plain(case[k]) != _plain(v):
+        # None is "the world's default" (e.g. --field without --goal: the domain's top-right
+        # corner); the record holds the point it resolved to
+        if v is not None and k in case and _plain(case[k]) != _plain(v):
             return f"world {k} = {case[k]!r}, the sweep's is {v!r}"
     if data.get("status") == "error":
         return ""

@@ -1,10 +1,11 @@
 """What runs inside a worker: one task to one episode record (as a plain dictionary).
 
 :func:`execute_task` never raises for a failing run: an exception inside the planner or the
-simulator becomes an *error record* (``status = "error"``, the message and traceback in ``error``),
-so the sweep goes on and the failure is on disk for inspection. Only ``KeyboardInterrupt`` and
-``SystemExit`` pass through. The parent process writes the returned dictionary (so a Dask worker on
-another machine needs no shared disk).
+simulator, or a finished run whose record fails :func:`~aippms_opt.record.check_record` (a metric
+that overflowed to inf, say), becomes an *error record* (``status = "error"``, the message and
+traceback in ``error``), so the sweep goes on and the failure is on disk for inspection. Only
+``KeyboardInterrupt`` and ``SystemExit`` pass through. The parent process writes the returned
+dictionary (so a Dask worker on another machine needs no shared disk).
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from aippms_opt.errors import RecordError
 from aippms_opt.experiments.spec import Task
-from aippms_opt.record import EpisodeRecord
+from aippms_opt.record import EpisodeRecord, check_record
 
 __all__ = ["execute_task", "error_record", "init_worker", "exit_with_parent", "BLAS_ENV"]
 
@@ -117,7 +119,16 @@ def execute_task(task: Task) -> dict[str, Any]:
         # the record is filed under the name the sweep asked for, which for a planner registered
         # under another name differs from the class's own ``name``
         record.method = task.method
-        return record.to_dict()
+        data = record.to_dict()
+        try:
+            check_record(data)
+        except RecordError as exc:  # e.g. a metric that overflowed to inf: a failure, not data
+            return error_record(
+                task,
+                f"InvalidRecord: the run finished but its record fails the record checks ({exc})",
+                wall_time=time.perf_counter() - t0,
+            )
+        return data
     except Exception as exc:  # noqa: BLE001 - a failing run is data, the sweep goes on
         message = f"{type(exc).__name__}: {exc}"
         return error_record(task, message, traceback.format_exc(), time.perf_counter() - t0)
