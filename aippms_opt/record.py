@@ -79,6 +79,8 @@ STATUSES: tuple[str, ...] = (
     "interrupted",
     "error",
 )
+#: The types a JSON number parses to (bool, a subclass of int, is not one of them).
+_NUMBER = frozenset({int, float})
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 #: The mode of every file the package writes: the usual ``0o666`` less the umask (``mkstemp``
@@ -97,7 +99,11 @@ class Observation:
     budget_spent: float
 
     def __post_init__(self) -> None:
-        x = tuple(float(v) for v in np.asarray(self.x, dtype=float).reshape(-1))
+        raw = self.x
+        if type(raw) in (list, tuple) and len(raw) == 2 and all(type(v) in _NUMBER for v in raw):
+            x = (float(raw[0]), float(raw[1]))  # the common case, without numpy (fast checks)
+        else:
+            x = tuple(float(v) for v in np.asarray(raw, dtype=float).reshape(-1))
         if len(x) != 2 or not all(math.isfinite(v) for v in x):
             raise RecordError(f"observation x must be two finite numbers [x, y], got {self.x!r}.")
         if not math.isfinite(self.value):
@@ -377,7 +383,11 @@ def _number(m: dict[str, Any], key: str, lo: float, hi: float = math.inf) -> flo
 
 def _series(m: dict[str, Any], key: str, length: int, budget: float) -> list[float]:
     values = m.get(key)
-    if not isinstance(values, list) or not all(_finite(v) for v in values):
+    if (
+        not isinstance(values, list)
+        or not all(type(v) in _NUMBER for v in values)
+        or not np.isfinite(np.array(values, dtype=float)).all()
+    ):
         raise RecordError(f"metric {key!r} must be a list of finite numbers.")
     if len(values) != length:
         raise RecordError(

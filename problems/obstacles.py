@@ -11,6 +11,7 @@ as its circumscribed 64-gon, so the length it gives around a disc is at most 0.1
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 from dataclasses import dataclass
@@ -232,31 +233,142 @@ def check_obstacles(obstacles: object, bounds: Bounds) -> tuple[Disc | Polygon, 
     return items
 
 
+class _Scene:
+    """The obstacles of a world as arrays, built once per obstacle tuple (:func:`_scene`).
+
+    Discs are tested all at once (the distance of a segment to every centre); polygons one by
+    one behind a bounding-box test. The vertices of the shortest-path graph (discs as their
+    circumscribed 64-gons, polygons pushed out a little: ``polygon()``) carry their neighbours
+    on their own obstacle, so that only tangent edges enter the search.
+    """
+
+    def __init__(self, obstacles: tuple[Disc | Polygon, ...]) -> None:
+        self.obstacles = obstacles
+        disc = [k for k, ob in enumerate(obstacles) if isinstance(ob, Disc)]
+        self.disc_index = np.array(disc, dtype=np.intp)
+        self.centers = np.array([obstacles[k].center for k in disc], dtype=float).reshape(-1, 2)
+        self.radii = np.array([obstacles[k].radius for k in disc], dtype=float)
+        self.poly_index = [k for k, ob in enumerate(obstacles) if not isinstance(ob, Disc)]
+        boxes = [(obstacles[k].vertices.min(axis=0), obstacles[k].vertices.max(axis=0))
+                 for k in self.poly_index]  # fmt: skip
+        self.poly_lo = np.array([b[0] for b in boxes], dtype=float).reshape(-1, 2)
+        self.poly_hi = np.array([b[1] for b in boxes], dtype=float).reshape(-1, 2)
+        self._graph: dict[Bounds, tuple[np.ndarray, ...]] = {}
+
+    # ------------------------------------------------------------------ crossing tests
+    def inside(self, x: np.ndarray) -> int | None:
+        """Index of the first obstacle whose interior holds ``x [2]`` (as :func:`inside_any`)."""
+        tol = _EPS * max(1.0, float(np.abs(x).max()))
+        hits = []
+        if len(self.radii):
+            sd = np.linalg.norm(self.centers - x, axis=1) - self.radii
+            k = np.flatnonzero(sd < -tol)
+            if len(k):
+                hits.append(int(self.disc_index[k[0]]))
+        for i, k in enumerate(self.poly_index):
+            if hits and k > hits[0]:
+                break
+            if np.all(x >= self.poly_lo[i]) and np.all(x <= self.poly_hi[i]):
+                sd, _ = self.obstacles[k].signed_distance(x[None])
+                if sd[0] < -tol:
+                    hits.append(k)
+                    break
+        return min(hits) if hits else None
+
+    def crossing(self, a: np.ndarray, b: np.ndarray) -> int | None:
+        """Index of the first obstacle the segment ``a -> b`` enters (as :func:`first_crossing`)."""
+        hits = []
+        if len(self.radii):
+            ab = b - a
+            denom = max(float(ab @ ab), 1e-300)
+            t = np.clip((self.centers - a) @ ab / denom, 0.0, 1.0)
+            dist = np.linalg.norm(self.centers - (a + t[:, None] * ab), axis=1)
+            k = np.flatnonzero(dist < self.radii * (1 - 1e-9))
+            if len(k):
+                hits.append(int(self.disc_index[k[0]]))
+        if self.poly_index:
+            lo, hi = np.minimum(a, b), np.maximum(a, b)
+            near = np.flatnonzero(
+                np.all(self.poly_hi >= lo - _EPS, axis=1)
+                & np.all(self.poly_lo <= hi + _EPS, axis=1)
+            )
+            for i in near:
+                k = self.poly_index[i]
+                if hits and k > hits[0]:
+                    break
+                if self.obstacles[k].crosses(a, b):
+                    hits.append(k)
+                    break
+        return min(hits) if hits else None
+
+    # ------------------------------------------------------------------- the search graph
+    def graph(self, bounds: Bounds) -> tuple[np.ndarray, ...]:
+        """``(verts [V, 2], prev [V, 2], next [V, 2], owner [V], usable [V])`` of the vertices
+        inside ``bounds`` and outside every other obstacle."""
+        if bounds not in self._graph:
+            verts, prev, nxt, owner, convex = [], [], [], [], []
+            for k, ob in enumerate(self.obstacles):
+                v = ob.polygon()
+                a, c = np.roll(v, 1, axis=0), np.roll(v, -1, axis=0)
+                turn = (v[:, 0] - a[:, 0]) * (c[:, 1] - v[:, 1]) - (v[:, 1] - a[:, 1]) * (
+                    c[:, 0] - v[:, 0]
+                )
+                verts.append(v)
+                prev.append(a)
+                nxt.append(c)
+                owner.append(np.full(len(v), k))
+                convex.append(turn > 0)  # counter-clockwise: a shortest path bends only here
+            V = np.vstack(verts)
+            (x0, x1), (y0, y1) = bounds
+            usable = np.concatenate(convex) & (V[:, 0] >= x0) & (V[:, 0] <= x1)
+            usable &= (V[:, 1] >= y0) & (V[:, 1] <= y1)
+            for i in np.flatnonzero(usable):
+                if self.inside(V[i]) is not None:
+                    usable[i] = False
+            self._graph[bounds] = (
+                V,
+                np.vstack(prev),
+                np.vstack(nxt),
+                np.concatenate(owner),
+                usable,
+            )
+        return self._graph[bounds]
+
+
+@functools.lru_cache(maxsize=64)
+def _scene(obstacles: tuple[Disc | Polygon, ...]) -> _Scene:
+    return _Scene(obstacles)
+
+
 def inside_any(x: np.ndarray, obstacles: tuple[Disc | Polygon, ...]) -> int | None:
     """Index of the first obstacle whose interior holds point ``x [2]``, or None."""
-    for k, ob in enumerate(obstacles):
-        sd, _ = ob.signed_distance(np.asarray(x, dtype=float)[None])
-        if sd[0] < -_EPS * max(1.0, float(np.abs(x).max())):
-            return k
-    return None
+    if not obstacles:
+        return None
+    return _scene(tuple(obstacles)).inside(np.asarray(x, dtype=float))
 
 
 def first_crossing(
     a: np.ndarray, b: np.ndarray, obstacles: tuple[Disc | Polygon, ...]
 ) -> int | None:
     """Index of the first obstacle the segment ``a -> b`` enters, or None."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    for k, ob in enumerate(obstacles):
-        if ob.crosses(a, b):
-            return k
-    return None
+    if not obstacles:
+        return None
+    return _scene(tuple(obstacles)).crossing(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
 
 
-def _visible(a: np.ndarray, b: np.ndarray, polys: list[np.ndarray]) -> bool:
-    for poly in polys:
-        if Polygon(poly).crosses(a, b):
-            return False
-    return True
+def _cross(d: np.ndarray, e: np.ndarray) -> np.ndarray:
+    return d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
+
+
+def _tangent(p: np.ndarray, w: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Whether the line ``p -> w`` touches, at ``w``, the obstacle whose boundary runs
+    ``a -> w -> c``: both neighbours on one side (or on the line)."""
+    d = w - p
+    s1, s2 = _cross(d, a - w), _cross(d, c - w)
+    scale = np.maximum(np.linalg.norm(d, axis=-1), 1e-300) * np.maximum(
+        np.linalg.norm(a - w, axis=-1) + np.linalg.norm(c - w, axis=-1), 1e-300
+    )
+    return s1 * s2 >= -1e-12 * scale**2
 
 
 def shortest_path(
@@ -264,47 +376,57 @@ def shortest_path(
 ) -> np.ndarray | None:
     """The shortest path ``[m, 2]`` from ``start`` to ``goal`` around the obstacles, or None.
 
-    A visibility graph over the obstacles' vertices (discs as circumscribed 64-gons) inside the
-    domain, searched with Dijkstra. Without obstacles in the way it is the straight segment.
+    The visibility graph over the obstacles' vertices (discs as circumscribed 64-gons) inside the
+    domain, searched with A* (the straight-line distance to the goal as the heuristic). Only
+    tangent edges are generated (a shortest path leaves and meets each obstacle tangentially and
+    bends only at convex vertices), and an edge's visibility is tested only when the search
+    reaches it, so the cost grows with the obstacles near the path rather than with the square
+    of all vertices. Without obstacles in the way it is the straight segment.
     """
     s, g = _point("start", start), _point("goal", goal)
-    if not obstacles or first_crossing(s, g, obstacles) is None:
+    if not obstacles:
         return np.array([s, g])
-    polys = [ob.polygon() for ob in obstacles]
-    (x0, x1), (y0, y1) = bounds
-    verts = np.vstack(polys)
-    keep = (verts[:, 0] >= x0) & (verts[:, 0] <= x1) & (verts[:, 1] >= y0) & (verts[:, 1] <= y1)
-    verts = verts[keep]
-    # drop vertices inside another obstacle
-    verts = np.array([v for v in verts if inside_any(v, obstacles) is None], dtype=float).reshape(
-        -1, 2
-    )
-    nodes = np.vstack([s, g, verts])
-    m = len(nodes)
-    dist = np.full(m, math.inf)
-    prev = np.full(m, -1)
-    dist[0] = 0.0
-    done = np.zeros(m, dtype=bool)
-    heap = [(0.0, 0)]
+    scene = _scene(tuple(obstacles))
+    if scene.crossing(s, g) is None:
+        return np.array([s, g])
+    V, prev, nxt, owner, usable = scene.graph(tuple(tuple(b) for b in bounds))  # type: ignore[arg-type]
+    m = len(V)
+    nodes = np.vstack([V, s, g])
+    S, G = m, m + 1
+    dist = np.full(m + 2, math.inf)
+    parent = np.full(m + 2, -1)
+    done = np.zeros(m + 2, dtype=bool)
+    done[:m] = ~usable
+    dist[S] = 0.0
+    heap: list[tuple[float, float, int, int]] = [(float(np.linalg.norm(g - s)), 0.0, S, S)]
+    h = np.linalg.norm(V - g, axis=1)
     while heap:
-        d, i = heapq.heappop(heap)
-        if done[i]:
+        _, d, j, i = heapq.heappop(heap)
+        if done[j]:
             continue
-        done[i] = True
-        if i == 1:
+        if i != j and scene.crossing(nodes[i], nodes[j]) is not None:
+            continue  # the edge is blocked: this entry dies, another may reach j
+        done[j], dist[j], parent[j] = True, d, i
+        if j == G:
             break
-        for j in range(m):
-            if done[j]:
-                continue
-            nd = d + float(np.linalg.norm(nodes[j] - nodes[i]))
-            if nd < dist[j] and first_crossing(nodes[i], nodes[j], obstacles) is None:
-                dist[j], prev[j] = nd, i
-                heapq.heappush(heap, (nd, j))
-    if not math.isfinite(dist[1]):
+        p = nodes[j]
+        ok = ~done[:m] & _tangent(p, V, prev, nxt)
+        if j < m:  # leave j's own obstacle tangentially too
+            ok &= _tangent(V, p, prev[j], nxt[j])
+            ok[j] = False
+        cand = np.flatnonzero(ok)
+        step = np.linalg.norm(V[cand] - p, axis=1)
+        for w, c, f in zip(
+            cand.tolist(), (d + step).tolist(), (d + step + h[cand]).tolist(), strict=True
+        ):
+            heapq.heappush(heap, (f, c, w, j))
+        to_goal = d + float(np.linalg.norm(g - p))
+        heapq.heappush(heap, (to_goal, to_goal, G, j))
+    if not done[G]:
         return None
-    path = [1]
-    while path[-1] != 0:
-        path.append(int(prev[path[-1]]))
+    path = [G]
+    while path[-1] != S:
+        path.append(int(parent[path[-1]]))
     return nodes[path[::-1]]
 
 
