@@ -347,7 +347,7 @@ def _cmd_methods(args: argparse.Namespace) -> int:
 
 def _cmd_animate(args: argparse.Namespace) -> int:
     from aippms_opt.animation import animate_episode
-    from aippms_opt.record import EpisodeRecord
+    from aippms_opt.record import EpisodeRecord, load_record_dict
 
     folder = Path(args.dir)
     source = folder if folder.is_file() else folder / "episode.json"
@@ -360,7 +360,8 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     if not (args.fps > 0 and args.fps < 1000):
         raise UsageError(f"--fps must be a number in (0, 1000), got {args.fps:g}.")
     out = Path(args.out) if args.out else source.with_suffix(".gif")
-    path = animate_episode(EpisodeRecord.load(source), out, fps=args.fps, dpi=args.dpi)
+    record = EpisodeRecord.from_dict(load_record_dict(source))  # checked: no point off the map
+    path = animate_episode(record, out, fps=args.fps, dpi=args.dpi)
     print(f"wrote {path}")
     return 0
 

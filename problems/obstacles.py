@@ -108,6 +108,26 @@ def _point_in_polygon(p: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (np.sum(straddle & (x < xint), axis=1) % 2) == 1
 
 
+def _edges_crossing(v: np.ndarray) -> tuple[int, int] | None:
+    """The first pair ``(i, j)`` of non-adjacent edges of the closed polyline ``v [m, 2]`` (edge
+    ``i`` runs ``v[i] -> v[i+1]``) that properly cross, or None."""
+    m = len(v)
+    a, b = v, np.roll(v, -1, axis=0)
+    i, j = np.triu_indices(m, k=2)
+    keep = (j - i) % m != m - 1  # the first and the last edge share a vertex
+    i, j = i[keep], j[keep]
+
+    def side(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+    scale = float(np.ptp(v, axis=0).max()) ** 2 * 1e-12
+    d1, d2 = side(a[i], b[i], a[j]), side(a[i], b[i], b[j])
+    d3, d4 = side(a[j], b[j], a[i]), side(a[j], b[j], b[i])
+    hit = (d1 * d2 < -(scale**2)) & (d3 * d4 < -(scale**2))
+    k = np.flatnonzero(hit)
+    return (int(i[k[0]]), int(j[k[0]])) if len(k) else None
+
+
 @dataclass(frozen=True, eq=False)
 class Polygon:
     """A keep-out simple polygon (vertices in order, either orientation, at least 3)."""
@@ -127,6 +147,14 @@ class Polygon:
             raise ProblemError(
                 "Polygon vertices must be at least 3 finite points [[x, y], ...], got shape "
                 f"{v.shape}."
+            )
+        crossing = _edges_crossing(v)
+        if crossing is not None:
+            i, j = crossing
+            raise ProblemError(
+                f"Polygon edges {i} and {j} cross each other (a self-intersecting polygon such as "
+                "a bowtie); give the vertices in order round a simple region, or split it into "
+                "several polygons."
             )
         area = 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
         if abs(area) <= 1e-12:
@@ -194,7 +222,12 @@ def obstacle_from_dict(data: object) -> Disc | Polygon:
     ``{"kind": "polygon", "vertices": [[x, y], ...]}`` (an obstacle is returned as is)."""
     if isinstance(data, (Disc, Polygon)):
         return data
-    if not isinstance(data, dict) or data.get("kind") not in ("disc", "polygon"):
+    if isinstance(data, dict) and data.get("kind") not in ("disc", "polygon"):
+        raise ProblemError(
+            f"obstacle kind {data.get('kind')!r} is not known; use 'disc' (with 'center' and "
+            f"'radius') or 'polygon' (with 'vertices'), got {data!r}."
+        )
+    if not isinstance(data, dict):
         raise ProblemError(
             "an obstacle is a Disc, a Polygon or a dict {'kind': 'disc', 'center': [x, y], "
             "'radius': r} / {'kind': 'polygon', 'vertices': [[x, y], ...]}, got " + f"{data!r}."
@@ -211,6 +244,11 @@ def check_obstacles(obstacles: object, bounds: Bounds) -> tuple[Disc | Polygon, 
     """The obstacles as a tuple of :class:`Disc` / :class:`Polygon`, each touching the domain."""
     if obstacles is None:
         return ()
+    if isinstance(obstacles, (str, bytes)):
+        raise ProblemError(
+            f"obstacles must be a list of obstacles (Disc, Polygon or dicts such as {{'kind': "
+            f"'disc', 'center': [x, y], 'radius': r}}), got the string {obstacles!r}."
+        )
     if isinstance(obstacles, (Disc, Polygon, dict)):
         obstacles = [obstacles]
     try:
@@ -275,6 +313,30 @@ class _Scene:
                     break
         return min(hits) if hits else None
 
+    def inside_mask(self, x: np.ndarray) -> np.ndarray:
+        """Whether each point of ``x [k, 2]`` lies inside some obstacle (as :meth:`inside`).
+
+        Discs through a k-d tree of the points (only pairs closer than the largest radius are
+        looked at), polygons each on the points in its bounding box."""
+        from scipy.spatial import cKDTree
+
+        tol = _EPS * np.maximum(1.0, np.abs(x).max(axis=1))
+        hit = np.zeros(len(x), dtype=bool)
+        if len(self.radii) and len(x):
+            pairs = cKDTree(x).sparse_distance_matrix(
+                cKDTree(self.centers), float(self.radii.max()), output_type="ndarray"
+            )
+            i, j = pairs["i"], pairs["j"]
+            dist = np.linalg.norm(x[i] - self.centers[j], axis=1)  # not the tree's rounding
+            hit[i[dist - self.radii[j] < -tol[i]]] = True
+        for n, k in enumerate(self.poly_index):
+            box = np.all(x >= self.poly_lo[n], axis=1) & np.all(x <= self.poly_hi[n], axis=1)
+            idx = np.flatnonzero(box & ~hit)
+            if len(idx):
+                sd, _ = self.obstacles[k].signed_distance(x[idx])
+                hit[idx[sd < -tol[idx]]] = True
+        return hit
+
     def crossing(self, a: np.ndarray, b: np.ndarray) -> int | None:
         """Index of the first obstacle the segment ``a -> b`` enters (as :func:`first_crossing`)."""
         hits = []
@@ -322,9 +384,7 @@ class _Scene:
             (x0, x1), (y0, y1) = bounds
             usable = np.concatenate(convex) & (V[:, 0] >= x0) & (V[:, 0] <= x1)
             usable &= (V[:, 1] >= y0) & (V[:, 1] <= y1)
-            for i in np.flatnonzero(usable):
-                if self.inside(V[i]) is not None:
-                    usable[i] = False
+            usable[np.flatnonzero(usable)] &= ~self.inside_mask(V[usable])
             self._graph[bounds] = (
                 V,
                 np.vstack(prev),
@@ -332,7 +392,40 @@ class _Scene:
                 np.concatenate(owner),
                 usable,
             )
+            starts = np.cumsum([0] + [len(v) for v in verts])
+            self._disc_first = starts[self.disc_index] if len(self.disc_index) else starts[:0]
+            self._poly_verts = (
+                np.concatenate([np.arange(starts[k], starts[k + 1]) for k in self.poly_index])
+                if self.poly_index
+                else np.zeros(0, dtype=np.intp)
+            )
         return self._graph[bounds]
+
+    def tangent_vertices(self, p: np.ndarray, bounds: Bounds) -> np.ndarray:
+        """Indices of the graph's vertices ``w`` at which the line ``p -> w`` touches the
+        obstacle (:func:`_tangent`), found without testing every vertex: a disc's 64-gon is
+        touched within two vertices of where its circumscribed circle's tangents from ``p``
+        touch (all 64 are tested when ``p`` lies within that circle), a polygon's vertices are
+        all tested."""
+        V, prev, nxt, _, _ = self.graph(bounds)
+        groups = [self._poly_verts]
+        if len(self.radii):
+            rc = self.radii / math.cos(math.pi / _DISC_SIDES) * (1 + 1e-7)
+            diff = p - self.centers
+            d = np.hypot(diff[:, 0], diff[:, 1])
+            phi = np.arctan2(diff[:, 1], diff[:, 0])
+            far = d > rc * (1 + 1e-6)
+            alpha = np.arccos(np.minimum(rc[far] / d[far], 1.0))
+            step = 2 * math.pi / _DISC_SIDES
+            mid = np.concatenate([phi[far] + alpha, phi[far] - alpha]) / step
+            k = np.rint(mid).astype(np.intp)[:, None] + np.arange(-2, 3)[None]
+            first = np.concatenate([self._disc_first[far]] * 2)[:, None]
+            groups.append((first + k % _DISC_SIDES).ravel())
+            near = self._disc_first[~far]
+            if len(near):
+                groups.append((near[:, None] + np.arange(_DISC_SIDES)[None]).ravel())
+        cand = np.concatenate(groups)
+        return cand[_tangent(p, V[cand], prev[cand], nxt[cand])]
 
 
 @functools.lru_cache(maxsize=64)
@@ -389,7 +482,8 @@ def shortest_path(
     scene = _scene(tuple(obstacles))
     if scene.crossing(s, g) is None:
         return np.array([s, g])
-    V, prev, nxt, owner, usable = scene.graph(tuple(tuple(b) for b in bounds))  # type: ignore[arg-type]
+    key = tuple(tuple(float(v) for v in b) for b in bounds)
+    V, prev, nxt, owner, usable = scene.graph(key)  # type: ignore[arg-type]
     m = len(V)
     nodes = np.vstack([V, s, g])
     S, G = m, m + 1
@@ -410,11 +504,10 @@ def shortest_path(
         if j == G:
             break
         p = nodes[j]
-        ok = ~done[:m] & _tangent(p, V, prev, nxt)
+        cand = scene.tangent_vertices(p, key)
+        cand = cand[~done[cand]]
         if j < m:  # leave j's own obstacle tangentially too
-            ok &= _tangent(V, p, prev[j], nxt[j])
-            ok[j] = False
-        cand = np.flatnonzero(ok)
+            cand = cand[_tangent(V[cand], p, prev[j], nxt[j]) & (cand != j)]
         step = np.linalg.norm(V[cand] - p, axis=1)
         for w, c, f in zip(
             cand.tolist(), (d + step).tolist(), (d + step + h[cand]).tolist(), strict=True
