@@ -9,6 +9,9 @@ against the same plan without them.
    world with 10 discs of radius 0.04 and on the same world without them, timed interleaved,
    ``--repeats`` times; the median ratio.
 
+Times are the process's CPU time (``time.process_time``), which a shared, loaded machine
+inflates far less than wall time; run with ``OPENBLAS_NUM_THREADS=1`` so that it is one thread.
+
 Run::
 
     .venv/bin/python benchmarks/bench_obstacles.py
@@ -54,9 +57,9 @@ def build(n: int, seed: int) -> tuple[float, float]:
     start, goal = np.array([0.05, 0.05]), np.array([1.0, 1.0])
     spec = random_discs(n, seed, 0.008, 0.02, start, goal)
     obstacles = [Disc(c, r) for c, r in spec]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     problem = RoverProblem(budget=60, start=tuple(start), obstacles=obstacles)
-    return time.perf_counter() - t0, problem.min_budget
+    return time.process_time() - t0, problem.min_budget
 
 
 def plan_time(problem: RoverProblem) -> float:
@@ -64,9 +67,9 @@ def plan_time(problem: RoverProblem) -> float:
     planner = make_planner("gp-pto")
     planner.reset(facts, problem.planner_rng())
     pos = np.asarray(facts.start, dtype=float)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     planner.plan(RoverState(pos, 0.0, facts.budget, 0, pos[None]), GPBelief())
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def main() -> None:
@@ -81,7 +84,7 @@ def main() -> None:
             t, min_budget = build(n, seed=r)
             times.append(t)
         print(
-            f"build with {n:5d} discs: median {statistics.median(times):.3f} s, "
+            f"build with {n:5d} discs: CPU median {statistics.median(times):.3f} s, "
             f"max {max(times):.3f} s over {args.repeats} worlds (last min_budget {min_budget:g})"
         )
     start, goal = np.array([0.05, 0.05]), np.array([1.0, 1.0])
@@ -98,7 +101,7 @@ def main() -> None:
             times[name].append(plan_time(problem))
     ratios = [a / b for a, b in zip(times["10 discs"], times["no discs"], strict=True)]
     for name, ts in times.items():
-        print(f"GP-PTO first plan, {name}: median {statistics.median(ts):.3f} s")
+        print(f"GP-PTO first plan, {name}: CPU median {statistics.median(ts):.3f} s")
     print(
         f"ratio 10 discs / none: median {statistics.median(ratios):.2f} "
         f"(min {min(ratios):.2f}, max {max(ratios):.2f}, {args.repeats} interleaved pairs)"

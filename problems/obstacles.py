@@ -291,6 +291,10 @@ class _Scene:
                  for k in self.poly_index]  # fmt: skip
         self.poly_lo = np.array([b[0] for b in boxes], dtype=float).reshape(-1, 2)
         self.poly_hi = np.array([b[1] for b in boxes], dtype=float).reshape(-1, 2)
+        self._x_order = np.argsort(self.centers[:, 0], kind="stable")
+        self._x_sorted = self.centers[self._x_order, 0]
+        self._rmax = float(self.radii.max()) if len(self.radii) else 0.0
+        self._rc = self.radii / math.cos(math.pi / _DISC_SIDES) * (1 + 1e-7)  # the 64-gon's
         self._graph: dict[Bounds, tuple[np.ndarray, ...]] = {}
 
     # ------------------------------------------------------------------ crossing tests
@@ -341,13 +345,19 @@ class _Scene:
         """Index of the first obstacle the segment ``a -> b`` enters (as :func:`first_crossing`)."""
         hits = []
         if len(self.radii):
-            ab = b - a
-            denom = max(float(ab @ ab), 1e-300)
-            t = np.clip((self.centers - a) @ ab / denom, 0.0, 1.0)
-            dist = np.linalg.norm(self.centers - (a + t[:, None] * ab), axis=1)
-            k = np.flatnonzero(dist < self.radii * (1 - 1e-9))
-            if len(k):
-                hits.append(int(self.disc_index[k[0]]))
+            # only discs whose centre lies within the largest radius of the segment's x-range
+            i0, i1 = np.searchsorted(
+                self._x_sorted, (min(a[0], b[0]) - self._rmax, max(a[0], b[0]) + self._rmax)
+            )
+            near = self._x_order[i0:i1]
+            if len(near):
+                ab, c = b - a, self.centers[near]
+                denom = max(float(ab @ ab), 1e-300)
+                t = np.clip((c - a) @ ab / denom, 0.0, 1.0)
+                dist = np.linalg.norm(c - (a + t[:, None] * ab), axis=1)
+                k = near[dist < self.radii[near] * (1 - 1e-9)]
+                if len(k):
+                    hits.append(int(self.disc_index[k.min()]))
         if self.poly_index:
             lo, hi = np.minimum(a, b), np.maximum(a, b)
             near = np.flatnonzero(
@@ -401,27 +411,42 @@ class _Scene:
             )
         return self._graph[bounds]
 
-    def tangent_vertices(self, p: np.ndarray, bounds: Bounds) -> np.ndarray:
+    def tangent_vertices(
+        self, p: np.ndarray, bounds: Bounds, wedge: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> np.ndarray:
         """Indices of the graph's vertices ``w`` at which the line ``p -> w`` touches the
-        obstacle (:func:`_tangent`), found without testing every vertex: a disc's 64-gon is
-        touched within two vertices of where its circumscribed circle's tangents from ``p``
-        touch (all 64 are tested when ``p`` lies within that circle), a polygon's vertices are
-        all tested."""
+        obstacle (:func:`_tangent`), found without testing every vertex.
+
+        A disc's 64-gon is touched within two vertices of where its circumscribed circle's
+        tangents from ``p`` touch (all 64 are tested when ``p`` lies within that circle); a
+        polygon's vertices are all tested. With ``wedge = (a, c)``, the neighbours of ``p`` on its
+        own obstacle, only discs whose circle meets the double wedge of lines that touch that
+        obstacle at ``p`` are looked at (a superset of the vertices :func:`_tangent` keeps)."""
         V, prev, nxt, _, _ = self.graph(bounds)
         groups = [self._poly_verts]
         if len(self.radii):
-            rc = self.radii / math.cos(math.pi / _DISC_SIDES) * (1 + 1e-7)
             diff = p - self.centers
             d = np.hypot(diff[:, 0], diff[:, 1])
-            phi = np.arctan2(diff[:, 1], diff[:, 0])
-            far = d > rc * (1 + 1e-6)
-            alpha = np.arccos(np.minimum(rc[far] / d[far], 1.0))
+            keep = None
+            if wedge is not None:
+                e1, e2 = p - wedge[0], wedge[1] - p
+                a1 = math.atan2(e1[1], e1[0])
+                ext = (math.atan2(e2[1], e2[0]) - a1) % math.pi  # convex, counter-clockwise
+                mid = a1 + 0.5 * ext
+                theta = np.arctan2(-diff[:, 1], -diff[:, 0])  # the direction p -> centre
+                off = np.abs((theta - mid + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
+                half = np.arcsin(np.minimum(self._rc / np.maximum(d, 1e-300), 1.0))
+                keep = np.flatnonzero(off <= half + 0.5 * ext + 1e-9)
+            idx = np.arange(len(d)) if keep is None else keep
+            d, phi = d[idx], np.arctan2(diff[idx, 1], diff[idx, 0])
+            far = d > self._rc[idx] * (1 + 1e-6)
+            alpha = np.arccos(np.minimum(self._rc[idx][far] / d[far], 1.0))
             step = 2 * math.pi / _DISC_SIDES
-            mid = np.concatenate([phi[far] + alpha, phi[far] - alpha]) / step
-            k = np.rint(mid).astype(np.intp)[:, None] + np.arange(-2, 3)[None]
-            first = np.concatenate([self._disc_first[far]] * 2)[:, None]
+            at = np.concatenate([phi[far] + alpha, phi[far] - alpha]) / step
+            k = np.rint(at).astype(np.intp)[:, None] + np.arange(-2, 3)[None]
+            first = np.concatenate([self._disc_first[idx][far]] * 2)[:, None]
             groups.append((first + k % _DISC_SIDES).ravel())
-            near = self._disc_first[~far]
+            near = self._disc_first[idx][~far]
             if len(near):
                 groups.append((near[:, None] + np.arange(_DISC_SIDES)[None]).ravel())
         cand = np.concatenate(groups)
@@ -456,10 +481,10 @@ def _cross(d: np.ndarray, e: np.ndarray) -> np.ndarray:
 def _tangent(p: np.ndarray, w: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Whether the line ``p -> w`` touches, at ``w``, the obstacle whose boundary runs
     ``a -> w -> c``: both neighbours on one side (or on the line)."""
-    d = w - p
-    s1, s2 = _cross(d, a - w), _cross(d, c - w)
-    scale = np.maximum(np.linalg.norm(d, axis=-1), 1e-300) * np.maximum(
-        np.linalg.norm(a - w, axis=-1) + np.linalg.norm(c - w, axis=-1), 1e-300
+    d, da, dc = w - p, a - w, c - w
+    s1, s2 = _cross(d, da), _cross(d, dc)
+    scale = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-300) * np.maximum(
+        np.hypot(da[..., 0], da[..., 1]) + np.hypot(dc[..., 0], dc[..., 1]), 1e-300
     )
     return s1 * s2 >= -1e-12 * scale**2
 
@@ -504,7 +529,7 @@ def shortest_path(
         if j == G:
             break
         p = nodes[j]
-        cand = scene.tangent_vertices(p, key)
+        cand = scene.tangent_vertices(p, key, (prev[j], nxt[j]) if j < m else None)
         cand = cand[~done[cand]]
         if j < m:  # leave j's own obstacle tangentially too
             cand = cand[_tangent(V[cand], p, prev[j], nxt[j]) & (cand != j)]
