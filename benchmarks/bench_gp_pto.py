@@ -2,15 +2,13 @@
 
 Online: full episodes for b in {30, 60, 100}; every replanning call is timed (``record.plan_times``)
 and the median / 90th percentile / max over all calls of all seeds are reported, for the paper's
-line
-search ("halving": every search starts at step 100) and for "expand" (starts at twice the last
-accepted step). Offline: one 5000-iteration optimisation from the start (the stop rules of
-docs/method.md §3
-may end it earlier; the iterations actually run are reported).
+line search ("halving": every search starts at step 100) and for "expand" (starts at twice the
+last accepted step). Offline: one 5000-iteration optimisation from the start (the stop rules of
+docs/method.md §3 may end it earlier; the iterations actually run are reported).
 
-The paper's implementation: ~10 s per online call, ~30 s offline (docs/method.md §5). Target: <
-0.1 s per
-online call at b = 100 on this 2-core machine (shared with other jobs: compare rows of one run).
+The paper's implementation: ~10 s per online call, ~30 s offline (docs/method.md §5). Aim: < 0.1 s
+per online call at b = 100 on the machine the script prints (on a machine shared with other jobs,
+compare the rows of one run).
 
 Usage::
 
@@ -20,11 +18,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import platform
-import subprocess
 import time
 
 import numpy as np
+from machine import describe_machine
 from threadpoolctl import threadpool_limits
 
 from aippms_opt.gp import GPBelief
@@ -32,17 +29,6 @@ from aippms_opt.planners.base import RoverState
 from aippms_opt.planners.gp_pto import GPPTOOfflinePlanner, GPPTOPlanner
 from aippms_opt.problems import RoverProblem
 from aippms_opt.simulate import run_episode
-
-
-def _cpu() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        name = next(
-            line.split(":", 1)[1].strip() for line in out.splitlines() if "Model name" in line
-        )
-    except (OSError, StopIteration, subprocess.CalledProcessError):
-        name = platform.processor() or "unknown CPU"
-    return name
 
 
 def online_rows(budgets, seeds, sigma, line_searches):
@@ -116,7 +102,7 @@ def main() -> None:
     seeds = 1 if args.quick else args.seeds
     off_iters = 500 if args.quick else 5000
 
-    print(f"Machine: {_cpu()}, 2 cores, BLAS single-threaded in plan(); sigma_s = {args.sigma}, "
+    print(f"{describe_machine()} BLAS single-threaded in plan(); sigma_s = {args.sigma}, "
           f"seeds 0..{seeds - 1}.\n")  # fmt: skip
     print("### GP-PTO online: time per replanning call\n")
     print("| b | line search | calls | calls at 50 iters | median ms | p90 ms | max ms "
