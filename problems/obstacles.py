@@ -11,6 +11,7 @@ as its circumscribed 64-gon, so the length it gives around a disc is at most 0.1
 
 from __future__ import annotations
 
+import bisect
 import functools
 import heapq
 import math
@@ -224,8 +225,9 @@ def obstacle_from_dict(data: object) -> Disc | Polygon:
         return data
     if isinstance(data, dict) and data.get("kind") not in ("disc", "polygon"):
         raise ProblemError(
-            f"obstacle kind {data.get('kind')!r} is not known; use 'disc' (with 'center' and "
-            f"'radius') or 'polygon' (with 'vertices'), got {data!r}."
+            f"obstacle kind {data.get('kind')!r} is not known: an obstacle is a Disc, a Polygon "
+            f"or a dict of kind 'disc' (with 'center' and 'radius') or 'polygon' (with "
+            f"'vertices'), got {data!r}."
         )
     if not isinstance(data, dict):
         raise ProblemError(
@@ -292,10 +294,32 @@ class _Scene:
         self.poly_lo = np.array([b[0] for b in boxes], dtype=float).reshape(-1, 2)
         self.poly_hi = np.array([b[1] for b in boxes], dtype=float).reshape(-1, 2)
         self._x_order = np.argsort(self.centers[:, 0], kind="stable")
-        self._x_sorted = self.centers[self._x_order, 0]
+        self._x_list = self.centers[self._x_order, 0].tolist()  # for bisect
+        self._y_by_x = self.centers[self._x_order, 1]
         self._rmax = float(self.radii.max()) if len(self.radii) else 0.0
         self._rc = self.radii / math.cos(math.pi / _DISC_SIDES) * (1 + 1e-7)  # the 64-gon's
+        self._build_cells()
         self._graph: dict[Bounds, tuple[np.ndarray, ...]] = {}
+
+    def _build_cells(self) -> None:
+        """A square grid over the disc centres, about four discs a cell: each cell's discs and
+        the circle (cell centre, half diagonal plus the largest ``rc``) that holds their
+        circumscribed circles (:meth:`_in_wedge`)."""
+        n = len(self.radii)
+        if n == 0:
+            self._cell_centers, self._cell_radius, self._cell_discs = np.zeros((0, 2)), 0.0, []
+            return
+        lo, hi = self.centers.min(axis=0), self.centers.max(axis=0)
+        per_axis = max(1, math.isqrt(max(n // 4, 1)))
+        size = np.maximum((hi - lo) / per_axis, 1e-12)
+        ij = np.minimum(((self.centers - lo) / size).astype(np.intp), per_axis - 1)
+        key = ij[:, 0] * per_axis + ij[:, 1]
+        order = np.argsort(key, kind="stable")
+        used, first = np.unique(key[order], return_index=True)
+        self._cell_discs = np.split(order, first[1:])
+        cell_ij = np.column_stack([used // per_axis, used % per_axis])
+        self._cell_centers = lo + (cell_ij + 0.5) * size
+        self._cell_radius = 0.5 * math.hypot(size[0], size[1]) + float(self._rc.max())
 
     # ------------------------------------------------------------------ crossing tests
     def inside(self, x: np.ndarray) -> int | None:
@@ -345,16 +369,20 @@ class _Scene:
         """Index of the first obstacle the segment ``a -> b`` enters (as :func:`first_crossing`)."""
         hits = []
         if len(self.radii):
-            # only discs whose centre lies within the largest radius of the segment's x-range
-            i0, i1 = np.searchsorted(
-                self._x_sorted, (min(a[0], b[0]) - self._rmax, max(a[0], b[0]) + self._rmax)
-            )
+            # only discs whose centre lies within the largest radius of the segment's box
+            ax, ay, bx, by = float(a[0]), float(a[1]), float(b[0]), float(b[1])
+            i0 = bisect.bisect_left(self._x_list, min(ax, bx) - self._rmax)
+            i1 = bisect.bisect_right(self._x_list, max(ax, bx) + self._rmax)
             near = self._x_order[i0:i1]
             if len(near):
-                ab, c = b - a, self.centers[near]
-                denom = max(float(ab @ ab), 1e-300)
-                t = np.clip((c - a) @ ab / denom, 0.0, 1.0)
-                dist = np.linalg.norm(c - (a + t[:, None] * ab), axis=1)
+                cy = self._y_by_x[i0:i1]
+                near = near[(cy > min(ay, by) - self._rmax) & (cy < max(ay, by) + self._rmax)]
+            if len(near):
+                abx, aby = bx - ax, by - ay
+                denom = max(abx * abx + aby * aby, 1e-300)
+                cx, cy = self.centers[near, 0] - ax, self.centers[near, 1] - ay
+                t = np.minimum(np.maximum((cx * abx + cy * aby) / denom, 0.0), 1.0)
+                dist = np.hypot(cx - t * abx, cy - t * aby)
                 k = near[dist < self.radii[near] * (1 - 1e-9)]
                 if len(k):
                     hits.append(int(self.disc_index[k.min()]))
@@ -411,6 +439,34 @@ class _Scene:
             )
         return self._graph[bounds]
 
+    def _in_wedge(self, p: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """Indices of the discs whose circumscribed circle meets the double wedge of the lines
+        through ``p`` that touch the obstacle whose boundary runs ``a -> p -> c`` (convex).
+
+        The line along the wedge's bisector ``m`` and the line to a centre at distance ``d``
+        make an angle ``off``; a circle of radius ``rc`` meets the wedge when ``off <=
+        asin(rc / d) + ext / 2``, tested on cosines: ``|u . m| / d >= cos(asin(s)) cos(ext / 2)
+        - s sin(ext / 2)``, ``s = rc / d``. The same test on the cells of a grid of the centres
+        (each cell a circle holding its discs' circles) first, so that only the discs of the
+        cells it keeps are looked at."""
+        e1, e2 = p - a, c - p
+        e1 = e1 / max(math.hypot(e1[0], e1[1]), 1e-300)
+        e2 = e2 / max(math.hypot(e2[0], e2[1]), 1e-300)
+        m = e1 + e2
+        m = m / max(math.hypot(m[0], m[1]), 1e-300)
+        ce = float(m @ e1)  # cos(ext / 2), ext the wedge's opening (below pi)
+        se = math.sqrt(max(1.0 - ce * ce, 0.0))
+
+        def meets(centers: np.ndarray, radii: np.ndarray | float) -> np.ndarray:
+            u = centers - p
+            d = np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-300)
+            sn = np.minimum(radii / d, 1.0)
+            return np.abs(u @ m) / d >= np.sqrt(1.0 - sn * sn) * ce - sn * se - 1e-7
+
+        cells = np.flatnonzero(meets(self._cell_centers, self._cell_radius))
+        idx = np.concatenate([self._cell_discs[k] for k in cells]) if len(cells) else cells
+        return np.sort(idx[meets(self.centers[idx], self._rc[idx])])
+
     def tangent_vertices(
         self, p: np.ndarray, bounds: Bounds, wedge: tuple[np.ndarray, np.ndarray] | None = None
     ) -> np.ndarray:
@@ -425,20 +481,10 @@ class _Scene:
         V, prev, nxt, _, _ = self.graph(bounds)
         groups = [self._poly_verts]
         if len(self.radii):
-            diff = p - self.centers
+            idx = np.arange(len(self.radii)) if wedge is None else self._in_wedge(p, *wedge)
+            diff = p - self.centers[idx]
             d = np.hypot(diff[:, 0], diff[:, 1])
-            keep = None
-            if wedge is not None:
-                e1, e2 = p - wedge[0], wedge[1] - p
-                a1 = math.atan2(e1[1], e1[0])
-                ext = (math.atan2(e2[1], e2[0]) - a1) % math.pi  # convex, counter-clockwise
-                mid = a1 + 0.5 * ext
-                theta = np.arctan2(-diff[:, 1], -diff[:, 0])  # the direction p -> centre
-                off = np.abs((theta - mid + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
-                half = np.arcsin(np.minimum(self._rc / np.maximum(d, 1e-300), 1.0))
-                keep = np.flatnonzero(off <= half + 0.5 * ext + 1e-9)
-            idx = np.arange(len(d)) if keep is None else keep
-            d, phi = d[idx], np.arctan2(diff[idx, 1], diff[idx, 0])
+            phi = np.arctan2(diff[:, 1], diff[:, 0])
             far = d > self._rc[idx] * (1 + 1e-6)
             alpha = np.arccos(np.minimum(self._rc[idx][far] / d[far], 1.0))
             step = 2 * math.pi / _DISC_SIDES

@@ -19,7 +19,7 @@ from aippms_opt.problems import (
     path_length,
     shortest_path,
 )
-from aippms_opt.problems.obstacles import inside_any
+from aippms_opt.problems.obstacles import _scene, _tangent, inside_any
 
 UNIT = ((0.0, 1.0), (0.0, 1.0))
 
@@ -117,3 +117,26 @@ def test_animate_refuses_a_record_with_a_point_far_off_the_map(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "outside the domain" in err and "Traceback" not in err
     assert not (tmp_path / "a.gif").exists()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_tangent_candidates_hold_every_tangent_vertex_of_a_crowded_scene(seed):
+    """The pruned candidates (a grid of cells, then the discs in the wedge, then +-2 vertices of
+    each circumscribed circle's tangents) against every graph vertex tested one by one."""
+    rng = np.random.default_rng(seed)
+    obstacles = tuple(
+        Disc(rng.uniform(0.0, 1.0, 2), float(rng.uniform(0.008, 0.03))) for _ in range(300)
+    )
+    scene = _scene(obstacles)
+    V, prev, nxt, _, usable = scene.graph(UNIT)
+    assert len(scene._cell_discs) > 16  # the grid of cells is in use
+    for j in rng.choice(np.flatnonzero(usable), 40, replace=False):
+        p = V[j]
+        fast = set(scene.tangent_vertices(p, UNIT, (prev[j], nxt[j])).tolist())
+        every = np.flatnonzero(_tangent(p, V, prev, nxt) & _tangent(V, p, prev[j], nxt[j]) & usable)
+        missing = set(every.tolist()) - fast - {int(j)}
+        assert not missing
+        # and without the wedge (the start and the goal), every vertex tangent at its end
+        q = rng.uniform(0.0, 1.0, 2)
+        every = set(np.flatnonzero(_tangent(q, V, prev, nxt)).tolist())
+        assert every <= set(scene.tangent_vertices(q, UNIT).tolist())
