@@ -114,7 +114,7 @@ def test_pattern_choice_equals_a_brute_force_search(pattern):
     facts = problem.make_facts()
     belief = make_belief(0.1, 1.0)
     belief.add([0.3, 0.7], 0.2, 0.25)  # some data, so the objective is not the prior's
-    settings = CoverageSettings(variance_objective="lattice")
+    settings = CoverageSettings(variance_objective="lattice", refine=0)
     T = 36
     best, scored = best_coverage(pattern, facts, belief, facts.start, T, settings)
     # brute force: every (axis, legs, inset) the geometry allows, plus the direct line
@@ -140,6 +140,22 @@ def test_pattern_choice_equals_a_brute_force_search(pattern):
     assert chosen == key
     assert best.value == pytest.approx(brute[key], rel=1e-9)
     assert len(scored) == len(brute)
+
+
+def test_inset_refinement_never_loses_to_the_grid_and_still_fits():
+    facts = RoverProblem(budget=30, sigma_s=0.1, seed=1).make_facts()
+    belief = make_belief(0.1, 1.0)
+    grid, _ = best_coverage("lawnmower", facts, belief, facts.start, 30, CoverageSettings(refine=0))
+    fine, scored = best_coverage("lawnmower", facts, belief, facts.start, 30, CoverageSettings())
+    assert fine.value <= grid.value
+    assert fine.path.length <= 30 * facts.max_speed
+    steps = np.linalg.norm(np.diff(np.vstack([facts.start, fine.points]), axis=0), axis=1)
+    assert steps.max() <= facts.max_speed * (1 + 1e-12)
+    # the refined value is the score of its own points
+    assert fine.value == pytest.approx(
+        best_coverage("lawnmower", facts, belief, facts.start, 30, CoverageSettings())[0].value,
+        rel=1e-12,
+    )
 
 
 def test_integrated_objective_matches_a_fine_quadrature():

@@ -31,9 +31,11 @@ from aippms_opt.kernels import SquaredExponential
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.coverage_paths import (
     CoveragePath,
+    Routes,
     coverage_paths,
     crosses,
     direct_path,
+    pattern_candidate,
     resample,
 )
 from aippms_opt.planners.grid_common import build_settings, check_int_range
@@ -73,6 +75,10 @@ class CoverageSettings:
         0.5: cell-centred, larger: a smaller pattern; docs/method.md §4).
     max_legs : int
         Most legs (lawnmower) or rings (spiral) tried (40).
+    refine : int
+        The best this many (orientation, leg count) pairs of the grid get their inset refined by
+        a golden-section search within a quarter spacing of their best grid inset (2; 0: the
+        grid only).
     variance_objective : str
         What a candidate is valued by: ``"integrated"`` (the posterior variance integrated over
         the domain in closed form, the default; squared-exponential beliefs) or ``"lattice"`` (the
@@ -86,6 +92,7 @@ class CoverageSettings:
     axes: tuple[str, ...] = ("x", "y")
     insets: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5)
     max_legs: int = 40
+    refine: int = 2
     variance_objective: str = "integrated"
     drills: int = 0
 
@@ -114,6 +121,7 @@ class CoverageSettings:
             )
         put(self, "insets", tuple(float(a) for a in insets))
         put(self, "max_legs", check_int_range("max_legs", self.max_legs, 1))
+        put(self, "refine", check_int_range("refine", self.refine, 0))
         put(self, "drills", check_int_range("drills", self.drills, 0))
         if self.variance_objective not in COVERAGE_OBJECTIVES:
             raise PlannerError(
@@ -152,8 +160,10 @@ class ScoredPath:
     value: float
 
 
-def _direct(facts: WorldFacts, x0: np.ndarray, goal: np.ndarray) -> CoveragePath | None:
-    path = direct_path(x0, goal, facts)
+def _direct(
+    facts: WorldFacts, x0: np.ndarray, goal: np.ndarray, routes: Routes | None = None
+) -> CoveragePath | None:
+    path = direct_path(x0, goal, facts, routes)
     if path is None:
         return None
     return CoveragePath("direct", 0, 0, 0.0, path, path_length(path))
@@ -173,6 +183,7 @@ def best_coverage(
     the best one first. ``(None, [])`` when not even the direct path fits."""
     goal = np.asarray(facts.goal, dtype=float)
     axes = tuple(0 if a == "x" else 1 for a in settings.axes)
+    routes = Routes(facts)
     cands = coverage_paths(
         pattern,
         facts,
@@ -182,8 +193,9 @@ def best_coverage(
         axes=axes,
         insets=settings.insets,
         max_legs=settings.max_legs,
+        routes=routes,
     )
-    direct = _direct(facts, x0, goal)
+    direct = _direct(facts, x0, goal, routes)
     if direct is not None and direct.length <= n_steps * facts.max_speed * (1 - 1e-12):
         cands.insert(0, direct)
     if score is None:
@@ -198,8 +210,68 @@ def best_coverage(
         scored.append(ScoredPath(c, pts, float(score(pts, noise))))
     if not scored:
         return None, []
+    if settings.refine:
+        scored += _refined(
+            pattern, facts, x0, goal, n_steps, scored, settings.refine, score, noise, routes
+        )
     best = min(range(len(scored)), key=lambda i: scored[i].value)  # first of equal values
     return scored[best], scored
+
+
+_GOLDEN = (math.sqrt(5) - 1) / 2
+_REFINE_STEPS = 8
+
+
+def _refined(
+    pattern: str,
+    facts: WorldFacts,
+    x0: np.ndarray,
+    goal: np.ndarray,
+    n_steps: int,
+    scored: list[ScoredPath],
+    count: int,
+    score: Any,
+    noise: np.ndarray,
+    routes: Routes,
+) -> list[ScoredPath]:
+    """Golden-section refinement of the inset of the best ``count`` (axis, legs) pairs; an
+    inset whose path does not fit scores +inf. Returns the refined candidates found."""
+    reach = n_steps * facts.max_speed * (1 - 1e-12)
+    best: dict[tuple[int, int], ScoredPath] = {}
+    for c in scored:
+        key = (c.path.axis, c.path.legs)
+        if c.path.pattern != "direct" and (key not in best or c.value < best[key].value):
+            best[key] = c
+    out: list[ScoredPath] = []
+    for c in sorted(best.values(), key=lambda c: c.value)[:count]:
+        axis, legs = c.path.axis, c.path.legs
+
+        def value(a: float, axis: int = axis, legs: int = legs) -> tuple[float, Any]:
+            cand = pattern_candidate(pattern, facts, x0, goal, axis, legs, a, routes)
+            if cand is None or cand.length > reach:
+                return math.inf, None
+            pts = resample(cand.path, n_steps)
+            if facts.obstacles and crosses(x0, pts, facts.obstacles):
+                return math.inf, None
+            v = float(score(pts, noise))
+            return v, ScoredPath(cand, pts, v)
+
+        lo, hi = max(0.0, c.path.inset - 0.25), c.path.inset + 0.25
+        m1, m2 = hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo)
+        (v1, s1), (v2, s2) = value(m1), value(m2)
+        for _ in range(_REFINE_STEPS):
+            if v1 <= v2:
+                hi, m2, v2, s2 = m2, m1, v1, s1
+                m1 = hi - _GOLDEN * (hi - lo)
+                v1, s1 = value(m1)
+            else:
+                lo, m1, v1, s1 = m1, m2, v2, s2
+                m2 = lo + _GOLDEN * (hi - lo)
+                v2, s2 = value(m2)
+        found = s1 if v1 <= v2 else s2
+        if found is not None:
+            out.append(found)
+    return out
 
 
 def place_drills(

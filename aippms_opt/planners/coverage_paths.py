@@ -47,6 +47,9 @@ __all__ = [
     "pattern_path",
     "resample",
     "coverage_paths",
+    "pattern_candidate",
+    "Router",
+    "Routes",
     "direct_path",
 ]
 
@@ -195,7 +198,7 @@ class Router:
         return pts[order[::-1]]
 
 
-class _Routes:
+class Routes:
     """The routers of one world, built on first use: round the obstacles grown by a quarter step,
     and round the obstacles themselves (where the grown ones close the way)."""
 
@@ -212,7 +215,7 @@ class _Routes:
         return self._routers[which]
 
 
-def _detoured(points: np.ndarray, routes: _Routes) -> np.ndarray | None:
+def _detoured(points: np.ndarray, routes: Routes) -> np.ndarray | None:
     """``points`` with every segment that enters an obstacle bent round the obstacles, corners
     inside one dropped (the end points are kept); None where no way round exists."""
     if not routes.obstacles:
@@ -241,7 +244,7 @@ def pattern_path(
     start: np.ndarray,
     goal: np.ndarray,
     facts: Any,
-    routes: _Routes | None = None,
+    routes: Routes | None = None,
 ) -> np.ndarray | None:
     """Start, the pattern's corners in the order of its shortest variant, goal; round the
     obstacles (module docstring). None when no way round the obstacles exists."""
@@ -253,15 +256,15 @@ def pattern_path(
         if length < best_len - _TOL:
             best, best_len = pts, length
     assert best is not None  # eight variants
-    return _detoured(best, routes or _Routes(facts))
+    return _detoured(best, routes or Routes(facts))
 
 
 def direct_path(
-    start: np.ndarray, goal: np.ndarray, facts: Any, routes: _Routes | None = None
+    start: np.ndarray, goal: np.ndarray, facts: Any, routes: Routes | None = None
 ) -> np.ndarray | None:
     """The shortest path from ``start`` to ``goal`` round the obstacles (None: no way round)."""
     pts = np.array([start, goal], dtype=float)
-    return _detoured(pts, routes or _Routes(facts))
+    return _detoured(pts, routes or Routes(facts))
 
 
 def resample(path: np.ndarray, n_steps: int) -> np.ndarray:
@@ -292,6 +295,24 @@ def _waypoints(pattern: str, domain: Any, axis: int, legs: int, inset: float) ->
     raise PlannerError(f"unknown coverage pattern {pattern!r}; known: {PATTERNS}.")
 
 
+def pattern_candidate(
+    pattern: str,
+    facts: Any,
+    start: np.ndarray,
+    goal: np.ndarray,
+    axis: int,
+    legs: int,
+    inset: float,
+    routes: Routes | None = None,
+) -> CoveragePath | None:
+    """One ``pattern`` path from ``start`` to ``goal`` (None: no way round the obstacles)."""
+    wp = _waypoints(pattern, facts.domain, axis, legs, inset)
+    path = pattern_path(wp, start, goal, facts, routes)
+    if path is None:
+        return None
+    return CoveragePath(pattern, axis, legs, float(inset), path, path_length(path))
+
+
 def coverage_paths(
     pattern: str,
     facts: Any,
@@ -302,34 +323,32 @@ def coverage_paths(
     axes: tuple[int, ...] = (0, 1),
     insets: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5),
     max_legs: int = 40,
+    routes: Routes | None = None,
 ) -> list[CoveragePath]:
     """Every ``pattern`` path (each axis, leg count 1..``max_legs`` and inset) from ``start`` to
     ``goal`` no longer than ``n_steps`` steps of ``facts.max_speed``, round the obstacles.
 
-    Leg counts are tried upwards per axis and inset until a pattern no longer fits (a pattern
-    with more legs is longer). The list is in a fixed order (axis, inset, legs).
+    Leg counts are tried upwards per axis and inset until two consecutive counts no longer fit (a
+    pattern with more legs is longer). The list is in a fixed order (axis, inset, legs).
     """
     if pattern not in PATTERNS:
         raise PlannerError(f"unknown coverage pattern {pattern!r}; known: {PATTERNS}.")
     reach = n_steps * facts.max_speed * (1 - 1e-12)
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
-    routes = _Routes(facts)
+    routes = routes or Routes(facts)
     out = []
     for axis in axes:
         for inset in insets:
             misses = 0
             for legs in range(1, max_legs + 1):
-                wp = _waypoints(pattern, facts.domain, axis, legs, inset)
-                # without obstacles the path is at least as long as start -> pattern -> goal
-                path = pattern_path(wp, start, goal, facts, routes)
-                if path is None:
+                cand = pattern_candidate(pattern, facts, start, goal, axis, legs, inset, routes)
+                if cand is None:
                     continue
-                length = path_length(path)
-                if length > reach:
+                if cand.length > reach:
                     misses += 1
                     if misses >= 2:  # two in a row too long: more legs are longer still
                         break
                     continue
                 misses = 0
-                out.append(CoveragePath(pattern, axis, legs, float(inset), path, length))
+                out.append(cand)
     return out
