@@ -13,7 +13,12 @@ from aippms_opt.gp import GPBelief
 from aippms_opt.kernels import SquaredExponential
 from aippms_opt.planners import make_planner
 from aippms_opt.planners.base import RoverState
-from aippms_opt.planners.coverage import CoverageSettings, best_coverage, place_drills
+from aippms_opt.planners.coverage import (
+    CoverageSettings,
+    best_coverage,
+    place_drills,
+    variance_score,
+)
 from aippms_opt.planners.coverage_paths import (
     coverage_paths,
     lawnmower_waypoints,
@@ -151,11 +156,11 @@ def test_inset_refinement_never_loses_to_the_grid_and_still_fits():
     assert fine.path.length <= 30 * facts.max_speed
     steps = np.linalg.norm(np.diff(np.vstack([facts.start, fine.points]), axis=0), axis=1)
     assert steps.max() <= facts.max_speed * (1 + 1e-12)
-    # the refined value is the score of its own points
-    assert fine.value == pytest.approx(
-        best_coverage("lawnmower", facts, belief, facts.start, 30, CoverageSettings())[0].value,
-        rel=1e-12,
-    )
+    # the refined value is the score of its own points, valued afresh
+    noise = np.full(30, facts.spectrometer.noise_var)
+    assert fine.value == pytest.approx(variance_score(facts, belief)(fine.points, noise), rel=1e-9)
+    # the refinement searched off the grid (the grid's insets are multiples of 0.25)
+    assert fine.path.inset * 4 != round(fine.path.inset * 4)
 
 
 def test_integrated_objective_matches_a_fine_quadrature():
