@@ -115,8 +115,7 @@ def start_candidates(
         previous = np.asarray(previous, dtype=float)
         if previous.shape != (n_steps, 2):
             raise PlannerError(
-                f"previous must hold {n_steps} controls of shape (2,), got shape "
-                f"{previous.shape}."
+                f"previous must hold {n_steps} controls of shape (2,), got shape {previous.shape}."
             )
         out.append(StartCandidate("previous", previous))
     if n_steps < 2:
