@@ -75,7 +75,7 @@ def test_a_one_step_horizon_has_no_patterns():
 def _objective(facts, x0):
     planner = make_planner("gp-pto-joint")
     planner.reset(facts, np.random.default_rng(0))
-    belief = make_belief(facts.spectrometer.noise_var, 1.0)
+    belief = make_belief()
     belief.add([0.4, 0.6], 0.3, facts.spectrometer.noise_var)
     obj = planner.build_objective(facts, belief, ())
     dyn = SingleIntegrator(h=1.0, max_speed=facts.max_speed)
