@@ -6,8 +6,7 @@ at ``drill_cost`` energy each. Which points should get the drill so that the sum
 variance at the ``query`` points (``[q, d]``) is smallest, within the energy ``budget``?
 
 Budget accounting (docs/method.md §1 and §3). Every point is one step of ``step_cost``; a drill
-costs
-``drill_cost`` on top. Two modes:
+costs ``drill_cost`` on top. Two modes:
 
 * ``shorten=False`` (a fixed trajectory): all ``N`` points are visited, the drills are paid from
   what is left, ``N * step_cost + k * drill_cost <= budget``.
@@ -302,7 +301,7 @@ class DrillSelection:
         A proven lower bound on ``min_S F(S)`` over every feasible selection (``exact``: the
         optimum itself; ``relaxed``: the convex relaxation's certified value), or ``None``.
     method
-        ``"greedy"``, ``"relaxed"`` or ``"exact"``.
+        ``"perturbation"``, ``"greedy"``, ``"relaxed"`` or ``"exact"``.
     n_keep
         Points visited (all of them unless ``shorten``).
     energy
