@@ -16,7 +16,7 @@ no descent improves on it, so the start never loses to the best candidate it was
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,17 +37,22 @@ __all__ = [
 #: Insets of the coverage candidates (in leg spacings; docs/method.md §4 "Coverage").
 START_INSETS = (0.25, 0.5, 0.75)
 
-#: ``descend(u) -> (value, u_new, result)``: a descent from controls ``u`` returning the value
-#: and controls of its best plan and whatever the caller wants back with them.
-Descend = Callable[[np.ndarray], tuple[float, np.ndarray, Any]]
+#: ``descend(candidate) -> (value, u_new, result)``: a descent from a candidate start returning
+#: the value and controls of its best plan and whatever the caller wants back with them.
+Descend = Callable[["StartCandidate"], tuple[float, np.ndarray, Any]]
+
+#: ``value(candidate) -> float``: the objective of a candidate start as it is.
+Value = Callable[["StartCandidate"], float]
 
 
 @dataclass(frozen=True, eq=False)
 class StartCandidate:
-    """One candidate start: controls ``u [T, 2]`` from the current position and a label."""
+    """One candidate start: controls ``u [T, 2]`` from the current position, the planned drills
+    (states in ``1..T``) and a label."""
 
     label: str
     u: np.ndarray
+    drills: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +77,9 @@ class StartChoice:
         The descended candidates' labels and start values, best first.
     candidates : int
         How many candidates were valued.
+    start : StartCandidate
+        The candidate the kept plan started from (its drills are the kept plan's when it was
+        not descended).
     """
 
     label: str
@@ -82,6 +90,22 @@ class StartChoice:
     result: Any
     ranked: tuple[tuple[str, float], ...]
     candidates: int
+    start: StartCandidate
+
+
+def _checked(start: StartCandidate) -> StartCandidate:
+    u = np.asarray(start.u, dtype=float)
+    if u.ndim != 2 or u.shape[1] != 2 or len(u) < 1:
+        raise PlannerError(
+            f"start {start.label!r} must hold controls of shape (T, 2) with T >= 1, got shape "
+            f"{u.shape}."
+        )
+    drills = tuple(int(d) for d in start.drills)
+    if any(not 1 <= d <= len(u) for d in drills):
+        raise PlannerError(
+            f"start {start.label!r}: drills must be states in 1..{len(u)}, got {start.drills!r}."
+        )
+    return StartCandidate(start.label, u, drills)
 
 
 def start_candidates(
@@ -89,8 +113,8 @@ def start_candidates(
     x0: np.ndarray,
     n_steps: int,
     *,
-    straight: np.ndarray,
-    previous: np.ndarray | None = None,
+    starts: Sequence[StartCandidate],
+    drills: tuple[int, ...] = (),
     patterns: tuple[str, ...] = PATTERNS,
     insets: tuple[float, ...] = START_INSETS,
     max_legs: int = 40,
@@ -98,28 +122,20 @@ def start_candidates(
 ) -> list[StartCandidate]:
     """The candidate starts of an ``n_steps``-step plan from ``x0`` (module docstring).
 
-    ``straight`` and ``previous`` are the controls ``[n_steps, 2]`` of the straight-line start
-    and of the warm start (None: there is none); every coverage pattern that fits is resampled
-    to ``n_steps`` equal steps ending at the goal (each at most ``facts.max_speed``), and left
-    out when a step would enter an obstacle. ``routes`` (optional) reuses the world's obstacle
-    routers from one call to the next.
+    ``starts`` come first, as given (e.g. the straight line and the warm start, each with its
+    own horizon and drills); then every coverage pattern that fits ``n_steps`` steps of
+    ``facts.max_speed``, resampled to ``n_steps`` equal steps ending at the goal, with
+    ``drills``, and left out when a step would enter an obstacle. ``routes`` (optional) reuses
+    the world's obstacle routers from one call to the next.
     """
     x0 = np.asarray(x0, dtype=float)
-    straight = np.asarray(straight, dtype=float)
-    if straight.shape != (n_steps, 2):
-        raise PlannerError(
-            f"straight must hold {n_steps} controls of shape (2,), got shape {straight.shape}."
-        )
-    out = [StartCandidate("straight", straight)]
-    if previous is not None:
-        previous = np.asarray(previous, dtype=float)
-        if previous.shape != (n_steps, 2):
-            raise PlannerError(
-                f"previous must hold {n_steps} controls of shape (2,), got shape {previous.shape}."
-            )
-        out.append(StartCandidate("previous", previous))
+    out = [_checked(s) for s in starts]
+    if not out:
+        raise PlannerError("start_candidates needs at least one start (the straight line).")
     if n_steps < 2:
         return out
+    if any(not 1 <= d <= n_steps for d in drills):
+        raise PlannerError(f"drills must be states in 1..{n_steps}, got {drills!r}.")
     goal = np.asarray(facts.goal, dtype=float)
     routes = routes or Routes(facts)
     for pattern in patterns:
@@ -131,7 +147,7 @@ def start_candidates(
                 continue
             u = np.diff(np.vstack([x0[None], pts]), axis=0)
             label = f"{pattern} {'xy'[c.axis]} legs={c.legs} inset={c.inset:g}"
-            out.append(StartCandidate(label, u))
+            out.append(StartCandidate(label, u, tuple(drills)))
     return out
 
 
@@ -140,25 +156,26 @@ def _finite(v: float) -> float:
 
 
 def rank_starts(
-    candidates: list[StartCandidate], value: Callable[[np.ndarray], float], keep: int
+    candidates: Sequence[StartCandidate], value: Value, keep: int
 ) -> list[tuple[float, StartCandidate]]:
-    """The ``keep`` candidates of lowest ``value(u)``, best first (ties: the earlier one; a
-    value that is not finite ranks last)."""
-    scored = [(_finite(float(value(c.u))), i, c) for i, c in enumerate(candidates)]
+    """The ``keep`` candidates of lowest ``value(candidate)``, best first (ties: the earlier
+    one; a value that is not finite ranks last)."""
+    scored = [(_finite(float(value(c))), i, c) for i, c in enumerate(candidates)]
     scored.sort(key=lambda t: (t[0], t[1]))
     return [(v, c) for v, _, c in scored[: max(keep, 1)]]
 
 
 def choose_start(
-    candidates: list[StartCandidate],
-    value: Callable[[np.ndarray], float],
+    candidates: Sequence[StartCandidate],
+    value: Value,
     descend: Descend,
     keep: int = 3,
 ) -> StartChoice:
-    """Value every candidate by ``value(u)``, descend from the best ``keep`` and keep the best.
+    """Value every candidate by ``value(candidate)``, descend from the best ``keep`` and keep
+    the best.
 
-    The kept plan is the lowest value among the descents' results and the best candidate itself
-    (ties: the earlier descent, then the candidate), so its value is never above the best
+    The kept plan is the lowest value among the best candidate itself and the descents' results
+    (ties: the candidate, then the earlier descent), so its value is never above the best
     candidate's. A descent whose value is not finite is ignored.
     """
     if not candidates:
@@ -167,21 +184,24 @@ def choose_start(
         raise PlannerError(f"keep must be an integer >= 1, got {keep!r}.")
     ranked = rank_starts(candidates, value, keep)
     v0, c0 = ranked[0]
-    best = StartChoice(c0.label, c0.u, v0, v0, False, None, (), len(candidates))
+    kept, kept_value, kept_u, kept_result = c0, v0, c0.u, None
+    start_value, descended = v0, False
     for v, c in ranked:
         if not math.isfinite(v):
             break  # the rest cannot be valued either
-        value_d, u_d, result = descend(c.u)
+        value_d, u_d, result = descend(c)
         value_d = _finite(float(value_d))
-        if value_d < best.value:
-            best = StartChoice(c.label, np.asarray(u_d), value_d, v, True, result, (), 0)
+        if value_d < kept_value:
+            kept, kept_value, kept_u, kept_result = c, value_d, np.asarray(u_d), result
+            start_value, descended = v, True
     return StartChoice(
-        best.label,
-        best.u,
-        best.value,
-        best.start_value,
-        best.descended,
-        best.result,
-        tuple((c.label, v) for v, c in ranked),
-        len(candidates),
+        label=kept.label,
+        u=kept_u,
+        value=kept_value,
+        start_value=start_value,
+        descended=descended,
+        result=kept_result,
+        ranked=tuple((c.label, v) for v, c in ranked),
+        candidates=len(candidates),
+        start=kept,
     )

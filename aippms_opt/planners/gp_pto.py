@@ -72,12 +72,16 @@ from aippms_opt.planners.budget import (
 from aippms_opt.planners.gp_pto_drills import drill_strategy
 from aippms_opt.planners.gp_pto_pipeline import (
     PlanMemory,
+    PlanOutcome,
     after_optimisation,
     build_world,
     finish_plan,
     noise_variances,
     obstacle_parts,
+    plan_from_candidates,
+    start_family,
     start_plan,
+    uses_global_start,
 )
 from aippms_opt.planners.gp_pto_receding import horizon_part
 from aippms_opt.planners.gp_pto_settings import (
@@ -250,17 +254,22 @@ class GPPTOPlanner(Planner):
             objective=lambda drills: self.build_objective(f, belief, drills),
             rng=rng,
         )
-        strategy = drill_strategy(s.sensor_selection)
-        u, drills, start = start_plan(
-            world,
-            memory,
-            strategy.initial_fractions(world),
-            route_obstacles=strategy.routes_start(world),
-        )
+        strategy = drill_strategy(s.sensor_selection, s.drill_test)
+        fractions, routes = strategy.initial_fractions(world), strategy.routes_start(world)
+        u, drills, start = start_plan(world, memory, fractions, route_obstacles=routes)
         if len(u) == 0:
             memory.u = None
             return Plan((), open_loop=self.open_loop, info={"reason": "no affordable step"})
-        outcome = horizon_part(s).plan(world, strategy, u, drills, start)
+        horizon = horizon_part(s)
+
+        def run(u: np.ndarray, drills: tuple[int, ...], start: str) -> PlanOutcome:
+            return horizon.plan(world, strategy, u, drills, start)
+
+        if uses_global_start(world, start):
+            family = start_family(world, u, drills, start, fractions, route_obstacles=routes)
+            outcome = plan_from_candidates(world, family, run)
+        else:
+            outcome = run(u, drills, start)
         outcome = after_optimisation(world, outcome)
         plan = finish_plan(world, outcome, open_loop=self.open_loop)
         memory.u, memory.drills, memory.last_step = outcome.u, outcome.drills, state.step
@@ -315,4 +324,5 @@ class GPPTOJointPlanner(GPPTOPlanner):
         variance_objective="integrated",
         line_search="expand",
         min_move=1e-6,
+        init="coverage",
     )

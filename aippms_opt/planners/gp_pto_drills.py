@@ -5,9 +5,10 @@ One interface (:class:`DrillStrategy`) for the values of ``GPPTOSettings.sensor_
 * ``"perturbation"`` (:class:`PerturbationDrills`, the paper's "Sample Selection"): the initial
   plan's drills at ``drill_fractions``; with probability ``drill_probability`` per accepted
   optimiser iteration a drill is proposed at a uniformly random state, paid for by steps
-  (``drill_payment``), and kept when :meth:`PerturbationDrills.accept` says so (today: the total
-  objective drops; the extension point of another acceptance rule); after the optimisation a
-  bounded refinement moves single drills to neighbouring states while the variance drops;
+  (``drill_payment``), and kept when its score drops (:meth:`PerturbationDrills.score`,
+  :meth:`PerturbationDrills.accept`; ``drill_test``: the variance term alone, as the authors'
+  code, or the whole objective); after the optimisation a bounded refinement moves single
+  drills to neighbouring states while the variance drops;
 * ``"greedy"``, ``"relaxed"``, ``"exact"`` (:class:`SelectionDrills`): selection rounds inside the
   loop from zero drills upward (:mod:`aippms_opt.planners.gp_pto_selection`), each change judged
   after re-optimisation.
@@ -70,9 +71,19 @@ class DrillStrategy(abc.ABC):
 
 
 class PerturbationDrills(DrillStrategy):
-    """The paper's random drill proposals (module docstring)."""
+    """The paper's random drill proposals (module docstring).
+
+    Parameters
+    ----------
+    test : str
+        ``GPPTOSettings.drill_test``: ``"variance"`` (the default) judges a proposal by the
+        variance term alone, ``"objective"`` by the whole objective.
+    """
 
     name = "perturbation"
+
+    def __init__(self, test: str = "variance") -> None:
+        self.test = test
 
     def initial_fractions(self, world: PlanWorld) -> tuple[float, ...]:
         return world.settings.drill_fractions
@@ -80,15 +91,22 @@ class PerturbationDrills(DrillStrategy):
     # -- the acceptance test (extension point) --------------------------------------------------
 
     def score(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> float:
-        """What a proposal is judged by: the total objective of the plan."""
+        """What a proposal is judged by: the variance term of the plan (``test="variance"``: the
+        authors' ``add_sample`` compares ``gps_actual``, ``q`` times the summed lattice
+        variance) or its total objective (``test="objective"``)."""
+        if self.test == "variance":
+            return objective["variance"].value(x, u)
         return objective.value(x, u)
 
     def result_score(self, result: PTOResult) -> float:
-        """:meth:`score` of an optimiser result's best iterate (its objective value)."""
+        """:meth:`score` of an optimiser result's best iterate."""
+        if self.test == "variance":
+            return result.terms["variance"]
         return result.value
 
     def accept(self, new: float, old: float) -> bool:
-        """Keep a proposed drill when its :meth:`score` is below the current one's."""
+        """Keep a proposed drill when its :meth:`score` is below the current one's (the
+        authors' ``100 (new - old) / old < sample_addition_threshold`` with the threshold 0)."""
         return new < old
 
     # -- the parts --------------------------------------------------------------------------
@@ -284,6 +302,7 @@ class SelectionDrills(DrillStrategy):
         return PlanOutcome(x, u, objective["variance"].drills, info)
 
 
-def drill_strategy(name: str) -> DrillStrategy:
-    """The strategy of a ``sensor_selection`` value (validated by the settings)."""
-    return PerturbationDrills() if name == "perturbation" else SelectionDrills(name)
+def drill_strategy(name: str, drill_test: str = "variance") -> DrillStrategy:
+    """The strategy of a ``sensor_selection`` value (validated by the settings); ``drill_test``
+    is the perturbation strategy's acceptance test."""
+    return PerturbationDrills(drill_test) if name == "perturbation" else SelectionDrills(name)

@@ -13,7 +13,11 @@ Every plan of :class:`~aippms_opt.planners.gp_pto.GPPTOPlanner` runs the same pi
    part can skip the domain scaling or leave the obstacles out.
 2. **The initial plan** (:func:`start_plan`): the rest of the last plan (warm start,
    :func:`~aippms_opt.planners.budget.warm_start_plan`) or a cold start (:func:`cold_start`: the
-   line to the goal with the strategy's initial drills, bent round the obstacles).
+   line to the goal with the strategy's initial drills, bent round the obstacles). With
+   ``init="coverage"`` (:func:`uses_global_start`) that start is one candidate of the global
+   start (:func:`plan_from_candidates`, :mod:`aippms_opt.planners.global_start`): with the
+   straight line and the coverage patterns that fit, valued on the objective, the best
+   ``init_keep`` run through parts 3-5 and the best plan kept.
 3. **A horizon** (:mod:`aippms_opt.planners.gp_pto_receding`: ``FullHorizon`` or
    ``RecedingHorizon``) that runs
 4. **a drill strategy** (:mod:`aippms_opt.planners.gp_pto_drills`: ``perturbation``, ``greedy``,
@@ -26,11 +30,12 @@ Every plan of :class:`~aippms_opt.planners.gp_pto.GPPTOPlanner` runs the same pi
 
 Extension points:
 
-* where the initial plan comes from: :func:`cold_start` (candidate paths of a global start go
-  there) and :func:`start_plan` (warm or cold);
+* where the initial plan comes from: :func:`cold_start`, :func:`start_plan` (warm or cold) and
+  the candidate family of the global start (:func:`start_family`);
 * the drill acceptance test of the perturbation strategy:
   ``PerturbationDrills.score`` / ``PerturbationDrills.accept`` in
-  :mod:`~aippms_opt.planners.gp_pto_drills` (today: the total objective must drop);
+  :mod:`~aippms_opt.planners.gp_pto_drills` (``drill_test``: the variance term must drop, as
+  the authors' code, or the total objective);
 * the optimiser step: :func:`optimiser_step` returns the :class:`OptimiserStep` of the settings
   (today always :func:`~aippms_opt.optim.optimize`);
 * a final step after optimisation: :func:`after_optimisation` (today the identity);
@@ -53,6 +58,7 @@ from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.pto import PTOResult
 from aippms_opt.planners.base import Plan, RoverState
 from aippms_opt.planners.budget import gp_pto_horizon, initial_plan, warm_start_plan
+from aippms_opt.planners.global_start import StartCandidate, choose_start, start_candidates
 from aippms_opt.planners.gp_pto_settings import GPPTOSettings
 from aippms_opt.planners.obstacle_support import (
     obstacle_constraints,
@@ -79,6 +85,9 @@ __all__ = [
     "optimiser_step",
     "start_plan",
     "cold_start",
+    "uses_global_start",
+    "start_family",
+    "plan_from_candidates",
     "after_optimisation",
     "finish_plan",
 ]
@@ -328,6 +337,84 @@ def start_plan(
         max_speed=f.max_speed,
     )
     return u, drills, "warm"
+
+
+#: ``run(u, drills, start) -> PlanOutcome``: parts 3-5 (the horizon around the drill strategy
+#: around the optimiser step) from the start ``(u, drills)`` named ``start``.
+RunPlan = Callable[[np.ndarray, tuple[int, ...], str], PlanOutcome]
+
+
+def uses_global_start(world: PlanWorld, start: str) -> bool:
+    """Whether this plan takes the global start: ``init="coverage"`` and a cold start, or every
+    ``init_every``-th step (``start`` is :func:`start_plan`'s name of the start)."""
+    s = world.settings
+    if s.init != "coverage":
+        return False
+    return start == "initial" or (s.init_every > 0 and world.state.step % s.init_every == 0)
+
+
+def start_family(
+    world: PlanWorld,
+    u: np.ndarray,
+    drills: tuple[int, ...],
+    start: str,
+    fractions: tuple[float, ...],
+    *,
+    route_obstacles: bool = True,
+) -> list[StartCandidate]:
+    """The candidates of the global start (extension point): the plan's start ``(u, drills)``
+    named ``start``; after a warm start also the cold start (:func:`cold_start`); then every
+    coverage pattern that fits the cold start's horizon, with its drills
+    (:func:`~aippms_opt.planners.global_start.start_candidates`)."""
+    starts = [StartCandidate(start, u, drills)]
+    if start == "initial":
+        cold_u, cold_drills = u, drills
+    else:
+        cold_u, cold_drills = cold_start(world, fractions, route_obstacles=route_obstacles)
+        if len(cold_u):
+            starts.append(StartCandidate("initial", cold_u, cold_drills))
+    return start_candidates(world.facts, world.x0, len(cold_u), starts=starts, drills=cold_drills)
+
+
+def plan_from_candidates(
+    world: PlanWorld, candidates: Sequence[StartCandidate], run: RunPlan
+) -> PlanOutcome:
+    """The global start (:func:`~aippms_opt.planners.global_start.choose_start`): every
+    candidate valued on the plan's objective with its drills, ``run`` from the best
+    ``init_keep``, the plan of lowest objective kept (the best candidate itself when no run
+    improves on it). ``info["global_start"]`` says what was chosen."""
+    objectives: dict[tuple[int, ...], Objective] = {}
+
+    def objective(drills: tuple[int, ...]) -> Objective:
+        if drills not in objectives:
+            objectives[drills] = world.objective(drills)
+        return objectives[drills]
+
+    def value(c: StartCandidate) -> float:
+        return objective(c.drills).value(world.dynamics.rollout(world.x0, c.u), c.u)
+
+    def descend(c: StartCandidate) -> tuple[float, np.ndarray, PlanOutcome]:
+        outcome = run(c.u, c.drills, c.label)
+        return objective(outcome.drills).value(outcome.x, outcome.u), outcome.u, outcome
+
+    choice = choose_start(candidates, value, descend, keep=world.settings.init_keep)
+    if choice.descended:
+        outcome = choice.result
+    else:
+        c = choice.start
+        x = world.dynamics.rollout(world.x0, c.u)
+        terms = objective(c.drills).term_values(x, c.u)
+        info = {"history": [choice.value], "status": "start_kept", "iterations": 0}
+        info.update({"terms": dict(terms), "start": c.label, "drill_proposals": 0})
+        outcome = PlanOutcome(x, c.u, c.drills, {**info, "drills_accepted": 0})
+    outcome.info["global_start"] = {
+        "candidates": choice.candidates,
+        "descended": [label for label, _ in choice.ranked],
+        "start_values": [v for _, v in choice.ranked],
+        "kept": choice.label,
+        "value": choice.value,
+    }
+    return outcome
 
 
 def after_optimisation(world: PlanWorld, outcome: PlanOutcome) -> PlanOutcome:

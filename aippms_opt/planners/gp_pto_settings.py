@@ -19,12 +19,16 @@ __all__ = [
     "SENSOR_SELECTIONS",
     "VARIANCE_OBJECTIVES",
     "TRACE_UPDATES",
+    "DRILL_TESTS",
+    "INITS",
     "check_horizon",
 ]
 
 DRILL_PAYMENTS = ("end", "slack")
 VARIANCE_OBJECTIVES = ("lattice", "integrated")
 TRACE_UPDATES = ("rebuild", "incremental")
+DRILL_TESTS = ("variance", "objective")
+INITS = ("line", "coverage")
 
 
 @dataclass(frozen=True)
@@ -87,6 +91,22 @@ class GPPTOSettings:
         drills upward under the budget coupling, each change judged after ``selection_iters``
         re-optimisation iterations; the initial plan's drills are chosen the same way, and
         ``drill_fractions``, ``drill_probability`` and ``refine_evals`` are not used).
+    drill_test : str
+        What a proposed drill of ``sensor_selection="perturbation"`` is judged by: ``"variance"``
+        (the authors' code, the default: kept when the variance term alone, ``q`` times the
+        summed lattice variance, drops; the goal, control and boundary terms are not part of
+        the test) or ``"objective"`` (kept when the whole objective drops).
+    init : str
+        Where a plan starts: ``"line"`` (the paper: the straight line to the goal, or the rest
+        of the last plan) or ``"coverage"`` (the global start, docs/method.md §3: that start,
+        the straight line and every coverage pattern that fits the horizon are valued on the
+        objective, the best ``init_keep`` descended and the best plan kept;
+        :mod:`aippms_opt.planners.global_start`). The global start runs at every plan without a
+        last plan to warm-start from, and with ``init_every = k > 0`` also at every k-th step.
+    init_keep : int
+        Candidates of the global start that are descended (3).
+    init_every : int
+        Steps between global starts after the first plan (0: the first plan only).
     variance_objective : str
         ``"lattice"`` (the paper: the trace at the lattice points) or ``"integrated"`` (the
         posterior variance integrated over the domain in closed form, weighted
@@ -145,6 +165,10 @@ class GPPTOSettings:
     horizon: int | None = None
     tail_points: int = 8
     trace_update: str = "rebuild"
+    drill_test: str = "variance"
+    init: str = "line"
+    init_keep: int = 3
+    init_every: int = 0
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -161,6 +185,12 @@ class GPPTOSettings:
         put(self, "selection_every", check_int_range("selection_every", self.selection_every, 1))
         put(self, "selection_iters", check_int_range("selection_iters", self.selection_iters, 0))
         put(self, "max_subsets", check_int_range("max_subsets", self.max_subsets, 1))
+        if self.drill_test not in DRILL_TESTS:
+            raise PlannerError(f"drill_test must be one of {DRILL_TESTS}, got {self.drill_test!r}.")
+        if self.init not in INITS:
+            raise PlannerError(f"init must be one of {INITS}, got {self.init!r}.")
+        put(self, "init_keep", check_int_range("init_keep", self.init_keep, 1))
+        put(self, "init_every", check_int_range("init_every", self.init_every, 0))
         if self.drill_payment not in DRILL_PAYMENTS:
             raise PlannerError(
                 f"drill_payment must be one of {DRILL_PAYMENTS}, got {self.drill_payment!r}."
