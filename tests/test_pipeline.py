@@ -81,12 +81,13 @@ CASES = [
     ("lawnmower", FAST["lawnmower"], 4.0, {}),
     ("spiral", FAST["spiral"], 4.0, {}),
     # the drill strategies: in-loop selection rounds (greedy, relaxed, exact) and the paper's
-    # perturbation paid by slack, on a world where they drill
-    ("gp-pto-joint", {"max_iters": 30, "selection_every": 10}, 4.0, PAPER),
-    ("gp-pto-joint", {"max_iters": 30, "selection_every": 10, "sensor_selection": "relaxed"},
-     4.0, PAPER),
+    # perturbation paid by slack, on a world where they drill (from the straight start: from
+    # gp-pto-joint's global start they do not drill there)
+    ("gp-pto-joint", {"max_iters": 30, "selection_every": 10, "init": "line"}, 4.0, PAPER),
+    ("gp-pto-joint", {"max_iters": 30, "selection_every": 10, "sensor_selection": "relaxed",
+                      "init": "line"}, 4.0, PAPER),
     ("gp-pto-joint", {"max_iters": 30, "selection_every": 10, "sensor_selection": "exact",
-                      "max_subsets": 300}, 4.0, PAPER),
+                      "max_subsets": 300, "init": "line"}, 4.0, PAPER),
     ("gp-pto", {"max_iters": 5, "drill_payment": "slack", "drill_probability": 0.5,
                 "warm_start": False}, 4.0, PAPER),
     # the receding horizon
