@@ -97,12 +97,15 @@ def _objective(facts, x0):
     return value, descend
 
 
-def test_the_chosen_start_never_loses_to_the_best_candidate():
+def _valued_family(T=31):
     facts, x0 = _world()
-    T = 31
     cands = start_candidates(facts, x0, T, starts=_line(facts, x0, T))
     value, descend = _objective(facts, x0)
-    values = [value(c) for c in cands]
+    return cands, value, descend, [value(c) for c in cands]
+
+
+def test_the_chosen_start_never_loses_to_the_best_candidate():
+    cands, value, descend, values = _valued_family()
     choice = choose_start(cands, value, descend, keep=3)
     assert choice.candidates == len(cands)
     assert choice.value <= min(values)
@@ -117,11 +120,7 @@ def test_the_chosen_start_never_loses_to_the_best_candidate():
 
 
 def test_a_descent_that_makes_things_worse_is_not_kept():
-    facts, x0 = _world()
-    T = 31
-    cands = start_candidates(facts, x0, T, starts=_line(facts, x0, T))
-    value, _ = _objective(facts, x0)
-    values = [value(c) for c in cands]
+    cands, value, _, values = _valued_family()
     calls = []
 
     def worse(c):
