@@ -21,7 +21,7 @@ from pathlib import Path
 
 from aippms_opt.cli_options import (
     add_field_args,
-    belief_options,
+    belief_flags,
     field_world,
     parse_formats,
     parse_options,
@@ -148,8 +148,9 @@ def _run_conflicts(args: argparse.Namespace) -> list[str]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from aippms_opt.belief import split_belief_options
     from aippms_opt.problems import RoverProblem
-    from aippms_opt.simulate import EpisodeInterrupted, HyperparameterSettings, run_episode
+    from aippms_opt.simulate import EpisodeInterrupted, run_episode
 
     conflicts = _run_conflicts(args)
     if conflicts:
@@ -165,9 +166,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         **field_world(args),
     )
     settings = parse_options(args.option)
-    settings.update(belief_options(args))
+    # the belief settings, typed and validated once: -O keys (deprecated) under the flags
+    hyper, planner_settings = split_belief_options(settings)
+    hyper = belief_flags(args, hyper)
+    settings = {**planner_settings, **hyper.to_options()}
     # fail on a bad method, setting or output folder before the episode, not after it
-    _, planner_settings = HyperparameterSettings.split(settings)
     _check_planner(args.method, planner_settings, problem)
     out = Path(args.out)
     _refuse_foreign_outputs(out, () if args.no_plot else formats, args.force)
@@ -184,7 +187,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         record = run_episode(
             problem,
             args.method,
-            planner_settings=settings,
+            planner_settings=planner_settings,
+            belief_settings=hyper,
             progress=sys.stderr.isatty(),
             keep_plans=args.keep_plans,
         )
