@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 from machine import describe_machine
 
-from aippms_opt.belief import BeliefSettings
+from aippms_opt.belief import LEGACY_KEYS, BeliefSettings
 from aippms_opt.experiments.spec import PAPER_METHODS
+from aippms_opt.metrics import belief_metrics
 from aippms_opt.problems import BENCHMARK_CASES, UNKNOWN_CASES, RoverProblem
 from aippms_opt.problems.fields import _jacksboro_elevation
 from aippms_opt.simulate import run_episode
@@ -66,6 +67,23 @@ def _half_budget_length_scale(record) -> float | None:
     return None
 
 
+def learned_metrics(record) -> dict[str, float]:
+    """Final RMSE and variance reduction under the constant-mean GP learned from all the run's
+    readings (:func:`~aippms_opt.metrics.belief_metrics` with ``LEARN``), whatever belief the run
+    planned with: one evaluator for every run, so the places read are compared, not the models."""
+    settings = {
+        k: v
+        for k, v in record.settings.items()
+        if k not in LEGACY_KEYS and not k.startswith("belief_")
+    }
+    view = replace(record, settings={**settings, **LEARN.to_options()})
+    out = belief_metrics(view)
+    return {
+        "learned_final_rmse": out["belief_final_rmse"],
+        "learned_variance_reduction": out["belief_variance_reduction"],
+    }
+
+
 def _row(record, part, case, seed, belief, **extra) -> dict:
     m = record.metrics
     return {
@@ -79,6 +97,7 @@ def _row(record, part, case, seed, belief, **extra) -> dict:
         "variance_reduction": m["variance_reduction"],
         "belief_final_rmse": m.get("belief_final_rmse"),
         "belief_variance_reduction": m.get("belief_variance_reduction"),
+        **learned_metrics(record),
         "n_drills": m["n_drills"],
         "half_budget_length_scale": _half_budget_length_scale(record),
         "final_length_scale": record.hyperparameters[-1]["length_scale"]

@@ -67,16 +67,50 @@ def _p(a: list[float], b: list[float]) -> float:
     return float(wilcoxon(a, b).pvalue)
 
 
+def learned_rmse(row: dict) -> float | None:
+    """Final RMSE under the constant-mean GP learned from all the run's readings (the same
+    evaluator for every run; for a run that planned with that belief, its own model's)."""
+    if isinstance(row.get("learned_final_rmse"), (int, float)):
+        return row["learned_final_rmse"]
+    return row.get("belief_final_rmse") if row["belief"] == "learn" else None
+
+
+def learned_vr(row: dict) -> float | None:
+    if isinstance(row.get("learned_variance_reduction"), (int, float)):
+        return row["learned_variance_reduction"]
+    return row.get("belief_variance_reduction") if row["belief"] == "learn" else None
+
+
+def fixed_rmse(row: dict) -> float:
+    """Final RMSE under the paper's evaluation GP (docs/method.md §2), whatever the belief."""
+    return row["final_rmse"]
+
+
+RMSE = {
+    "learned": (learned_rmse, "under the constant-mean GP learned from each run's readings"),
+    "fixed": (
+        fixed_rmse,
+        "under the paper's evaluation GP (zero mean, length scale 0.1, variance 1)",
+    ),
+}
+
+
 def _fmt(x: float | None, digits: int = 3) -> str:
     return "-" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
 def paper_tables(rows: list[dict]) -> list[str]:
+    return [line for kind in RMSE for line in paper_table(rows, kind)]
+
+
+def paper_table(rows: list[dict], kind: str) -> list[str]:
+    metric, what = RMSE[kind]
+    rows = [r for r in rows if metric(r) is not None]
     methods = sorted({r["method"] for r in rows})
     cases = list(dict.fromkeys(r["case"] for r in rows))
     runs = [(m, "learn") for m in methods]
     out = [
-        "### Paper's cases, every method with the learned constant-mean belief",
+        f"### Paper's cases, every method with the learned constant-mean belief: final RMSE {what}",
         "",
         "Final RMSE (mean over the worlds), the lowest in bold; `joint/best`: gp-pto-joint's "
         "mean over the lowest mean; VR: variance reduction (%) under the model learned from the "
@@ -92,11 +126,8 @@ def paper_tables(rows: list[dict]) -> list[str]:
         if not paired:
             continue
         seeds = list(next(iter(paired.values())))
-        rmse = {m: [paired[(m, "learn")][s]["final_rmse"] for s in seeds] for m in methods}
-        vr = {
-            m: [paired[(m, "learn")][s].get("belief_variance_reduction") or math.nan for s in seeds]
-            for m in methods
-        }
+        rmse = {m: [metric(paired[(m, "learn")][s]) for s in seeds] for m in methods}
+        vr = {m: [learned_vr(paired[(m, "learn")][s]) or math.nan for s in seeds] for m in methods}
         mean = {m: float(np.mean(v)) for m, v in rmse.items()}
         best = min(mean, key=mean.get)
         ratio = mean["gp-pto-joint"] / mean[best]
@@ -122,6 +153,13 @@ def paper_tables(rows: list[dict]) -> list[str]:
 
 
 def unknown_tables(rows: list[dict]) -> list[str]:
+    out = [line for kind in RMSE for line in unknown_table(rows, kind)]
+    return out + [*length_scale_table(rows), ""]
+
+
+def unknown_table(rows: list[dict], kind: str) -> list[str]:
+    metric, what = RMSE[kind]
+    rows = [r for r in rows if metric(r) is not None]
     compare = [
         ("gp-pto-joint", "learn"),
         ("gp-pto-joint", "fixed"),
@@ -132,7 +170,7 @@ def unknown_tables(rows: list[dict]) -> list[str]:
     cases = list(dict.fromkeys(r["case"] for r in rows))
     head = [f"{m} ({b})" for m, b in compare]
     out = [
-        "### Worlds the prior does not know",
+        f"### Worlds the prior does not know: final RMSE {what}",
         "",
         "Final RMSE (mean over the worlds every run finished). `lawnmower (fixed)` is tuned to the "
         "prior's length scale 0.1, `lawnmower (oracle)` to the true one; the ratios are "
@@ -149,7 +187,7 @@ def unknown_tables(rows: list[dict]) -> list[str]:
         if ("gp-pto-joint", "learn") not in paired:
             continue
         seeds = list(next(iter(paired.values())))
-        val = {c: [paired[c][s]["final_rmse"] for s in seeds] for c in runs}
+        val = {c: [metric(paired[c][s]) for s in seeds] for c in runs}
         mean = {c: float(np.mean(v)) for c, v in val.items()}
         j = ("gp-pto-joint", "learn")
 
@@ -165,7 +203,7 @@ def unknown_tables(rows: list[dict]) -> list[str]:
             + f" | {ratio(('lawnmower', 'fixed'))}"
             f" | {ratio(('lawnmower', 'oracle'))} | {ratio(('gp-pto-joint-offline', 'learn'))} |"
         )
-    out += ["", *length_scale_table(rows), ""]
+    out.append("")
     return out
 
 

@@ -48,3 +48,17 @@ def test_bench_runs_a_family_case_per_folder(tmp_path, capsys):
     assert code == 0
     assert "case mean5" in capsys.readouterr().out
     assert (tmp_path / "mean5" / "table.csv").exists()
+
+
+def test_bench_runs_a_family_case_on_chosen_seeds(tmp_path, capsys):
+    import csv
+
+    code = main(
+        ["bench", "--family", "unknown:ls0.2", "--methods", "random", "--seeds", "101-102"]
+        + ["--out", str(tmp_path), "--no-progress"]
+    )
+    assert code == 0
+    with open(tmp_path / "ls0.2" / "table.csv") as f:
+        rows = list(csv.DictReader(f))
+    seeds = sorted({int(r["seed"]) for r in rows if "seed" in r})
+    assert seeds == [101, 102], rows[:1]
