@@ -15,6 +15,7 @@ __all__ = [
     "CapabilityError",
     "RecordError",
     "PlannerError",
+    "SettingsError",
     "UsageError",
 ]
 
@@ -49,6 +50,15 @@ class RecordError(AippmsError, ValueError):
 
 class PlannerError(AippmsError, ValueError):
     """A planner was configured with invalid settings or asked to plan in an invalid state."""
+
+
+class SettingsError(PlannerError, ProblemError):
+    """A settings object (the optimiser's ``PTOSettings``, a planner's settings) was given a
+    value outside its rule, an unknown name, or settings that do not go together.
+
+    Both a :class:`PlannerError` and a :class:`ProblemError` (the errors planner and optimiser
+    settings raised before they shared one validation), so callers catching either keep working.
+    """
 
 
 class UsageError(AippmsError, ValueError):

@@ -31,6 +31,7 @@ __all__ = [
     "available_solvers",
     "capable_solvers",
     "check_capabilities",
+    "check_solver_options",
     "register_solver",
     "solver_info",
     "solve_lq",
@@ -291,6 +292,25 @@ def check_capabilities(solver: str, kinds: Any) -> None:
             f"this problem has; use one of {', '.join(capable) or 'none installed'} (they take "
             f"every constraint kind present: {', '.join(sorted(kinds))})"
         )
+
+
+def check_solver_options(name: str, options: dict[str, Any] | Any) -> dict[str, Any]:
+    """The options ``solve_lq(..., solver=name, **options)`` would hand its backend, checked
+    now: the backend's defaults merged in, ``ball_sides`` checked and taken out.
+
+    Raises
+    ------
+    SolverNotAvailableError
+        For an unknown name or a backend whose package is missing.
+    CapabilityError
+        For options the backend does not take (the message lists those it does).
+    ProblemError
+        For a ``ball_sides`` that is not an integer >= 3.
+    """
+    info = solver_info(name)
+    options = dict(options)
+    polygon_rows(options.pop("ball_sides", DEFAULT_BALL_SIDES))
+    return _load(info.name).check_options(options)
 
 
 def solve_lq(

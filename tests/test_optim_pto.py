@@ -346,7 +346,7 @@ def test_invalid_settings_raise(field, value):
 
 
 def test_settings_are_frozen_and_options_immutable():
-    s = PTOSettings(solver_options={"eps_abs": 1e-9})
+    s = PTOSettings(solver="osqp", solver_options={"eps_abs": 1e-9})
     with pytest.raises(AttributeError):
         s.max_iters = 3
     with pytest.raises(TypeError):

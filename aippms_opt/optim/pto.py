@@ -33,24 +33,37 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from aippms_opt.errors import CapabilityError, PlannerError, ProblemError
+from aippms_opt.errors import CapabilityError, PlannerError, ProblemError, SettingsError
 from aippms_opt.optim import constraints as cons_mod
 from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.dynamics import Dynamics, SingleIntegrator
 from aippms_opt.optim.kkt import kkt_residual, state_row_gradients
 from aippms_opt.optim.linesearch import armijo_search, make_trial
 from aippms_opt.optim.objectives import Objective, ObjectiveTerm
+from aippms_opt.settings import (
+    Choice,
+    Flag,
+    Integer,
+    Number,
+    Optional,
+    Options,
+    Text,
+    require,
+    setting,
+    validate,
+)
 from aippms_opt.solvers import (
     LQProblem,
     LQSolution,
+    available_solvers,
     capable_solvers,
     check_capabilities,
+    check_solver_options,
     riccati,
     solve_lq,
     solver_info,
@@ -143,10 +156,6 @@ def single_threaded_blas() -> contextlib.AbstractContextManager:
     return _BLAS.limit(limits=1)
 
 
-def _freeze(d: Mapping[str, Any] | None) -> Mapping[str, Any]:
-    return MappingProxyType(dict(d or {}))
-
-
 @dataclass(frozen=True)
 class PTOSettings:
     """Settings of :func:`optimize`; defaults are docs/method.md §3 (online GP-PTO, 50 iterations).
@@ -236,78 +245,48 @@ class PTOSettings:
     ``stall_iters = 0`` disables the stall rule.
     """
 
-    max_iters: int = 50
-    solver: str = "riccati"
-    solver_options: Mapping[str, Any] = field(default_factory=dict)
-    Qn: float = 1.0
-    Rn: float = 1.0
-    step0: float = 100.0
-    armijo_c: float = 1e-6
-    max_halvings: int = 50
-    min_move: float = 0.0
-    dd_tol: float = 1e-6
-    stall_tol: float = 1e-7
-    stall_iters: int = 50
-    stall_term: str | None = "variance"
-    time_limit: float | None = None
-    line_search: str = "halving"
-    fast_line_search: bool = True
-    descent: str = "unconstrained"
-    domain: str = "penalty"
-    constraint_penalty: float = 1.0
-    max_evals: int = 200
-    memory: int = 10
-    kkt_tol: float = 1e-6
-    coarse_steps: int = 1
-    coarse_evals: int = 0
-    hessian: str = "gauss-newton"
+    max_iters: int = setting(50, Integer(0))
+    solver: str = setting("riccati", Text('a solve_lq backend name such as "riccati"'))
+    solver_options: Mapping[str, Any] = setting({}, Options())
+    Qn: float = setting(1.0, Number(0.0, strict_min=True))
+    Rn: float = setting(1.0, Number(0.0, strict_min=True))
+    step0: float = setting(100.0, Number(0.0, strict_min=True))
+    armijo_c: float = setting(1e-6, Number(0.0, 1.0, strict_max=True))
+    max_halvings: int = setting(50, Integer(0))
+    min_move: float = setting(0.0, Number(0.0))
+    dd_tol: float = setting(1e-6, Number(0.0))
+    stall_tol: float = setting(1e-7, Number(0.0))
+    stall_iters: int = setting(50, Integer(0))
+    stall_term: str | None = setting(
+        "variance", Optional(Text("the name of an objective term"), "the total objective")
+    )
+    time_limit: float | None = setting(None, Optional(Number(0.0, strict_min=True), "no limit"))
+    line_search: str = setting("halving", Choice(LINE_SEARCHES))
+    fast_line_search: bool = setting(True, Flag())
+    descent: str = setting("unconstrained", Choice(DESCENTS))
+    domain: str = setting("penalty", Choice(DOMAINS))
+    constraint_penalty: float = setting(1.0, Number(0.0, strict_min=True))
+    max_evals: int = setting(200, Integer(1))
+    memory: int = setting(10, Integer(1))
+    kkt_tol: float = setting(1e-6, Number(0.0))
+    coarse_steps: int = setting(1, Integer(1))
+    coarse_evals: int = setting(0, Integer(0))
+    hessian: str = setting("gauss-newton", Choice(HESSIANS))
 
     def __post_init__(self) -> None:
-        def bad(name: str, rule: str) -> ProblemError:
-            return ProblemError(f"PTOSettings.{name} must be {rule}, got {getattr(self, name)!r}.")
-
-        for name in ("max_iters", "max_halvings", "stall_iters"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                raise bad(name, "an integer >= 0")
-        for name in ("Qn", "Rn", "step0"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise bad(name, "a finite number > 0")
-        if not (0.0 <= self.armijo_c < 1.0):
-            raise bad("armijo_c", "in [0, 1)")
-        for name in ("dd_tol", "stall_tol", "min_move"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise bad(name, "a finite number >= 0")
-        if self.time_limit is not None and not (self.time_limit > 0):
-            raise bad("time_limit", "None or a number of seconds > 0")
-        if not isinstance(self.solver, str) or not self.solver:
-            raise bad("solver", 'a backend name such as "riccati"')
-        if self.line_search not in LINE_SEARCHES:
-            raise bad("line_search", f"one of {LINE_SEARCHES}")
-        if not isinstance(self.fast_line_search, bool):
-            raise bad("fast_line_search", "True or False")
-        if self.descent not in DESCENTS:
-            raise bad("descent", f"one of {DESCENTS}")
-        if self.domain not in DOMAINS:
-            raise bad("domain", f"one of {DOMAINS}")
-        if self.domain == "constraint" and self.descent not in ("constrained", "sqp"):
-            raise bad(
-                "domain", '"penalty" unless descent="constrained" or "sqp" (a constraint needs it)'
-            )
-        for name in ("max_evals", "memory", "coarse_steps", "coarse_evals"):
-            v = getattr(self, name)
-            low = 0 if name == "coarse_evals" else 1
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-                raise bad(name, f"an integer >= {low}")
-        if not (math.isfinite(self.kkt_tol) and self.kkt_tol >= 0):
-            raise bad("kkt_tol", "a finite number >= 0")
-        if self.hessian not in HESSIANS:
-            raise bad("hessian", f"one of {HESSIANS}")
-        if not (math.isfinite(self.constraint_penalty) and self.constraint_penalty > 0):
-            raise bad("constraint_penalty", "a finite number > 0")
-        if not isinstance(self.solver_options, Mapping):
-            raise bad("solver_options", "a mapping of solve_lq keyword options")
-        object.__setattr__(self, "solver_options", _freeze(self.solver_options))
+        validate(self)
+        require(
+            self.domain == "penalty" or self.descent in ("constrained", "sqp"),
+            f"PTOSettings.domain must be 'penalty' unless descent is 'constrained' or 'sqp' (got "
+            f"domain={self.domain!r}, descent={self.descent!r}): the domain box becomes a "
+            "constraint only in a constrained descent; set descent='constrained' or leave domain "
+            "out.",
+        )
+        if self.solver_options and self.solver in available_solvers():
+            try:
+                check_solver_options(self.solver, self.solver_options)
+            except (CapabilityError, ProblemError) as exc:
+                raise SettingsError(f"PTOSettings.solver_options: {exc}.") from None
 
 
 @dataclass(frozen=True)

@@ -15,13 +15,14 @@ speed limit on the energy spent on motion, the cost less the sensor's own cost:
 from __future__ import annotations
 
 import abc
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, is_dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from aippms_opt.errors import PlannerError
 from aippms_opt.problems import SENSOR_NAMES
+from aippms_opt.settings import flatten
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from aippms_opt.gp import GPBelief
@@ -175,15 +176,17 @@ class Planner(abc.ABC):
         """Return the plan from ``state`` given ``belief``; an empty plan ends the episode."""
 
     def settings_dict(self) -> dict[str, Any]:
-        """The planner's settings, for the episode record."""
+        """The planner's settings, for the episode record: one flat dict (nested settings by
+        their own names, :func:`aippms_opt.settings.flatten`) of its JSON-ready values."""
         settings = getattr(self, "settings", None)
-        if settings is None:
+        if settings is None or not is_dataclass(settings) or isinstance(settings, type):
             return {}
-        try:
-            return {k: v for k, v in asdict(settings).items() if _jsonable(v)}
-        except TypeError:
-            return {}
+        return {k: v for k, v in flatten(settings).items() if _jsonable(v)}
 
 
 def _jsonable(v: Any) -> bool:
-    return isinstance(v, (int, float, str, bool, type(None), list, tuple))
+    if isinstance(v, dict):
+        return all(isinstance(k, str) and _jsonable(x) for k, x in v.items())
+    if isinstance(v, (list, tuple)):
+        return all(_jsonable(x) for x in v)
+    return isinstance(v, (int, float, str, bool, type(None)))

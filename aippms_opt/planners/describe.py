@@ -2,7 +2,8 @@
 
 :func:`planner_settings` reads them from the planner itself: the defaults from the ``settings``
 dataclass of a planner built with no arguments, the documentation from the ``Attributes`` section
-(numpy style) of that dataclass's docstring. ``aippms methods NAME`` prints them.
+(numpy style) of that dataclass's docstring (of the nested settings' own class for nested
+settings). ``aippms methods NAME`` prints them.
 """
 
 from __future__ import annotations
@@ -10,10 +11,12 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 from aippms_opt.planners import make_planner
+from aippms_opt.settings import is_nested
 
 __all__ = ["SettingInfo", "planner_settings", "attribute_docs"]
 
@@ -90,13 +93,21 @@ def attribute_docs(cls: type) -> dict[str, str]:
 def planner_settings(name: str) -> list[SettingInfo]:
     """The settings of the planner registered as ``name``, in declaration order.
 
-    Empty when the planner keeps no ``settings`` dataclass (a user planner may not).
+    Nested settings (GP-PTO's optimiser settings) are listed by their own names, in the place of
+    the field that holds them, with their own class's documentation. Empty when the planner keeps
+    no ``settings`` dataclass (a user planner may not).
     """
     settings = getattr(make_planner(name), "settings", None)
     if settings is None or not dataclasses.is_dataclass(settings):
         return []
+    return list(_rows(settings))
+
+
+def _rows(settings: Any) -> Iterator[SettingInfo]:
     docs = attribute_docs(type(settings))
-    return [
-        SettingInfo(f.name, getattr(settings, f.name), docs.get(f.name, ""))
-        for f in dataclasses.fields(settings)
-    ]
+    for f in dataclasses.fields(settings):
+        value = getattr(settings, f.name)
+        if is_nested(f):
+            yield from _rows(value)
+        else:
+            yield SettingInfo(f.name, value, docs.get(f.name, ""))

@@ -1,17 +1,28 @@
-"""The settings of GP-PTO (:class:`GPPTOSettings`, docs/method.md §3) and their validation."""
+"""The settings of GP-PTO (:class:`GPPTOSettings`, docs/method.md §3 and §8)."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from aippms_opt.errors import PlannerError
 from aippms_opt.optim import PTOSettings
-from aippms_opt.optim.pto import LINE_SEARCHES
 from aippms_opt.planners.gp_pto_selection import SENSOR_SELECTIONS
-from aippms_opt.planners.grid_common import check_descent, check_int_range, check_positive
+from aippms_opt.planners.grid_common import check_descent_solver
+from aippms_opt.settings import (
+    Choice,
+    Flag,
+    Fractions,
+    Integer,
+    Number,
+    Optional,
+    compose,
+    nested,
+    nested_attribute,
+    require,
+    setting,
+    validate,
+)
 
 __all__ = [
     "GPPTOSettings",
@@ -19,7 +30,6 @@ __all__ = [
     "SENSOR_SELECTIONS",
     "VARIANCE_OBJECTIVES",
     "TRACE_UPDATES",
-    "check_horizon",
 ]
 
 DRILL_PAYMENTS = ("end", "slack")
@@ -27,14 +37,19 @@ VARIANCE_OBJECTIVES = ("lattice", "integrated")
 TRACE_UPDATES = ("rebuild", "incremental")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class GPPTOSettings:
     """Settings of GP-PTO; defaults are docs/method.md §3 (online: 50 iterations per plan).
 
+    The optimiser's settings are a :class:`~aippms_opt.optim.PTOSettings` held in ``optimiser``
+    (each validated there, once). They are also taken and read by their own names:
+    ``GPPTOSettings(max_iters=20, min_move=1e-6)`` is ``GPPTOSettings(optimiser=PTOSettings(
+    max_iters=20, min_move=1e-6))`` and ``settings.min_move`` is ``settings.optimiser.min_move``;
+    ``optimiser`` also takes a mapping of them. GP-PTO's defaults are ``PTOSettings``' own
+    (``stall_term="variance"``); the offline planner's ``max_iters`` is 5000.
+
     Attributes
     ----------
-    max_iters : int
-        Optimiser iterations per plan (50 online; the offline planner's default is 5000).
     q, Q_f, R : float
         Variance weight (1), goal weight (1000, times I), control weight (0.1, times I). The
         variance term is ``q * 121 / N * Tr`` over the N lattice points
@@ -50,37 +65,15 @@ class GPPTOSettings:
         Evaluation cap of the drill refinement after each optimisation (20; 0 switches it off).
     warm_start : bool
         Online: start each plan from the rest of the last one (True) or from a fresh straight line.
-    solver : str
-        ``solve_lq`` backend of the descent directions ("riccati").
-    descent : str
-        ``"unconstrained"`` (docs/method.md §3, the default) or ``"constrained"``: the speed limit
-        (and, with ``domain="constraint"``, the unit box) inside the descent QP
-        (``PTOSettings.descent``); needs a ``solver`` that takes them, e.g. "osqp", "piqp".
-    domain : str
-        ``"penalty"`` (the boundary term, the default) or ``"constraint"`` (constrained descent).
-    line_search : str
-        Step-size search of the optimiser: "halving" (paper: from 100, halving), "warm" or "expand"
-        (start near the last accepted step; fewer evaluations, see ``PTOSettings``).
-    step0, armijo_c, max_halvings : float, float, int
-        Armijo search: initial step (100), sufficient decrease (1e-6), halvings (50).
-    min_move : float
-        Steps that move no planned state or control by this much (domain units) are not tried
-        (0: every step of the grid, as the paper; ``PTOSettings.min_move``). A failing search
-        then stops early instead of valuing every tiny step.
-    dd_tol, stall_tol, stall_iters : float, float, int
-        Stop rules: directional derivative below 1e-6; variance unchanged by 1e-7 for 50
-        iterations.
-    time_limit : float or None
-        Wall-clock seconds per plan after which the best plan so far is used (None: no limit).
     drill_payment : str
         How a proposed drill pays its ``drill_cost / step_cost`` steps. ``"end"`` (docs/method.md
-        §3, the
-        default): the last steps go, which moves the end away from the goal, so with Q_f = 1000 the
-        proposal is almost never kept. ``"slack"``: steps are paid where the path has slack: two
-        consecutive steps whose sum still respects the speed limit merge into one (every other
-        state stays where it was), the slowest pairs first; whatever cannot be paid so comes off
-        the end. See :func:`pay_steps`. (Used by ``sensor_selection="perturbation"``; the other
-        selections pay by resampling the route, see :mod:`aippms_opt.planners.gp_pto_selection`.)
+        §3, the default): the last steps go, which moves the end away from the goal, so with
+        Q_f = 1000 the proposal is almost never kept. ``"slack"``: steps are paid where the path
+        has slack: two consecutive steps whose sum still respects the speed limit merge into one
+        (every other state stays where it was), the slowest pairs first; whatever cannot be paid
+        so comes off the end. See :func:`pay_steps`. (Used by
+        ``sensor_selection="perturbation"``; the other selections pay by resampling the route,
+        see :mod:`aippms_opt.planners.gp_pto_selection`.)
     sensor_selection : str
         How the drills are chosen: ``"perturbation"`` (the paper's rule above, the default),
         ``"greedy"``, ``"relaxed"`` or ``"exact"`` (selection rounds inside the loop, from zero
@@ -113,147 +106,70 @@ class GPPTOSettings:
         readings) or ``"incremental"`` (a bordered update by the new readings,
         :meth:`~aippms_opt.gp_objective.TraceObjective.extended`, ``O(k^2 + k q)`` per reading;
         the same numbers to round-off). Lattice objective only.
+    optimiser : PTOSettings
+        The optimiser's settings (``max_iters``, ``solver``, ``solver_options``, ``descent``,
+        ``domain``, ``line_search``, ``min_move``, ...; see :class:`~aippms_opt.optim.PTOSettings`).
+        Under GP-PTO a constrained descent (``"constrained"``, ``"sqp"``) also puts the speed
+        limit and, with obstacles, the discs into the descent QP, so it needs a ``solver`` that
+        takes a norm ball, e.g. "osqp", "piqp".
     """
 
-    max_iters: int = 50
-    q: float = 1.0
-    Q_f: float = 1000.0
-    R: float = 0.1
-    boundary_c: float = 1e5
-    drill_fractions: tuple[float, ...] = (0.25, 0.5, 0.75)
-    drill_probability: float = 0.1
-    refine_evals: int = 20
-    warm_start: bool = True
-    solver: str = "riccati"
-    descent: str = "unconstrained"
-    domain: str = "penalty"
-    line_search: str = "halving"
-    step0: float = 100.0
-    armijo_c: float = 1e-6
-    max_halvings: int = 50
-    min_move: float = 0.0
-    dd_tol: float = 1e-6
-    stall_tol: float = 1e-7
-    stall_iters: int = 50
-    time_limit: float | None = None
-    drill_payment: str = "end"
-    sensor_selection: str = "perturbation"
-    variance_objective: str = "lattice"
-    selection_every: int = 25
-    selection_iters: int = 5
-    max_subsets: int = 2000
-    horizon: int | None = None
-    tail_points: int = 8
-    trace_update: str = "rebuild"
+    q: float = setting(1.0, Number(0.0, strict_min=True))
+    Q_f: float = setting(1000.0, Number(0.0, strict_min=True))
+    R: float = setting(0.1, Number(0.0, strict_min=True))
+    boundary_c: float = setting(1e5, Number(0.0))
+    drill_fractions: tuple[float, ...] = setting((0.25, 0.5, 0.75), Fractions())
+    drill_probability: float = setting(0.1, Number(0.0, 1.0))
+    refine_evals: int = setting(20, Integer(0))
+    warm_start: bool = setting(True, Flag())
+    drill_payment: str = setting("end", Choice(DRILL_PAYMENTS))
+    sensor_selection: str = setting("perturbation", Choice(SENSOR_SELECTIONS))
+    variance_objective: str = setting("lattice", Choice(VARIANCE_OBJECTIVES))
+    selection_every: int = setting(25, Integer(1))
+    selection_iters: int = setting(5, Integer(0))
+    max_subsets: int = setting(2000, Integer(1))
+    horizon: int | None = setting(None, Optional(Integer(1), "the full horizon"))
+    tail_points: int = setting(8, Integer(1))
+    trace_update: str = setting("rebuild", Choice(TRACE_UPDATES))
+    optimiser: PTOSettings = nested(PTOSettings)
+
+    def __init__(self, **values: Any) -> None:
+        compose(self, values)
+
+    def __getattr__(self, name: str) -> Any:  # the optimiser's settings by their own names
+        return nested_attribute(self, name)
 
     def __post_init__(self) -> None:
-        put = object.__setattr__
-        if self.sensor_selection not in SENSOR_SELECTIONS:
-            raise PlannerError(
-                f"sensor_selection must be one of {SENSOR_SELECTIONS}, got "
-                f"{self.sensor_selection!r}."
+        validate(self)
+        check_descent_solver(self.descent, self.solver, self.domain)
+        H = self.horizon
+        if H is not None:
+            require(
+                self.sensor_selection == "perturbation",
+                f"horizon={H} needs sensor_selection='perturbation' (got "
+                f"{self.sensor_selection!r}): the selection rounds plan the full horizon only. "
+                "Set sensor_selection='perturbation' (gp-pto-joint: -O "
+                "sensor_selection=perturbation) or leave horizon unset.",
             )
-        if self.variance_objective not in VARIANCE_OBJECTIVES:
-            raise PlannerError(
-                f"variance_objective must be one of {VARIANCE_OBJECTIVES}, got "
-                f"{self.variance_objective!r}."
+            require(
+                self.descent == "unconstrained",
+                f"horizon={H} needs descent='unconstrained' (got {self.descent!r}); the "
+                "constrained descent knows the unit-step integrator only.",
             )
-        put(self, "selection_every", check_int_range("selection_every", self.selection_every, 1))
-        put(self, "selection_iters", check_int_range("selection_iters", self.selection_iters, 0))
-        put(self, "max_subsets", check_int_range("max_subsets", self.max_subsets, 1))
-        if self.drill_payment not in DRILL_PAYMENTS:
-            raise PlannerError(
-                f"drill_payment must be one of {DRILL_PAYMENTS}, got {self.drill_payment!r}."
+            require(
+                self.drill_payment == "end",
+                f"horizon={H} pays drills from the tail's end: use drill_payment='end' (got "
+                f"{self.drill_payment!r}).",
             )
-        for name in ("max_iters", "refine_evals", "max_halvings", "stall_iters"):
-            put(self, name, check_int_range(name, getattr(self, name), 0))
-        for name in ("q", "Q_f", "R", "step0"):
-            put(self, name, check_positive(name, getattr(self, name)))
-        for name in ("boundary_c", "dd_tol", "stall_tol", "armijo_c", "min_move"):
-            put(self, name, check_positive(name, getattr(self, name), allow_zero=True))
-        if self.armijo_c >= 1:
-            raise PlannerError(f"armijo_c must lie in [0, 1), got {self.armijo_c!r}.")
-        p = check_positive("drill_probability", self.drill_probability, allow_zero=True)
-        if p > 1:
-            raise PlannerError(f"drill_probability must lie in [0, 1], got {p!r}.")
-        put(self, "drill_probability", p)
-        try:
-            fr = tuple(self.drill_fractions)
-        except TypeError:
-            fr = (None,)
-        if any(isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1 for f in fr):
-            raise PlannerError(
-                f"drill_fractions must be numbers in (0, 1), got {self.drill_fractions!r}."
-            )
-        put(self, "drill_fractions", tuple(float(f) for f in fr))
-        if not isinstance(self.warm_start, bool):
-            raise PlannerError(f"warm_start must be True or False, got {self.warm_start!r}.")
-        if not isinstance(self.solver, str) or not self.solver:
-            raise PlannerError(f"solver must be a solve_lq backend name, got {self.solver!r}.")
-        if self.line_search not in LINE_SEARCHES:
-            raise PlannerError(
-                f"line_search must be one of {LINE_SEARCHES}, got {self.line_search!r}."
-            )
-        if self.time_limit is not None:
-            put(self, "time_limit", check_positive("time_limit", self.time_limit))
-        check_descent(self.descent, self.solver, self.domain)
-        check_horizon(self)
-        if self.trace_update not in TRACE_UPDATES:
-            raise PlannerError(
-                f"trace_update must be one of {TRACE_UPDATES}, got {self.trace_update!r}."
-            )
-        if self.trace_update == "incremental" and self.variance_objective != "lattice":
-            raise PlannerError(
-                "trace_update='incremental' updates the lattice objective only; use "
-                f"variance_objective='lattice' (got {self.variance_objective!r}) or "
-                "trace_update='rebuild'."
-            )
+        require(
+            self.trace_update == "rebuild" or self.variance_objective == "lattice",
+            "trace_update='incremental' updates the lattice objective only; use "
+            f"variance_objective='lattice' (got {self.variance_objective!r}) or "
+            "trace_update='rebuild'.",
+        )
 
     def pto(self, max_iters: int | None = None) -> PTOSettings:
-        """The optimiser settings these imply (``max_iters`` overrides the plan's)."""
-        return PTOSettings(
-            max_iters=self.max_iters if max_iters is None else max_iters,
-            solver=self.solver,
-            step0=self.step0,
-            armijo_c=self.armijo_c,
-            max_halvings=self.max_halvings,
-            min_move=self.min_move,
-            dd_tol=self.dd_tol,
-            stall_tol=self.stall_tol,
-            stall_iters=self.stall_iters,
-            stall_term="variance",
-            time_limit=self.time_limit,
-            line_search=self.line_search,
-            descent=self.descent,
-            domain=self.domain,
-        )
-
-
-def check_horizon(settings: Any) -> None:
-    """Validate ``horizon`` / ``tail_points`` of :class:`GPPTOSettings` (PlannerError)."""
-    H, P = settings.horizon, settings.tail_points
-    if H is not None and (isinstance(H, bool) or not isinstance(H, (int, np.integer)) or H < 1):
-        raise PlannerError(
-            f"horizon must be None (the full horizon) or a whole number of steps >= 1, got {H!r}."
-        )
-    if isinstance(P, bool) or not isinstance(P, (int, np.integer)) or P < 1:
-        raise PlannerError(f"tail_points must be a whole number >= 1, got {P!r}.")
-    if H is None:
-        return
-    if settings.sensor_selection != "perturbation":
-        raise PlannerError(
-            f"horizon={H} needs sensor_selection='perturbation' (got "
-            f"{settings.sensor_selection!r}): the selection rounds plan the full horizon only. "
-            "Set sensor_selection='perturbation' (gp-pto-joint: -O sensor_selection=perturbation) "
-            "or leave horizon unset."
-        )
-    if settings.descent != "unconstrained":
-        raise PlannerError(
-            f"horizon={H} needs descent='unconstrained' (got {settings.descent!r}); the "
-            "constrained descent knows the unit-step integrator only."
-        )
-    if settings.drill_payment != "end":
-        raise PlannerError(
-            f"horizon={H} pays drills from the tail's end: use drill_payment='end' (got "
-            f"{settings.drill_payment!r})."
-        )
+        """The optimiser settings (``max_iters`` overrides the plan's)."""
+        if max_iters is None:
+            return self.optimiser
+        return dataclasses.replace(self.optimiser, max_iters=max_iters)

@@ -19,17 +19,19 @@ the walk can always reach the goal cell.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 
 from aippms_opt.checks import check_float, check_int
-from aippms_opt.errors import PlannerError
+from aippms_opt.errors import PlannerError, SettingsError
 from aippms_opt.optim.pto import DESCENTS, DOMAINS
 from aippms_opt.planners.base import Plan, Step
 from aippms_opt.problems import MOVES, GridModel, WorldFacts
+from aippms_opt.settings import flat_names, require
 from aippms_opt.solvers import check_capabilities
 
 __all__ = ["build_settings", "GridStep", "GridWorld", "check_positive", "check_int_range"]
@@ -39,7 +41,9 @@ _TOL = 1e-9
 
 
 def build_settings(cls: type[S], settings: S | None, overrides: dict[str, Any]) -> S:
-    """``settings`` (or the defaults of ``cls``) with ``overrides`` applied; names are checked."""
+    """``settings`` (or the defaults of ``cls``) with ``overrides`` applied; names are checked
+    (a class with nested settings also takes theirs by their own names, see
+    :func:`aippms_opt.settings.compose`)."""
     if settings is None:
         settings = cls()
     elif not isinstance(settings, cls):
@@ -49,18 +53,16 @@ def build_settings(cls: type[S], settings: S | None, overrides: dict[str, Any]) 
         )
     if not overrides:
         return settings
-    valid = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+    valid = list(flat_names(cls))
     unknown = sorted(set(overrides) - set(valid))
     if unknown:
-        raise PlannerError(
+        raise SettingsError(
             f"unknown {cls.__name__} setting(s) {unknown}; valid settings are {valid}."
         )
-    values = {name: getattr(settings, name) for name in valid}
-    values.update(overrides)
     try:
-        return cls(**values)
+        return dataclasses.replace(settings, **overrides)  # type: ignore[type-var]
     except TypeError as exc:  # a value of the wrong kind that the class did not check itself
-        raise PlannerError(
+        raise SettingsError(
             f"bad {cls.__name__} setting in {overrides!r}: {exc}; check the value types."
         ) from exc
 
@@ -226,17 +228,26 @@ class GridWorld:
 
 
 def check_descent(descent: object, solver: str, domain: object = "penalty") -> None:
-    """Check a planner's ``descent`` / ``domain`` pair against its ``solver`` (the rover's speed
-    limit is a norm ball, so the constrained descent needs a backend that takes one)."""
-    if descent not in DESCENTS:
-        raise PlannerError(f"descent must be one of {DESCENTS}, got {descent!r}.")
-    if domain not in DOMAINS:
-        raise PlannerError(f"domain must be one of {DOMAINS}, got {domain!r}.")
-    if domain == "constraint" and descent != "constrained":
-        raise PlannerError('domain="constraint" needs descent="constrained".')
-    if descent == "constrained":
-        kinds = {"soc", "linear"} if domain == "constraint" else {"soc"}
-        try:
-            check_capabilities(solver, kinds)
-        except (ValueError, ImportError) as exc:
-            raise PlannerError(f'descent="constrained": {exc}; pass -O solver=...') from exc
+    """Check a planner's own ``descent`` / ``domain`` pair (a planner whose settings do not hold
+    a ``PTOSettings``, which checks them itself) and :func:`check_descent_solver`."""
+    require(
+        descent in DESCENTS,
+        f"descent must be one of {', '.join(map(repr, DESCENTS))}, got {descent!r}.",
+    )
+    require(
+        domain in DOMAINS, f"domain must be one of {', '.join(map(repr, DOMAINS))}, got {domain!r}."
+    )
+    check_descent_solver(str(descent), solver, str(domain))
+
+
+def check_descent_solver(descent: str, solver: str, domain: str = "penalty") -> None:
+    """A constrained descent (``"constrained"``, ``"sqp"``) puts the rover's speed limit, a norm
+    ball, into the descent QP (with ``domain="constraint"`` also linear rows): ``solver`` must
+    take them (SettingsError naming the backends that do)."""
+    if descent not in ("constrained", "sqp"):
+        return
+    kinds = {"soc", "linear"} if domain == "constraint" else {"soc"}
+    try:
+        check_capabilities(solver, kinds)
+    except (ValueError, ImportError) as exc:
+        raise SettingsError(f"descent={descent!r}: {exc}; pass -O solver=...") from exc
