@@ -37,14 +37,21 @@ FIGURE_FORMATS = ("png", "svg", "pdf")
 def parse_options(items: Sequence[str] | None) -> dict[str, object]:
     """Parse ``KEY=VALUE`` planner options.
 
-    Values are Python literals when they parse as one (``20``, ``0.5``, ``(0.3, 0.6)``), the words
-    true/false/none in any case, and plain strings otherwise (``solver=osqp``).
+    Values are Python literals when they parse as one (``20``, ``0.5``, ``(0.3, 0.6)``,
+    ``{"eps_abs": 1e-6}``), the words true/false/none in any case, and plain strings otherwise
+    (``solver=osqp``). A dotted key reaches into nested settings: ``solver_options.eps_abs=1e-6``
+    is ``solver_options={"eps_abs": 1e-6}``, and several dotted keys (or a dict and dotted keys)
+    under one name merge into one dict. Dashes in keys become underscores.
     """
     out: dict[str, object] = {}
     for item in items or ():
         key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise UsageError(f"planner options are KEY=VALUE, got {item!r}.")
+        path = [part.strip().replace("-", "_") for part in key.split(".")]
+        if not sep or not all(path):
+            raise UsageError(
+                f"planner options are KEY=VALUE or GROUP.KEY=VALUE (e.g. max_iters=20, "
+                f"solver_options.eps_abs=1e-6), got {item!r}."
+            )
         lowered = raw.strip().lower()
         if lowered in _WORDS:
             value: object = _WORDS[lowered]
@@ -53,8 +60,28 @@ def parse_options(items: Sequence[str] | None) -> dict[str, object]:
                 value = ast.literal_eval(raw)
             except (ValueError, SyntaxError):
                 value = raw
-        out[key.strip().replace("-", "_")] = value
+        _put(out, path, value, item)
     return out
+
+
+def _put(out: dict[str, object], path: list[str], value: object, item: str) -> None:
+    """Set ``out[path[0]][path[1]]... = value``, merging dicts along the way."""
+    where = out
+    for depth, part in enumerate(path[:-1]):
+        inner = where.get(part)
+        if inner is None:
+            inner = where[part] = {}
+        elif not isinstance(inner, dict):
+            raise UsageError(
+                f"planner option {item!r}: {'.'.join(path[: depth + 1])} is already set to "
+                f"{inner!r}, not a group of settings; give it once, as a dict or by dotted keys."
+            )
+        where = inner
+    last = path[-1]
+    if isinstance(value, dict) and isinstance(where.get(last), dict):
+        where[last] = {**where[last], **value}  # type: ignore[dict-item]
+    else:
+        where[last] = dict(value) if isinstance(value, dict) else value
 
 
 def parse_formats(text: str | None) -> tuple[str, ...]:
@@ -87,7 +114,7 @@ def register_planners(items: Sequence[str] | None) -> list[str]:
     :class:`~aippms_opt.planners.Planner`, or a file path given in place of a module raises a
     :class:`PlannerError` whose one-line message says what to pass instead. Returns the names.
     """
-    from aippms_opt.planners import Planner, register_planner
+    from aippms_opt.planners import PLANNERS, Planner, register_planner
 
     names = []
     for item in items or ():
@@ -131,6 +158,12 @@ def register_planners(items: Sequence[str] | None) -> list[str]:
             raise PlannerError(
                 f"--register {item!r}: {module_name}:{cls_name} is not a subclass of "
                 "aippms_opt.planners.Planner."
+            )
+        taken = PLANNERS.get(name)
+        if taken is not None and taken != f"{module_name}:{cls_name}":
+            raise PlannerError(
+                f"--register {item!r}: the name {name!r} is already taken by {taken}; register "
+                "your planner under another name."
             )
         register_planner(name, f"{module_name}:{cls_name}")
         names.append(name)

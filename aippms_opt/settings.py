@@ -354,6 +354,12 @@ def compose(obj: Any, values: Mapping[str, Any]) -> None:
         base = values.get(name)
         own = {n: values[n] for n in flat_names(sub) if n in values and n not in declared}
         if isinstance(base, Mapping):
+            bad = sorted(set(base) - set(flat_names(sub)))
+            if bad:
+                raise SettingsError(
+                    f"unknown {sub.__name__} setting(s) {bad} in {cls.__name__}.{name}; valid "
+                    f"settings are {list(flat_names(sub))}."
+                )
             own = {**base, **own}
             base = None
         elif base is not None and not isinstance(base, sub):

@@ -217,6 +217,12 @@ def test_records_of_other_settings_or_partial_runs_are_not_mixed_in(sweep, capsy
     )
 
 
+def test_a_record_of_an_older_version_without_a_later_setting_is_not_foreign(sweep, capsys):
+    # written before a setting existed: the record lacks it, its other settings are the sweep's
+    edit(rec(sweep, seed=0), lambda d: d["settings"].pop("drills"))
+    assert main(["report", str(sweep)]) == 0, capsys.readouterr().err
+
+
 def test_outputs_elsewhere_leave_the_sweep_folder_untouched(sweep, tmp_path, capsys):
     def snapshot():
         return sorted(

@@ -44,7 +44,7 @@ def parse_list(text: str, label: str, kind: type = float) -> tuple:
 
 def parse_method_options(items: list[str] | None, methods: tuple[str, ...]) -> dict[str, dict]:
     """``["mcts-dpw:n_iterations=20", ...]`` -> ``{"mcts-dpw": {"n_iterations": 20}}``."""
-    out: dict[str, dict[str, Any]] = {}
+    raw: dict[str, list[str]] = {}
     for item in items or ():
         method, sep, rest = item.partition(":")
         if not sep or "=" not in rest or "=" in method:
@@ -57,8 +57,9 @@ def parse_method_options(items: list[str] | None, methods: tuple[str, ...]) -> d
                 f"--option {item!r} names method {method!r}, which is not in --methods "
                 f"{','.join(methods)}."
             )
-        out.setdefault(method, {}).update(parse_options([rest]))
-    return out
+        raw.setdefault(method, []).append(rest)
+    # one parse per method, so that dotted keys (solver_options.eps_abs=...) merge
+    return {method: parse_options(rest) for method, rest in raw.items()}
 
 
 def parse_example(text: str | None) -> tuple[float, float, int] | None:

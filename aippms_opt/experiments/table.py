@@ -264,12 +264,20 @@ def audit_folder(out: str | Path) -> FolderAudit:
 
 def _split_mixed_settings(audit: FolderAudit) -> None:
     """Records of one method whose planner settings differ from the method's other runs are
-    foreign (a run copied in from another experiment); the most common settings stay."""
-    groups: dict[str, dict[str, list[int]]] = {}
+    foreign (a run copied in from another experiment); the most common settings stay.
+
+    Only the settings every record of the method has are compared: one that some records lack
+    was added by a later version (a record written before it cannot hold it)."""
+    runs: dict[str, list[tuple[int, dict[str, Any]]]] = {}
     for i, (_, data) in enumerate(audit.records):
         if data.get("status") != "error":
-            key = json.dumps(_plain(data.get("settings") or {}), sort_keys=True)
-            groups.setdefault(data["method"], {}).setdefault(key, []).append(i)
+            runs.setdefault(data["method"], []).append((i, _plain(data.get("settings") or {})))
+    groups: dict[str, dict[str, list[int]]] = {}
+    for method, rows in runs.items():
+        shared = set.intersection(*(set(settings) for _, settings in rows))
+        for i, settings in rows:
+            key = json.dumps({k: settings[k] for k in shared}, sort_keys=True)
+            groups.setdefault(method, {}).setdefault(key, []).append(i)
     drop: dict[int, str] = {}
     for method, by_settings in groups.items():
         if len(by_settings) < 2:

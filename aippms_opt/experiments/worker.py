@@ -101,8 +101,8 @@ def exit_with_parent(pid: int, interval: float = 0.5) -> None:
 def _ensure_registered(task: Task) -> None:
     from aippms_opt.planners import PLANNERS, register_planner
 
-    if PLANNERS.get(task.method) != task.target:
-        register_planner(task.method, task.target)
+    if PLANNERS.get(task.method) != task.target:  # the parent's registry decides
+        register_planner(task.method, task.target, replace=True)
 
 
 def execute_task(task: Task) -> dict[str, Any]:

@@ -286,7 +286,10 @@ class PTOSettings:
             try:
                 check_solver_options(self.solver, self.solver_options)
             except (CapabilityError, ProblemError) as exc:
-                raise SettingsError(f"PTOSettings.solver_options: {exc}.") from None
+                raise SettingsError(
+                    f"PTOSettings.solver_options: {exc}; give the solver these options are for "
+                    "(solver=...) or leave them out."
+                ) from None
 
 
 @dataclass(frozen=True)

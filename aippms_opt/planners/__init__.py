@@ -38,12 +38,29 @@ PLANNERS: dict[str, str] = {
 }
 
 
-def register_planner(name: str, target: str | type[Planner]) -> None:
-    """Register a planner class (or ``"module:Class"`` path) under ``name`` (lowercase)."""
+def register_planner(name: str, target: str | type[Planner], *, replace: bool = False) -> None:
+    """Register a planner class (or ``"module:Class"`` path) under ``name`` (lowercase).
+
+    A name already registered for another class is refused (as
+    :func:`~aippms_opt.solvers.register_solver` refuses a solver's), unless ``replace=True``;
+    registering the same class under its name again changes nothing.
+
+    Raises
+    ------
+    PlannerError
+        For a name that is not a non-empty lowercase string, and for a name already taken by
+        another class without ``replace=True``.
+    """
     if not isinstance(name, str) or not name or name != name.lower():
         raise PlannerError(f"planner names are non-empty lowercase strings, got {name!r}.")
     if isinstance(target, type):
         target = f"{target.__module__}:{target.__qualname__}"
+    current = PLANNERS.get(name)
+    if current is not None and current != target and not replace:
+        raise PlannerError(
+            f"a planner named {name!r} is already registered ({current}); choose another name, "
+            "or pass replace=True to override it."
+        )
     PLANNERS[name] = target
 
 
