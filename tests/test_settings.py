@@ -73,6 +73,10 @@ OWN_DEFAULTS = {
     "horizon": None,
     "tail_points": 8,
     "trace_update": "rebuild",
+    "drill_test": "variance",
+    "init": "line",
+    "init_keep": 3,
+    "init_every": 0,
 }
 
 

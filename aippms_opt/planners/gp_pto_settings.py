@@ -30,11 +30,15 @@ __all__ = [
     "SENSOR_SELECTIONS",
     "VARIANCE_OBJECTIVES",
     "TRACE_UPDATES",
+    "DRILL_TESTS",
+    "INITS",
 ]
 
 DRILL_PAYMENTS = ("end", "slack")
 VARIANCE_OBJECTIVES = ("lattice", "integrated")
 TRACE_UPDATES = ("rebuild", "incremental")
+DRILL_TESTS = ("variance", "objective")
+INITS = ("line", "coverage")
 
 
 @dataclass(frozen=True, init=False)
@@ -80,6 +84,22 @@ class GPPTOSettings:
         drills upward under the budget coupling, each change judged after ``selection_iters``
         re-optimisation iterations; the initial plan's drills are chosen the same way, and
         ``drill_fractions``, ``drill_probability`` and ``refine_evals`` are not used).
+    drill_test : str
+        What a proposed drill of ``sensor_selection="perturbation"`` is judged by: ``"variance"``
+        (the authors' code, the default: kept when the variance term alone, ``q`` times the
+        summed lattice variance, drops; the goal, control and boundary terms are not part of
+        the test) or ``"objective"`` (kept when the whole objective drops).
+    init : str
+        Where a plan starts: ``"line"`` (the paper: the straight line to the goal, or the rest
+        of the last plan) or ``"coverage"`` (the global start, docs/method.md §3: that start,
+        the straight line and every coverage pattern that fits the horizon are valued on the
+        objective, the best ``init_keep`` descended and the best plan kept;
+        :mod:`aippms_opt.planners.global_start`). The global start runs at every plan without a
+        last plan to warm-start from, and with ``init_every = k > 0`` also at every k-th step.
+    init_keep : int
+        Candidates of the global start that are descended (3).
+    init_every : int
+        Steps between global starts after the first plan (0: the first plan only).
     variance_objective : str
         ``"lattice"`` (the paper: the trace at the lattice points) or ``"integrated"`` (the
         posterior variance integrated over the domain in closed form, weighted
@@ -131,6 +151,10 @@ class GPPTOSettings:
     horizon: int | None = setting(None, Optional(Integer(1), "the full horizon"))
     tail_points: int = setting(8, Integer(1))
     trace_update: str = setting("rebuild", Choice(TRACE_UPDATES))
+    drill_test: str = setting("variance", Choice(DRILL_TESTS))
+    init: str = setting("line", Choice(INITS))
+    init_keep: int = setting(3, Integer(1))
+    init_every: int = setting(0, Integer(0))
     optimiser: PTOSettings = nested(PTOSettings)
 
     def __init__(self, **values: Any) -> None:
