@@ -39,6 +39,7 @@ __all__ = [
     "Flag",
     "Text",
     "Optional",
+    "Items",
     "Fractions",
     "Options",
     "FrozenOptions",
@@ -201,17 +202,41 @@ class Optional(Rule):
         return None if value is None else self.rule.normalise(value)
 
 
-@dataclass(frozen=True)
-class Fractions(Rule):
-    """A sequence of numbers strictly between 0 and 1, stored as a tuple of floats."""
+@dataclass(frozen=True, init=False)
+class Items(Rule):
+    """A sequence (not a string) whose every item satisfies ``rule``, stored as a tuple;
+    ``nonempty`` and ``distinct`` add those requirements."""
 
-    text: str = "a sequence of numbers in (0, 1), e.g. (0.25, 0.5, 0.75)"
+    rule: Rule = Rule()
+    nonempty: bool = False
+    distinct: bool = False
 
-    def normalise(self, value: Any) -> tuple[float, ...]:
+    def __init__(
+        self, rule: Rule, *, text: str | None = None, nonempty: bool = False, distinct: bool = False
+    ) -> None:
+        if text is None:
+            kind = "a non-empty sequence" if nonempty else "a sequence"
+            text = f"{kind} of {'distinct ' if distinct else ''}items, each {rule.text}"
+        object.__setattr__(self, "text", text)
+        object.__setattr__(self, "rule", rule)
+        object.__setattr__(self, "nonempty", nonempty)
+        object.__setattr__(self, "distinct", distinct)
+
+    def normalise(self, value: Any) -> tuple[Any, ...]:
         if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence):
             raise _Bad
-        inside = Number(0.0, 1.0, strict_min=True, strict_max=True)
-        return tuple(inside.normalise(v) for v in value)
+        items = tuple(self.rule.normalise(v) for v in value)
+        if (self.nonempty and not items) or (self.distinct and len(set(items)) != len(items)):
+            raise _Bad
+        return items
+
+
+def Fractions() -> Items:  # noqa: N802 - a rule, named like the others
+    """Numbers strictly between 0 and 1 (drill positions as fractions of a horizon)."""
+    return Items(
+        Number(0.0, 1.0, strict_min=True, strict_max=True),
+        text="a sequence of numbers in (0, 1), e.g. (0.25, 0.5, 0.75)",
+    )
 
 
 class FrozenOptions(dict):

@@ -32,6 +32,8 @@ from aippms_opt.settings import (
     Text,
     flat_names,
     flatten,
+    is_nested,
+    rule_of,
     setting,
     validate,
 )
@@ -323,3 +325,53 @@ def test_solver_options_from_the_command_line_reach_the_optimiser(capsys, tmp_pa
     planner = make_planner("gp-pto", **parse_options(options))
     assert planner.settings.optimiser.solver_options == {"eps_abs": 1e-7}
     assert planner.settings_dict()["solver_options"] == {"eps_abs": 1e-7}
+
+
+# ------------------------------------------------------------------ every planner, one validation
+BUILTIN = ("gp-pto", "gp-pto-offline", "gp-pto-joint", "mcts-dpw", "ergodic", "ergodic-gp")
+BUILTIN += ("random", "lawnmower", "spiral")
+
+
+@pytest.mark.parametrize("method", BUILTIN)
+def test_every_setting_of_every_planner_declares_its_rule(method):
+    settings = make_planner(method).settings
+    for f in dataclasses.fields(settings):
+        if is_nested(f):
+            value = getattr(settings, f.name)
+            assert all(rule_of(type(value), g.name) for g in dataclasses.fields(value)), f.name
+        else:
+            assert rule_of(type(settings), f.name) is not None, f"{method}: {f.name} has no rule"
+
+
+@pytest.mark.parametrize(
+    ("method", "name", "value"),
+    [
+        ("mcts-dpw", "depth", 0),
+        ("mcts-dpw", "discount", 0.0),
+        ("mcts-dpw", "final_action", "best"),
+        ("random", "allow_drill", "yes"),
+        ("ergodic", "K", 51),
+        ("ergodic", "max_iters", -1),
+        ("ergodic-gp", "drill_probability", 1.5),
+        ("ergodic-gp", "descent", "newton"),
+        ("lawnmower", "axes", ("x", "x")),
+        ("spiral", "insets", ()),
+        ("gp-pto-joint", "sensor_selection", "best"),
+    ],
+)
+def test_a_bad_setting_of_any_planner_is_one_line_in_one_style(method, name, value):
+    cls = type(make_planner(method).settings)
+    with pytest.raises(SettingsError) as info:
+        make_planner(method, **{name: value})
+    text = str(info.value)
+    assert re.match(rf"{cls.__name__}\.{name} must be .*, got {re.escape(repr(value))} \(", text)
+    assert "\n" not in text
+
+
+def test_the_ergodic_baselines_check_the_optimisers_settings_by_its_rules():
+    from aippms_opt.planners.ergodic import ErgodicGPSettings, ErgodicSettings
+
+    for cls in (ErgodicSettings, ErgodicGPSettings):
+        assert rule_of(cls, "max_iters") is rule_of(PTOSettings, "max_iters")
+        assert rule_of(cls, "solver") is rule_of(PTOSettings, "solver")
+    assert rule_of(ErgodicGPSettings, "descent") is rule_of(PTOSettings, "descent")

@@ -38,9 +38,10 @@ from aippms_opt.planners.coverage_paths import (
     pattern_candidate,
     resample,
 )
-from aippms_opt.planners.grid_common import build_settings, check_int_range
+from aippms_opt.planners.grid_common import build_settings
 from aippms_opt.problems.obstacles import path_length
 from aippms_opt.sensing import DrillProblem, selection_trace
+from aippms_opt.settings import Choice, Integer, Items, Number, setting, validate
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.gp import GPBelief
@@ -89,45 +90,23 @@ class CoverageSettings:
         path by the steps it pays for.
     """
 
-    axes: tuple[str, ...] = ("x", "y")
-    insets: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5)
-    max_legs: int = 40
-    refine: int = 2
-    variance_objective: str = "integrated"
-    drills: int = 0
+    axes: tuple[str, ...] = setting(
+        ("x", "y"),
+        Items(
+            Choice(("x", "y")), text="distinct values of ('x', 'y')", nonempty=True, distinct=True
+        ),
+    )
+    insets: tuple[float, ...] = setting(
+        (0.0, 0.25, 0.5, 0.75, 1.0, 1.5),
+        Items(Number(0.0, 10.0), text="a non-empty tuple of numbers in [0, 10]", nonempty=True),
+    )
+    max_legs: int = setting(40, Integer(1))
+    refine: int = setting(2, Integer(0))
+    variance_objective: str = setting("integrated", Choice(COVERAGE_OBJECTIVES))
+    drills: int = setting(0, Integer(0))
 
     def __post_init__(self) -> None:
-        put = object.__setattr__
-        try:
-            axes = tuple(self.axes)
-        except TypeError:
-            axes = (None,)
-        if not axes or any(a not in ("x", "y") for a in axes) or len(set(axes)) != len(axes):
-            raise PlannerError(f"axes must be distinct values of ('x', 'y'), got {self.axes!r}.")
-        put(self, "axes", axes)
-        try:
-            insets = tuple(self.insets)
-        except TypeError:
-            insets = (None,)
-        if not insets or any(
-            isinstance(a, bool)
-            or not isinstance(a, (int, float))
-            or not math.isfinite(a)
-            or not 0 <= a <= 10
-            for a in insets
-        ):
-            raise PlannerError(
-                f"insets must be a non-empty tuple of numbers in [0, 10], got {self.insets!r}."
-            )
-        put(self, "insets", tuple(float(a) for a in insets))
-        put(self, "max_legs", check_int_range("max_legs", self.max_legs, 1))
-        put(self, "refine", check_int_range("refine", self.refine, 0))
-        put(self, "drills", check_int_range("drills", self.drills, 0))
-        if self.variance_objective not in COVERAGE_OBJECTIVES:
-            raise PlannerError(
-                f"variance_objective must be one of {COVERAGE_OBJECTIVES}, got "
-                f"{self.variance_objective!r}."
-            )
+        validate(self)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -51,12 +51,7 @@ from aippms_opt.optim import (
 from aippms_opt.optim.ergodic import DEFAULT_K, ErgodicTerm, lattice_coefficients
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng, noise_variances
 from aippms_opt.planners.budget import gp_pto_horizon, straight_controls
-from aippms_opt.planners.grid_common import (
-    build_settings,
-    check_descent,
-    check_int_range,
-    check_positive,
-)
+from aippms_opt.planners.grid_common import build_settings, check_descent_solver
 from aippms_opt.planners.obstacle_support import (
     guarded,
     obstacle_constraints,
@@ -65,6 +60,7 @@ from aippms_opt.planners.obstacle_support import (
 )
 from aippms_opt.problems import grid_indices
 from aippms_opt.sensing import propose_drill, snap_drills
+from aippms_opt.settings import Flag, Fractions, Integer, Number, rule_of, setting, validate
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.gp import GPBelief
@@ -75,25 +71,12 @@ __all__ = ["ErgodicSettings", "ErgodicGPSettings", "ErgodicPlanner", "ErgodicGPP
 _TOL = 1e-9
 
 
-def _check_common(s: Any) -> None:
-    put = object.__setattr__
-    put(s, "K", check_int_range("K", s.K, 0, 50))
-    put(s, "max_iters", check_int_range("max_iters", s.max_iters, 0))
-    for name in ("Q_f", "R", "goal_tolerance"):
-        put(s, name, check_positive(name, getattr(s, name)))
-    put(s, "boundary_c", check_positive("boundary_c", s.boundary_c, allow_zero=True))
-    try:
-        fr = tuple(s.drill_fractions)
-    except TypeError:
-        raise PlannerError(
-            f"drill_fractions must be a sequence of numbers in (0, 1), e.g. (0.25, 0.5, 0.75); "
-            f"got {s.drill_fractions!r}."
-        ) from None
-    if any(not isinstance(f, (int, float)) or not 0 < f < 1 for f in fr):
-        raise PlannerError(f"drill_fractions must be numbers in (0, 1), got {s.drill_fractions!r}.")
-    put(s, "drill_fractions", tuple(float(f) for f in fr))
-    if not isinstance(s.solver, str) or not s.solver:
-        raise PlannerError(f"solver must be a solve_lq backend name, got {s.solver!r}.")
+#: The rules both Ergodic baselines share; ``max_iters`` and ``solver`` are the optimiser's own
+#: (:class:`~aippms_opt.optim.PTOSettings`), so they are checked by one rule in one place.
+_K = Integer(0, 50)
+_ITERS = rule_of(PTOSettings, "max_iters")
+_SOLVER = rule_of(PTOSettings, "solver")
+_POSITIVE = Number(0.0, strict_min=True)
 
 
 @dataclass(frozen=True)
@@ -122,21 +105,19 @@ class ErgodicSettings:
         ``solve_lq`` backend of the descent directions ("riccati").
     """
 
-    K: int = DEFAULT_K
-    Q_f: float = 1.0
-    R: float = 0.1
-    boundary_c: float = 1000.0
-    max_iters: int = 500
-    drill_fractions: tuple[float, ...] = (0.25, 0.5, 0.75)
-    max_R_doublings: int = 20
-    goal_tolerance: float = 0.05
-    goal_retries: int = 3
-    solver: str = "riccati"
+    K: int = setting(DEFAULT_K, _K)
+    Q_f: float = setting(1.0, _POSITIVE)
+    R: float = setting(0.1, _POSITIVE)
+    boundary_c: float = setting(1000.0, Number(0.0))
+    max_iters: int = setting(500, _ITERS)
+    drill_fractions: tuple[float, ...] = setting((0.25, 0.5, 0.75), Fractions())
+    max_R_doublings: int = setting(20, Integer(0))
+    goal_tolerance: float = setting(0.05, _POSITIVE)
+    goal_retries: int = setting(3, Integer(0))
+    solver: str = setting("riccati", _SOLVER)
 
     def __post_init__(self) -> None:
-        _check_common(self)
-        for name in ("max_R_doublings", "goal_retries"):
-            object.__setattr__(self, name, check_int_range(name, getattr(self, name), 0))
+        validate(self)
 
 
 @dataclass(frozen=True)
@@ -157,27 +138,21 @@ class ErgodicGPSettings:
         QP (``PTOSettings.descent``); needs a ``solver`` that takes a norm ball, e.g. "osqp".
     """
 
-    K: int = DEFAULT_K
-    Q_f: float = 20.0
-    R: float = 0.1
-    boundary_c: float = 1000.0
-    max_iters: int = 50
-    drill_fractions: tuple[float, ...] = (0.25, 0.5, 0.75)
-    drill_probability: float = 0.1
-    pin_goal_cell: bool = True
-    goal_tolerance: float = 0.05
-    solver: str = "riccati"
-    descent: str = "unconstrained"
+    K: int = setting(DEFAULT_K, _K)
+    Q_f: float = setting(20.0, _POSITIVE)
+    R: float = setting(0.1, _POSITIVE)
+    boundary_c: float = setting(1000.0, Number(0.0))
+    max_iters: int = setting(50, _ITERS)
+    drill_fractions: tuple[float, ...] = setting((0.25, 0.5, 0.75), Fractions())
+    drill_probability: float = setting(0.1, Number(0.0, 1.0))
+    pin_goal_cell: bool = setting(True, Flag())
+    goal_tolerance: float = setting(0.05, _POSITIVE)
+    solver: str = setting("riccati", _SOLVER)
+    descent: str = setting("unconstrained", rule_of(PTOSettings, "descent"))
 
     def __post_init__(self) -> None:
-        _check_common(self)
-        check_descent(self.descent, self.solver)
-        p = check_positive("drill_probability", self.drill_probability, allow_zero=True)
-        if p > 1:
-            raise PlannerError(f"drill_probability must lie in [0, 1], got {p!r}.")
-        object.__setattr__(self, "drill_probability", p)
-        if not isinstance(self.pin_goal_cell, bool):
-            raise PlannerError(f"pin_goal_cell must be True or False, got {self.pin_goal_cell!r}.")
+        validate(self)
+        check_descent_solver(self.descent, self.solver)
 
 
 # ----------------------------------------------------------------------------------------------

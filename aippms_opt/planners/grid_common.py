@@ -26,15 +26,13 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from aippms_opt.checks import check_float, check_int
 from aippms_opt.errors import PlannerError, SettingsError
-from aippms_opt.optim.pto import DESCENTS, DOMAINS
 from aippms_opt.planners.base import Plan, Step
 from aippms_opt.problems import MOVES, GridModel, WorldFacts
-from aippms_opt.settings import flat_names, require
+from aippms_opt.settings import flat_names
 from aippms_opt.solvers import check_capabilities
 
-__all__ = ["build_settings", "GridStep", "GridWorld", "check_positive", "check_int_range"]
+__all__ = ["build_settings", "check_descent_solver", "GridStep", "GridWorld"]
 
 S = TypeVar("S")
 _TOL = 1e-9
@@ -65,16 +63,6 @@ def build_settings(cls: type[S], settings: S | None, overrides: dict[str, Any]) 
         raise SettingsError(
             f"bad {cls.__name__} setting in {overrides!r}: {exc}; check the value types."
         ) from exc
-
-
-def check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
-    """``value`` as a finite float ``> 0`` (``>= 0`` with ``allow_zero``) or a PlannerError."""
-    return check_float(name, value, minimum=0.0, strict_min=not allow_zero, error=PlannerError)
-
-
-def check_int_range(name: str, value: object, minimum: int, maximum: int | None = None) -> int:
-    """``value`` as an int in ``[minimum, maximum]`` or a PlannerError naming the range."""
-    return check_int(name, value, minimum=minimum, maximum=maximum, error=PlannerError)
 
 
 @dataclass(frozen=True)
@@ -225,19 +213,6 @@ class GridWorld:
         if fallback is None:
             return Plan((), info={"goal_reachable": False})
         return Plan((fallback.step,), info={"action": fallback.action, "goal_reachable": False})
-
-
-def check_descent(descent: object, solver: str, domain: object = "penalty") -> None:
-    """Check a planner's own ``descent`` / ``domain`` pair (a planner whose settings do not hold
-    a ``PTOSettings``, which checks them itself) and :func:`check_descent_solver`."""
-    require(
-        descent in DESCENTS,
-        f"descent must be one of {', '.join(map(repr, DESCENTS))}, got {descent!r}.",
-    )
-    require(
-        domain in DOMAINS, f"domain must be one of {', '.join(map(repr, DOMAINS))}, got {domain!r}."
-    )
-    check_descent_solver(str(descent), solver, str(domain))
 
 
 def check_descent_solver(descent: str, solver: str, domain: str = "penalty") -> None:

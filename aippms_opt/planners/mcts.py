@@ -49,10 +49,9 @@ from aippms_opt.planners.grid_common import (
     GridStep,
     GridWorld,
     build_settings,
-    check_int_range,
-    check_positive,
 )
 from aippms_opt.problems import GRID_ACTIONS, MOVES
+from aippms_opt.settings import Choice, Integer, Number, setting, validate
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.gp import GPBelief
@@ -103,38 +102,18 @@ class MCTSSettings:
         "visits" (most visited root action, default) or "q" (highest mean return, MCTS.jl's rule).
     """
 
-    depth: int = 5
-    n_iterations: int = 100
-    exploration_constant: float = 1.0
-    k_state: float = 0.5
-    alpha_state: float = 0.5
-    k_action: float = 10000.0
-    alpha_action: float = 0.5
-    discount: float = 1.0
-    final_action: str = "visits"
+    depth: int = setting(5, Integer(1))
+    n_iterations: int = setting(100, Integer(1))
+    exploration_constant: float = setting(1.0, Number(0.0))
+    k_state: float = setting(0.5, Number(0.0, strict_min=True))
+    alpha_state: float = setting(0.5, Number(0.0, 1.0))
+    k_action: float = setting(10000.0, Number(0.0, strict_min=True))
+    alpha_action: float = setting(0.5, Number(0.0, 1.0))
+    discount: float = setting(1.0, Number(0.0, 1.0, strict_min=True))
+    final_action: str = setting("visits", Choice(FINAL_ACTIONS))
 
     def __post_init__(self) -> None:
-        put = object.__setattr__
-        put(self, "depth", check_int_range("depth", self.depth, 1))
-        put(self, "n_iterations", check_int_range("n_iterations", self.n_iterations, 1))
-        put(
-            self,
-            "exploration_constant",
-            check_positive("exploration_constant", self.exploration_constant, allow_zero=True),
-        )
-        for name in ("k_state", "k_action"):
-            put(self, name, check_positive(name, getattr(self, name)))
-        for name in ("alpha_state", "alpha_action", "discount"):
-            value = check_positive(name, getattr(self, name), allow_zero=name != "discount")
-            if value > 1:
-                raise PlannerError(
-                    f"{name} must lie in [0, 1] (discount in (0, 1]), got {value!r}."
-                )
-            put(self, name, value)
-        if self.final_action not in FINAL_ACTIONS:
-            raise PlannerError(
-                f"final_action must be one of {FINAL_ACTIONS}, got {self.final_action!r}."
-            )
+        validate(self)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import numpy as np
 from aippms_opt.errors import PlannerError
 from aippms_opt.planners.base import Plan, Planner, RoverState, check_rng
 from aippms_opt.planners.grid_common import GridWorld, build_settings
+from aippms_opt.settings import Flag, setting, validate
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.gp import GPBelief
@@ -40,13 +41,11 @@ class RandomSettings:
         Include "wait" among the choices (paper: True).
     """
 
-    allow_drill: bool = True
-    allow_wait: bool = True
+    allow_drill: bool = setting(True, Flag())
+    allow_wait: bool = setting(True, Flag())
 
     def __post_init__(self) -> None:
-        for name in ("allow_drill", "allow_wait"):
-            if not isinstance(getattr(self, name), bool):
-                raise PlannerError(f"{name} must be True or False, got {getattr(self, name)!r}.")
+        validate(self)
 
 
 class RandomPlanner(Planner):
