@@ -71,16 +71,29 @@ __all__ = ["ErgodicSettings", "ErgodicGPSettings", "ErgodicPlanner", "ErgodicGPP
 _TOL = 1e-9
 
 
-#: The rules both Ergodic baselines share; ``max_iters`` and ``solver`` are the optimiser's own
-#: (:class:`~aippms_opt.optim.PTOSettings`), so they are checked by one rule in one place.
-_K = Integer(0, 50)
-_ITERS = rule_of(PTOSettings, "max_iters")
-_SOLVER = rule_of(PTOSettings, "solver")
 _POSITIVE = Number(0.0, strict_min=True)
 
 
 @dataclass(frozen=True)
-class ErgodicSettings:
+class _ErgodicCommon:
+    """The settings both Ergodic baselines have (documented by each); ``max_iters``, ``solver``
+    are the optimiser's (:class:`~aippms_opt.optim.PTOSettings`) and take its rules."""
+
+    K: int = setting(DEFAULT_K, Integer(0, 50))
+    Q_f: float = setting(1.0, _POSITIVE)
+    R: float = setting(0.1, _POSITIVE)
+    boundary_c: float = setting(1000.0, Number(0.0))
+    max_iters: int = setting(500, rule_of(PTOSettings, "max_iters"))
+    drill_fractions: tuple[float, ...] = setting((0.25, 0.5, 0.75), Fractions())
+    goal_tolerance: float = setting(0.05, _POSITIVE)
+    solver: str = setting("riccati", rule_of(PTOSettings, "solver"))
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class ErgodicSettings(_ErgodicCommon):
     """Settings of the open-loop Ergodic baseline (docs/method.md §4 defaults).
 
     Attributes
@@ -105,23 +118,12 @@ class ErgodicSettings:
         ``solve_lq`` backend of the descent directions ("riccati").
     """
 
-    K: int = setting(DEFAULT_K, _K)
-    Q_f: float = setting(1.0, _POSITIVE)
-    R: float = setting(0.1, _POSITIVE)
-    boundary_c: float = setting(1000.0, Number(0.0))
-    max_iters: int = setting(500, _ITERS)
-    drill_fractions: tuple[float, ...] = setting((0.25, 0.5, 0.75), Fractions())
     max_R_doublings: int = setting(20, Integer(0))
-    goal_tolerance: float = setting(0.05, _POSITIVE)
     goal_retries: int = setting(3, Integer(0))
-    solver: str = setting("riccati", _SOLVER)
-
-    def __post_init__(self) -> None:
-        validate(self)
 
 
 @dataclass(frozen=True)
-class ErgodicGPSettings:
+class ErgodicGPSettings(_ErgodicCommon):
     """Settings of the Ergodic-GP baseline (docs/method.md §4 defaults).
 
     Attributes
@@ -138,20 +140,14 @@ class ErgodicGPSettings:
         QP (``PTOSettings.descent``); needs a ``solver`` that takes a norm ball, e.g. "osqp".
     """
 
-    K: int = setting(DEFAULT_K, _K)
     Q_f: float = setting(20.0, _POSITIVE)
-    R: float = setting(0.1, _POSITIVE)
-    boundary_c: float = setting(1000.0, Number(0.0))
-    max_iters: int = setting(50, _ITERS)
-    drill_fractions: tuple[float, ...] = setting((0.25, 0.5, 0.75), Fractions())
+    max_iters: int = setting(50, rule_of(PTOSettings, "max_iters"))
     drill_probability: float = setting(0.1, Number(0.0, 1.0))
     pin_goal_cell: bool = setting(True, Flag())
-    goal_tolerance: float = setting(0.05, _POSITIVE)
-    solver: str = setting("riccati", _SOLVER)
     descent: str = setting("unconstrained", rule_of(PTOSettings, "descent"))
 
     def __post_init__(self) -> None:
-        validate(self)
+        super().__post_init__()
         check_descent_solver(self.descent, self.solver)
 
 
