@@ -28,7 +28,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from aippms_opt.optim.pto import PTOStatus
 from aippms_opt.planners.budget import pay_steps
+from aippms_opt.planners.gp_pto_diagnostics import PlanDiagnostics, SelectionDiagnostics
 from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld
 from aippms_opt.planners.gp_pto_selection import SelectionContext, select_in_loop
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
@@ -186,19 +188,14 @@ class PerturbationDrills(DrillStrategy):
             res.terms.get("variance", math.nan),  # the term's value at the returned (x, u)
             range(1, len(u) + 1),
         )
-        info = {
-            "history": [r.value for r in res.history],
-            "variance": [r.terms.get("variance", math.nan) for r in res.history],
-            "status": res.status,
-            "iterations": res.iterations,
-            "best_iteration": res.best_iteration,
-            "terms": dict(res.terms),
-            "start": start,
-            "drill_proposals": counts["proposed"],
-            "drills_accepted": counts["accepted"],
-            "refine_evaluations": refined,
-        }
-        return PlanOutcome(x, u, drills, info)
+        diagnostics = PlanDiagnostics.from_result(
+            res,
+            start=start,
+            drill_proposals=counts["proposed"],
+            drills_accepted=counts["accepted"],
+            refine_evaluations=refined,
+        )
+        return PlanOutcome(x, u, drills, diagnostics)
 
 
 class SelectionDrills(DrillStrategy):
@@ -283,23 +280,24 @@ class SelectionDrills(DrillStrategy):
                     history.append(J)
             if not improved and not changed:
                 break  # neither the trajectory nor the drills improve
-        info = {
-            "history": history,
-            "status": statuses[-1] if statuses else "max_iters",
-            "iterations": used,
-            "terms": objective.term_values(x, u),
-            "start": start,
-            "sensor_selection": method,
-            "selection_rounds": rounds,
-            "selection_changes": changes,
-            "selection_evaluations": evaluations,
-            "drill_proposals": rounds,
-            "drills_accepted": changes,
-        }
-        for key in ("relaxed_bound", "relaxed_trace", "relaxed_drills", "relaxed_points", "exact"):
-            if key in selection_info:
-                info[key] = selection_info[key]
-        return PlanOutcome(x, u, objective["variance"].drills, info)
+        selection = SelectionDiagnostics(
+            method,
+            rounds,
+            changes,
+            evaluations,
+            {k: selection_info[k] for k in SelectionDiagnostics.EXTRAS if k in selection_info},
+        )
+        diagnostics = PlanDiagnostics(
+            start=start,
+            status=statuses[-1] if statuses else PTOStatus.MAX_ITERATIONS,
+            iterations=used,
+            history=tuple(history),
+            terms=objective.term_values(x, u),
+            drill_proposals=rounds,
+            drills_accepted=changes,
+            selection=selection,
+        )
+        return PlanOutcome(x, u, objective["variance"].drills, diagnostics)
 
 
 def drill_strategy(name: str, drill_test: str = "variance") -> DrillStrategy:

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -59,6 +59,11 @@ from aippms_opt.optim.pto import PTOResult
 from aippms_opt.planners.base import Plan, RoverState, noise_variances
 from aippms_opt.planners.budget import gp_pto_horizon, initial_plan, warm_start_plan
 from aippms_opt.planners.global_start import StartCandidate, choose_start, start_candidates
+from aippms_opt.planners.gp_pto_diagnostics import (
+    START_KEPT,
+    GlobalStartDiagnostics,
+    PlanDiagnostics,
+)
 from aippms_opt.planners.gp_pto_settings import GPPTOSettings
 from aippms_opt.planners.obstacle_support import (
     obstacle_constraints,
@@ -267,12 +272,13 @@ class PlanMemory:
 @dataclass(frozen=True)
 class PlanOutcome:
     """An optimised plan on unit steps: states ``x [T+1, 2]``, controls ``u [T, 2]``, drilled
-    states (1..T) and the diagnostics of the parts that made it."""
+    states (1..T) and the diagnostics of the parts that made it
+    (:class:`~aippms_opt.planners.gp_pto_diagnostics.PlanDiagnostics`)."""
 
     x: np.ndarray
     u: np.ndarray
     drills: tuple[int, ...]
-    info: dict[str, Any] = field(default_factory=dict)
+    diagnostics: PlanDiagnostics
 
 
 def cold_start(
@@ -373,7 +379,7 @@ def plan_from_candidates(
     """The global start (:func:`~aippms_opt.planners.global_start.choose_start`): every
     candidate valued on the plan's objective with its drills, ``run`` from the best
     ``init_keep``, the plan of lowest objective kept (the best candidate itself when no run
-    improves on it). ``info["global_start"]`` says what was chosen."""
+    improves on it). Its diagnostics' ``global_start`` says what was chosen."""
     objectives: dict[tuple[int, ...], Objective] = {}
 
     def objective(drills: tuple[int, ...]) -> Objective:
@@ -395,17 +401,18 @@ def plan_from_candidates(
         c = choice.start
         x = world.dynamics.rollout(world.x0, c.u)
         terms = objective(c.drills).term_values(x, c.u)
-        info = {"history": [choice.value], "status": "start_kept", "iterations": 0}
-        info.update({"terms": dict(terms), "start": c.label, "drill_proposals": 0})
-        outcome = PlanOutcome(x, c.u, c.drills, {**info, "drills_accepted": 0})
-    outcome.info["global_start"] = {
-        "candidates": choice.candidates,
-        "descended": [label for label, _ in choice.ranked],
-        "start_values": [v for _, v in choice.ranked],
-        "kept": choice.label,
-        "value": choice.value,
-    }
-    return outcome
+        kept = PlanDiagnostics(c.label, START_KEPT, 0, (choice.value,), terms)
+        outcome = PlanOutcome(x, c.u, c.drills, kept)
+    chosen = GlobalStartDiagnostics(
+        candidates=choice.candidates,
+        descended=tuple(label for label, _ in choice.ranked),
+        start_values=tuple(v for _, v in choice.ranked),
+        kept=choice.label,
+        value=choice.value,
+    )
+    return dataclasses.replace(
+        outcome, diagnostics=outcome.diagnostics.replace(global_start=chosen)
+    )
 
 
 def after_optimisation(world: PlanWorld, outcome: PlanOutcome) -> PlanOutcome:
@@ -427,7 +434,7 @@ def finish_plan(world: PlanWorld, outcome: PlanOutcome, *, open_loop: bool) -> P
     info = {
         "trajectory": x.tolist(),
         "drills": list(drills),
-        **outcome.info,
+        **outcome.diagnostics.to_dict(),
         "planned_cost": cost,
         "planned_goal_distance": float(np.linalg.norm(x[-1] - world.goal)),
     }

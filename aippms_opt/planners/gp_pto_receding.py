@@ -45,13 +45,14 @@ steps of the tail (``drill_payment="end"``); the refinement moves window drills 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from aippms_opt.errors import PlannerError, ProblemError
 from aippms_opt.optim.dynamics import Dynamics, displacement_rollout, norm_clamp
 from aippms_opt.optim.linesearch import PlanarTrial
+from aippms_opt.planners.gp_pto_diagnostics import PlanDiagnostics, RecedingDiagnostics, points
 from aippms_opt.planners.gp_pto_drills import DrillStrategy, PerturbationDrills
 from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld
 from aippms_opt.planners.gp_pto_settings import GPPTOSettings
@@ -410,22 +411,19 @@ class RecedingHorizon:
             c = Coarse(c.u, c.h, d, c.window)
         u_out, drills_out = expand(c)
         x_out = world.dynamics.rollout(x0, u_out)
-        info: dict[str, Any] = {
-            "history": [r.value for r in res.history],
-            "variance": [r.terms.get("variance", math.nan) for r in res.history],
-            "status": res.status,
-            "iterations": res.iterations,
-            "best_iteration": res.best_iteration,
-            "terms": obj.term_values(x, w),
-            "start": start,
-            "drill_proposals": proposed,
-            "drills_accepted": accepted,
-            "refine_evaluations": refined,
-            "horizon": c.window,
-            "tail": c.h[c.window :].astype(int).tolist(),
-            "coarse_trajectory": x.tolist(),
-        }
-        return PlanOutcome(x_out, u_out, drills_out, info)
+        receding = RecedingDiagnostics(
+            c.window, tuple(c.h[c.window :].astype(int).tolist()), points(x)
+        )
+        diagnostics = PlanDiagnostics.from_result(
+            res,
+            start=start,
+            terms=obj.term_values(x, w),
+            drill_proposals=proposed,
+            drills_accepted=accepted,
+            refine_evaluations=refined,
+            receding=receding,
+        )
+        return PlanOutcome(x_out, u_out, drills_out, diagnostics)
 
 
 def horizon_part(settings: GPPTOSettings) -> FullHorizon | RecedingHorizon:
