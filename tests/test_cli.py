@@ -277,8 +277,9 @@ def test_plot_format_writes_each_figure_in_each_format(capsys, sweep, tmp_path):
     assert code == 0
     stems = {"trace_vs_budget", "rmse_vs_budget", "ei_vs_budget", "drill_fractions"}
     stems |= {"drill_positions", "examples"}
-    assert {p.name for p in figs.iterdir()} == {f"{s}.{f}" for s in stems for f in ("svg", "pdf")}
-    for p in figs.iterdir():
+    shown = [p for p in figs.iterdir() if not p.name.startswith(".")]  # not the folder's marker
+    assert {p.name for p in shown} == {f"{s}.{f}" for s in stems for f in ("svg", "pdf")}
+    for p in shown:
         assert p.read_bytes().startswith(MAGIC[p.suffix[1:]])
     assert "examples.svg" in (tmp_path / "r.md").read_text()  # no PNG: the report links the SVG
 
