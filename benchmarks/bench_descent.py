@@ -13,9 +13,11 @@ Two measurements, both on the rover's single integrator (h = 1, max speed 0.1):
   two checkouts can be checked for bit-identical episodes.
 
 Before/after across two checkouts: the script imports whichever ``aippms_opt`` the interpreter
-finds, so run it with each checkout's interpreter alternately (3 repeats, interleaved)::
+finds, so run it with each checkout's interpreter alternately (3 repeats, interleaved; here the
+old commit is checked out with its own environment in ``../old``, e.g. by
+``git worktree add ../old COMMIT``)::
 
-    nice -n 10 /work/old/.venv/bin/python benchmarks/bench_descent.py --json old1.json
+    nice -n 10 ../old/.venv/bin/python benchmarks/bench_descent.py --json old1.json
     nice -n 10 .venv/bin/python benchmarks/bench_descent.py --json new1.json
     ...
     .venv/bin/python benchmarks/bench_descent.py --compare old*.json -- new*.json

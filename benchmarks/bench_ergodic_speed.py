@@ -9,9 +9,11 @@ simulator, the metrics). Every episode's record (trajectory, drills, metrics wit
 times) is also hashed, so two runs of different code can be checked for bit-identical episodes.
 
 Before/after across two checkouts: the script imports whichever ``aippms_opt`` the interpreter
-finds, so run it with the old checkout's interpreter and with the new one alternately, e.g.
+finds, so run it with the old checkout's interpreter and with the new one alternately (here the
+old commit is checked out with its own environment in ``../old``, e.g. by
+``git worktree add ../old COMMIT``)::
 
-    nice -n 10 /work/old/.venv/bin/python benchmarks/bench_ergodic_speed.py --json old1.json
+    nice -n 10 ../old/.venv/bin/python benchmarks/bench_ergodic_speed.py --json old1.json
     nice -n 10 .venv/bin/python benchmarks/bench_ergodic_speed.py --json new1.json
     ... (3 repeats each, interleaved)
     .venv/bin/python benchmarks/bench_ergodic_speed.py --compare old*.json -- new*.json

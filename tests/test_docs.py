@@ -3,8 +3,9 @@
 Every ``docs/method.md §N`` in the sources and documents names a numbered section that the method
 document has, and no tracked file speaks of what a user cannot see: a specification the repository
 does not ship, tracker issues and their numbered targets, briefs, reviews, working sessions,
-engineers, or "before these fixes" (see :data:`FORBIDDEN`; the words in their ordinary senses,
-e.g. "in brief", a sweep's sessions in ``sweep.json``, a review of settings, stay allowed).
+engineers, "before these fixes", or a path that exists on one machine only (see
+:data:`FORBIDDEN`; the words in their ordinary senses, e.g. "in brief", a sweep's sessions in
+``sweep.json``, a review of settings, stay allowed).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ FORBIDDEN = {
     "engineers": r"(?i)\bengineers?\b",
     "the unshipped spec": r"\bSPEC\b",
     "a folder outside the project": r"\.\./shared",
+    "a path of one machine": r"(?<![\w.~-])/(?:work|home|root)/",
 }
 #: Embedded images of notebooks (base64) are not text to read.
 IMAGE = re.compile(r'"image/(?:png|jpeg|svg\+xml)": (?:"[^"]*"|\[[^\]]*\])')
@@ -123,6 +125,8 @@ def forbidden_phrases(text: str) -> list[str]:
         "2 cores shared with other engineers",
         "see SPEC section 3",
         "copied from ../shared/paper",
+        "run /work/old/.venv/bin/python bench.py",
+        "see /home/me/aippms",
     ],
 )
 def test_forbidden_phrases_are_caught(phrase):
@@ -144,6 +148,7 @@ def test_forbidden_phrases_are_caught(phrase):
         "the spectrometer's spec.noise_var",
         "fixed hyperparameters; the bug fix is in the changelog",
         "OpenBLAS may issue a warning",
+        "run ../old/.venv/bin/python, or runs/work/x, or ~/work/aippms",
     ],
 )
 def test_ordinary_sentences_pass(sentence):

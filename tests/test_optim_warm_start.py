@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from aippms_opt.gp import GPBelief
 from aippms_opt.planners.base import RoverState
 from aippms_opt.planners.gp_pto import GPPTOPlanner, gp_pto_horizon
+from aippms_opt.planners.gp_pto_drills import drill_strategy
+from aippms_opt.planners.gp_pto_pipeline import PlanMemory, build_world, start_plan
 from aippms_opt.problems import RoverProblem
 
 
@@ -18,9 +21,31 @@ def _planner_after_a_plan(u_prev, drills_prev):
     facts = problem.make_world().facts
     planner = GPPTOPlanner(max_iters=2)
     planner.reset(facts, problem.planner_rng())
-    # as after plan() at step 0 (what _finish remembers)
-    planner._u, planner._drills, planner._last_step = u_prev, tuple(drills_prev), 0
+    # as after plan() at step 0 (what the planner remembers of its plan)
+    planner._memory = PlanMemory(u_prev, tuple(drills_prev), 0)
     return planner, facts
+
+
+def _start(planner, state):
+    """The planner's start part on ``state`` (as its plan() runs it): controls, drills and which
+    start it is."""
+    f, belief = planner._facts, GPBelief()
+    world = build_world(
+        f,
+        belief,
+        state,
+        planner.settings,
+        dynamics=planner._dyn,
+        objective=lambda drills: planner.build_objective(f, belief, drills),
+        rng=np.random.default_rng(0),
+    )
+    strategy = drill_strategy(planner.settings.sensor_selection)
+    return start_plan(
+        world,
+        planner._memory,
+        strategy.initial_fractions(world),
+        route_obstacles=strategy.routes_start(world),
+    )
 
 
 def _state(facts, position, spent):
@@ -41,7 +66,7 @@ def test_a_drill_executed_at_the_first_state_is_removed_and_the_rest_shift():
     planner, facts = _planner_after_a_plan(u_prev, (1, 4, 9))
     x1 = facts.start + u_prev[0]
     spent = facts.step_cost + facts.drill_cost  # the step to state 1 and its drill
-    u, drills, start = planner._start(_state(facts, x1, spent), x1)
+    u, drills, start = _start(planner, _state(facts, x1, spent))
     T_new = gp_pto_horizon(facts.budget - spent, 2, facts.step_cost, facts.drill_cost)
     assert start == "warm" and drills == (3, 8) and T_new == T - 1
     np.testing.assert_array_equal(u, u_prev[1:])
@@ -53,7 +78,7 @@ def test_without_a_drill_the_plan_shifts_and_keeps_every_drill():
     u_prev, T = _prev_plan(facts, 2)
     planner, facts = _planner_after_a_plan(u_prev, (4, 9))
     x1 = facts.start + u_prev[0]
-    u, drills, _ = planner._start(_state(facts, x1, facts.step_cost), x1)
+    u, drills, _ = _start(planner, _state(facts, x1, facts.step_cost))
     assert drills == (3, 8) and len(u) == T - 1
     np.testing.assert_array_equal(u, u_prev[1:])
 
@@ -71,7 +96,7 @@ def test_drills_given_back_when_the_goal_gets_out_of_reach_lengthen_the_plan():
     need = (left_steps + 0.5 * facts.drill_cost / facts.step_cost) * facts.max_speed
     direction = (facts.start - facts.goal) / np.linalg.norm(facts.start - facts.goal)
     x1 = facts.goal + need * direction
-    u, drills, _ = planner._start(_state(facts, x1, spent), x1)
+    u, drills, _ = _start(planner, _state(facts, x1, spent))
     assert len(drills) < 3 and drills == (3, 8, 11)[: len(drills)]
     T_new = gp_pto_horizon(facts.budget - spent, len(drills), facts.step_cost, facts.drill_cost)
     assert len(u) == T_new > T - 1 and T_new * facts.max_speed >= need - 1e-9
