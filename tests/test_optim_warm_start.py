@@ -11,7 +11,6 @@ import numpy as np
 from aippms_opt.gp import GPBelief
 from aippms_opt.planners.base import RoverState
 from aippms_opt.planners.gp_pto import GPPTOPlanner, gp_pto_horizon
-from aippms_opt.planners.gp_pto_drills import drill_strategy
 from aippms_opt.planners.gp_pto_pipeline import PlanMemory, build_world, start_plan
 from aippms_opt.problems import RoverProblem
 
@@ -21,31 +20,24 @@ def _planner_after_a_plan(u_prev, drills_prev):
     facts = problem.make_world().facts
     planner = GPPTOPlanner(max_iters=2)
     planner.reset(facts, problem.planner_rng())
-    # as after plan() at step 0 (what the planner remembers of its plan)
-    planner._memory = PlanMemory(u_prev, tuple(drills_prev), 0)
+    # as after plan() at step 0 (what the finish remembers)
+    planner._memory = PlanMemory(u=u_prev, drills=tuple(drills_prev), last_step=0)
     return planner, facts
 
 
 def _start(planner, state):
-    """The planner's start part on ``state`` (as its plan() runs it): controls, drills and which
-    start it is."""
-    f, belief = planner._facts, GPBelief()
+    """The start part of the planner's next plan (its pipeline, as ``plan`` builds it)."""
+    belief = GPBelief()
     world = build_world(
-        f,
+        planner._facts,
         belief,
         state,
         planner.settings,
         dynamics=planner._dyn,
-        objective=lambda drills: planner.build_objective(f, belief, drills),
-        rng=np.random.default_rng(0),
+        objective=lambda drills: planner.build_objective(planner._facts, belief, drills),
+        rng=planner._rng,
     )
-    strategy = drill_strategy(planner.settings.sensor_selection)
-    return start_plan(
-        world,
-        planner._memory,
-        strategy.initial_fractions(world),
-        route_obstacles=strategy.routes_start(world),
-    )
+    return start_plan(world, planner._memory, planner.settings.drill_fractions)
 
 
 def _state(facts, position, spent):

@@ -217,7 +217,9 @@ def audit_folder(out: str | Path) -> FolderAudit:
         world, options = dict(spec.get("world", {})), dict(spec.get("options", {}))
         expected = {
             f"{m}/{case_name(float(b), float(s))}/seed{k}": (m, float(b), float(s), k)
-            for k in range(int(spec["trials"]))
+            for k in (
+                spec["seeds"] if spec.get("seeds") is not None else range(int(spec["trials"]))
+            )
             for b in spec["budgets"]
             for s in spec["sigmas"]
             for m in spec["methods"]
@@ -264,12 +266,20 @@ def audit_folder(out: str | Path) -> FolderAudit:
 
 def _split_mixed_settings(audit: FolderAudit) -> None:
     """Records of one method whose planner settings differ from the method's other runs are
-    foreign (a run copied in from another experiment); the most common settings stay."""
-    groups: dict[str, dict[str, list[int]]] = {}
+    foreign (a run copied in from another experiment); the most common settings stay.
+
+    Only the settings every record of the method has are compared: one that some records lack
+    was added by a later version (a record written before it cannot hold it)."""
+    runs: dict[str, list[tuple[int, dict[str, Any]]]] = {}
     for i, (_, data) in enumerate(audit.records):
         if data.get("status") != "error":
-            key = json.dumps(_plain(data.get("settings") or {}), sort_keys=True)
-            groups.setdefault(data["method"], {}).setdefault(key, []).append(i)
+            runs.setdefault(data["method"], []).append((i, _plain(data.get("settings") or {})))
+    groups: dict[str, dict[str, list[int]]] = {}
+    for method, rows in runs.items():
+        shared = set.intersection(*(set(settings) for _, settings in rows))
+        for i, settings in rows:
+            key = json.dumps({k: settings[k] for k in shared}, sort_keys=True)
+            groups.setdefault(method, {}).setdefault(key, []).append(i)
     drop: dict[int, str] = {}
     for method, by_settings in groups.items():
         if len(by_settings) < 2:
@@ -299,7 +309,9 @@ def _mismatch(data: dict[str, Any], world: dict[str, Any], options: dict[str, An
     """Why a record was made with other world or planner settings than the sweep's ("" if not)."""
     case, settings = data["case"], data.get("settings") or {}
     for k, v in world.items():
-        if k in case and _plain(case[k]) != _plain(v):
+        # None is "the world's default" (e.g. --field without --goal: the domain's top-right
+        # corner); the record holds the point it resolved to
+        if v is not None and k in case and _plain(case[k]) != _plain(v):
             return f"world {k} = {case[k]!r}, the sweep's is {v!r}"
     if data.get("status") == "error":
         return ""

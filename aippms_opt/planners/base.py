@@ -15,21 +15,35 @@ speed limit on the energy spent on motion, the cost less the sensor's own cost:
 from __future__ import annotations
 
 import abc
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, is_dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from aippms_opt.errors import PlannerError
 from aippms_opt.problems import SENSOR_NAMES
+from aippms_opt.settings import flatten
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from aippms_opt.gp import GPBelief
     from aippms_opt.problems import WorldFacts
 
-__all__ = ["SENSORS", "Step", "Plan", "RoverState", "Planner", "check_rng"]
+__all__ = ["SENSORS", "Step", "Plan", "RoverState", "Planner", "check_rng", "noise_variances"]
 
 SENSORS = SENSOR_NAMES  # ("spectrometer", "drill"), the names the world knows
+
+
+def noise_variances(facts: WorldFacts, belief: GPBelief) -> tuple[float, float]:
+    """The spectrometer's and the drill's noise variances a planner values future readings with.
+
+    The spectrometer's is the belief's learned one when the belief learns it
+    (``BeliefSettings(learn_noise=True)``, docs/method.md §2), else the world's sensor's; the
+    drill's is the world's (exact). One rule for every planner: GP-PTO's variance objective and
+    drill selection, the coverage baselines' pattern choice, Ergodic-GP's variance term.
+    """
+    learned = getattr(belief, "learned_noise", None)
+    spec = facts.spectrometer.noise_var if learned is None else learned
+    return float(spec), float(facts.drill.noise_var)
 
 
 @dataclass(frozen=True)
@@ -175,15 +189,17 @@ class Planner(abc.ABC):
         """Return the plan from ``state`` given ``belief``; an empty plan ends the episode."""
 
     def settings_dict(self) -> dict[str, Any]:
-        """The planner's settings, for the episode record."""
+        """The planner's settings, for the episode record: one flat dict (nested settings by
+        their own names, :func:`aippms_opt.settings.flatten`) of its JSON-ready values."""
         settings = getattr(self, "settings", None)
-        if settings is None:
+        if settings is None or not is_dataclass(settings) or isinstance(settings, type):
             return {}
-        try:
-            return {k: v for k, v in asdict(settings).items() if _jsonable(v)}
-        except TypeError:
-            return {}
+        return {k: v for k, v in flatten(settings).items() if _jsonable(v)}
 
 
 def _jsonable(v: Any) -> bool:
-    return isinstance(v, (int, float, str, bool, type(None), list, tuple))
+    if isinstance(v, dict):
+        return all(isinstance(k, str) and _jsonable(x) for k, x in v.items())
+    if isinstance(v, (list, tuple)):
+        return all(_jsonable(x) for x in v)
+    return isinstance(v, (int, float, str, bool, type(None)))
