@@ -24,7 +24,7 @@ import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -108,7 +108,7 @@ class GifStreamWriter:
         buf = io.BytesIO()
         self._fig.savefig(buf, format="rgba", dpi=self._dpi, **savefig_kwargs)
         w, h = (int(v * self._dpi) for v in self._fig.get_size_inches())
-        self._write(Image.frombuffer("RGBA", (w, h), buf.getbuffer(), "raw", "RGBA", 0, 1))
+        self._write(Image.frombuffer("RGBA", (w, h), buf.getvalue(), "raw", "RGBA", 0, 1))
 
     def add_rgba(self, rgba: Any, size: tuple[int, int]) -> None:
         """Append a frame given as RGBA bytes of ``size = (width, height)`` (a canvas buffer)."""
@@ -153,7 +153,7 @@ def _film_legend(fig: Figure, ax: Any, *, has_plan: bool) -> None:
     from matplotlib.patches import Patch
 
     cmap = _mpl().get_cmap(VALUE_CMAP)
-    handles = [
+    handles: list[Any] = [
         Line2D([], [], ls="", marker="*", color="gold", mec="k", ms=12),
         Line2D([], [], ls="-", color=PATH_COLOR, lw=2),
         Line2D([], [], ls="", marker="o", color=cmap(0.6), mec="white", ms=5),
@@ -463,7 +463,7 @@ def _write_film(
         if fmt == "gif":
             _write_gif(fig, draw, path, fps, n_frames, bar)
         else:
-            writer = animation.FFMpegWriter(fps=fps)
+            writer = animation.FFMpegWriter(fps=cast(int, fps))  # any number of frames per second
             with writer.saving(fig, str(path), dpi):
                 for k in range(n_frames):
                     draw(k)
@@ -483,11 +483,16 @@ def _animated_artists(fig: Figure) -> list[Any]:
     maps, curve_ax = fig.axes[:2], fig.axes[2]
     out: list[Any] = []
     for ax in maps:
-        fixed = {ax.xaxis, ax.yaxis, ax.patch, ax.title, ax._left_title, ax._right_title}
+        fixed = {ax.xaxis, ax.yaxis, ax.patch, ax.title, *_side_titles(ax)}
         fixed.update(ax.spines.values())
         out.extend(sorted((a for a in ax.get_children() if a not in fixed), key=_zorder))
     out.extend(sorted((a for a in curve_ax.get_children() if a is not curve_ax.patch), key=_zorder))
     return out
+
+
+def _side_titles(ax: Any) -> tuple[Any, Any]:
+    """The left and right titles of ``ax`` (matplotlib keeps them beside ``ax.title``)."""
+    return ax._left_title, ax._right_title
 
 
 def _zorder(artist: Any) -> float:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from typing import Any, cast
 
 import numpy as np
 
@@ -114,7 +115,7 @@ def check_point(
         lo, hi = bounds
         (x0, x1), (y0, y1) = (lo, hi), (lo, hi)
     else:
-        (x0, x1), (y0, y1) = bounds
+        (x0, x1), (y0, y1) = cast(Any, bounds)
     if not (x0 <= arr[0] <= x1 and y0 <= arr[1] <= y1):
         square = (x0, x1) == (y0, y1)
         where = f"[{x0:g}, {x1:g}]^2" if square else f"[{x0:g}, {x1:g}] x [{y0:g}, {y1:g}]"
@@ -128,7 +129,7 @@ def check_point(
 def check_cell(name: str, value: object, n: int | None = None) -> tuple[int, int]:
     """Return ``value`` as a cell ``(i, j)`` of ints; with ``n`` it must lie in ``[0, n-1]^2``."""
     try:
-        i, j = value  # type: ignore[misc]
+        i, j = cast(Any, value)
     except (TypeError, ValueError) as exc:
         raise ProblemError(f"{name} must be a cell (i, j) of two integers, got {value!r}.") from exc
     for c in (i, j):
@@ -145,6 +146,6 @@ def check_cell(name: str, value: object, n: int | None = None) -> tuple[int, int
 
 def frozen_array(value: object, dtype: type = float) -> np.ndarray:
     """A read-only copy of ``value`` as a numpy array (so frozen dataclasses stay frozen)."""
-    arr = np.array(value, dtype=dtype, copy=True)
+    arr: np.ndarray = np.array(value, dtype=dtype, copy=True)
     arr.setflags(write=False)
     return arr

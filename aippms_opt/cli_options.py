@@ -15,6 +15,7 @@ import importlib
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from aippms_opt.errors import PlannerError, UsageError
 
@@ -34,13 +35,13 @@ _WORDS = {"true": True, "false": False, "none": None, "null": None}
 FIGURE_FORMATS = ("png", "svg", "pdf")
 
 
-def parse_options(items: Sequence[str] | None) -> dict[str, object]:
+def parse_options(items: Sequence[str] | None) -> dict[str, Any]:
     """Parse ``KEY=VALUE`` planner options.
 
     Values are Python literals when they parse as one (``20``, ``0.5``, ``(0.3, 0.6)``), the words
     true/false/none in any case, and plain strings otherwise (``solver=osqp``).
     """
-    out: dict[str, object] = {}
+    out: dict[str, Any] = {}
     for item in items or ():
         key, sep, raw = item.partition("=")
         if not sep or not key:
@@ -192,9 +193,9 @@ def _numbers(text: str | None, count: int, flag: str) -> list[float] | None:
     return values
 
 
-def field_world(args: argparse.Namespace) -> dict[str, object]:
+def field_world(args: argparse.Namespace) -> dict[str, Any]:
     """The RoverProblem settings of ``--field``, ``--bounds``, ``--start`` and ``--goal``."""
-    world: dict[str, object] = {}
+    world: dict[str, Any] = {}
     bounds = _numbers(args.bounds, 4, "--bounds")
     if args.field is not None:
         path = Path(args.field).resolve()
@@ -218,9 +219,9 @@ def field_world(args: argparse.Namespace) -> dict[str, object]:
     return world
 
 
-def belief_options(args: argparse.Namespace) -> dict[str, object]:
+def belief_options(args: argparse.Namespace) -> dict[str, Any]:
     """The belief-layer planner settings of ``--hyperparameters`` and friends."""
-    out: dict[str, object] = {}
+    out: dict[str, Any] = {}
     if args.hyperparameters is not None:
         out["hyperparameters"] = args.hyperparameters
     if args.refit_every is not None:

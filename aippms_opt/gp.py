@@ -149,7 +149,7 @@ class GPBelief:
 
     def __init__(
         self,
-        kernel: SquaredExponential = SquaredExponential(),  # noqa: B008 - frozen, immutable
+        kernel: Kernel = SquaredExponential(),  # noqa: B008 - frozen, immutable
         prior_mean: float = 0.0,
         jitter: float = 1e-10,
         *,
@@ -170,6 +170,13 @@ class GPBelief:
         self._allocate(16)
 
     # -- storage ------------------------------------------------------------------------------
+
+    _X: np.ndarray
+    _L: np.ndarray
+    _y: np.ndarray
+    _noise: np.ndarray
+    _jit: np.ndarray
+    _z: np.ndarray
 
     def _allocate(self, capacity: int, source: GPBelief | None = None) -> None:
         """New arrays of ``capacity`` rows holding the observations of ``source`` (or self)."""

@@ -43,7 +43,7 @@ derivative of ``w`` in its first argument,
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from scipy.linalg import lapack
@@ -72,9 +72,9 @@ _SQRT_PI = math.sqrt(math.pi)
 def check_bounds(bounds: object, dim: int) -> tuple[np.ndarray, np.ndarray]:
     """``(lo [d], hi [d])`` of a box given as ``(lo, hi)`` (scalars or one value per axis)."""
     try:
-        lo_in, hi_in = bounds  # type: ignore[misc]
-        lo = np.broadcast_to(np.asarray(lo_in, dtype=float), (dim,)).copy()
-        hi = np.broadcast_to(np.asarray(hi_in, dtype=float), (dim,)).copy()
+        lo_in, hi_in = cast(Any, bounds)
+        lo = np.broadcast_to(np.asarray(lo_in, dtype=np.float64), (dim,)).copy()
+        hi = np.broadcast_to(np.asarray(hi_in, dtype=np.float64), (dim,)).copy()
     except (TypeError, ValueError) as exc:
         raise BeliefError(
             f"bounds must be (lo, hi) with a number or {dim} numbers each, e.g. (0.0, 1.0) for "
@@ -113,7 +113,7 @@ def box_product_integral(
 ) -> np.ndarray:
     """``W_ij = integral over the box of k(x, a_i) k(x, b_j) dx``, ``[a, b]`` (no validation)."""
     lo, hi = bounds
-    ws, _ = _axis_factors(A, B, lo, hi, kernel.length_scale, grad=False)
+    ws, _ = _axis_factors(A, B, lo, hi, cast(float, kernel.length_scale), grad=False)
     W = ws[0] * (kernel.variance * kernel.variance)
     for w in ws[1:]:
         W *= w
@@ -208,9 +208,9 @@ class IntegratedVarianceObjective:
             # one route): the kernel integrals and covariances are kept, only C changes
             return self._factor(Xc, nc, self._state)
         self._key = None
-        kern, st = self.kernel, {}
+        kern, st = self.kernel, cast(dict[str, Any], {})
         m, k = Xc.shape[0], self.n_obs
-        ls, s2 = kern.length_scale, kern.variance
+        ls, s2 = cast(float, kern.length_scale), kern.variance  # isotropic (checked)
         lo, hi = self.bounds
         Z = np.vstack([Xc, self._X]) if k else Xc
         # per axis the brackets erf(u) + erf(v) over the pairs (candidate, [candidates;
@@ -270,7 +270,7 @@ class IntegratedVarianceObjective:
     def _gradient(self, Xc: np.ndarray, value: float) -> TraceGradient:
         st, kern = self._state, self.kernel
         m, k = Xc.shape[0], self.n_obs
-        ls = kern.length_scale
+        ls = cast(float, kern.length_scale)
         Ci, Omega = st["Ci"], st["Omega"]
         P = Ci @ Omega @ Ci
         P = 0.5 * (P + P.T)

@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from scipy.linalg import lapack
@@ -139,7 +139,7 @@ class TraceObjective:
         self.Xq = np.array(check_points("Xq", Xq, belief.dim))  # a private copy
         self.Xq.flags.writeable = False
         self.dim = belief.dim
-        self.length_scale = belief.kernel.length_scale
+        self.length_scale = cast(Any, belief.kernel).length_scale  # a stationary kernel
         self.variance = belief.kernel.variance
         self.jitter = belief.jitter
         self.n_obs = k = belief.n_obs

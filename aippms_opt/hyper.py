@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 from scipy.linalg import cho_solve
@@ -62,7 +63,7 @@ class HyperparameterFit:
 
 def _check_bounds(name: str, bounds: object) -> tuple[float, float]:
     try:
-        lo, hi = (float(v) for v in bounds)  # type: ignore[union-attr]
+        lo, hi = (float(v) for v in cast(Any, bounds))
     except (TypeError, ValueError) as exc:
         raise BeliefError(f"{name} must be a pair (low, high), got {bounds!r}.") from exc
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):

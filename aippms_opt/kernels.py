@@ -33,6 +33,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any, cast
 
 import numpy as np
 from scipy.spatial.distance import cdist
@@ -214,12 +215,12 @@ class StationaryKernel(Kernel):
         K, W = k * self.variance, w * self.variance
         if not isinstance(self.length_scale, tuple):
             return K, [W * r2]
-        inv = self._inv_l()
+        inv = cast(np.ndarray, self._inv_l())  # one per axis
         return K, [W * ((X[:, d, None] - X[None, :, d]) * inv[d]) ** 2 for d in range(X.shape[1])]
 
     def with_parameters(self, length_scale: object, variance: float) -> StationaryKernel:
         """The same kernel family with other values."""
-        return replace(self, length_scale=length_scale, variance=variance)
+        return replace(cast(Any, self), length_scale=length_scale, variance=variance)
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -158,7 +158,7 @@ def _kernel_entry(step: int, belief: GPBelief, refit: bool) -> dict[str, Any]:
     return {
         "step": step,
         "n_obs": belief.n_obs,
-        "length_scale": belief.kernel.length_scale,
+        "length_scale": cast(Any, belief.kernel).length_scale,
         "variance": belief.kernel.variance,
         "refit": refit,
     }
@@ -242,7 +242,7 @@ def run_episode(
     if belief is None:
         ls = hyper.belief_length_scale or 0.1 * facts.scale
         if hyper.belief_kernel == "se":
-            belief = make_belief(ls, hyper.belief_variance)
+            belief = make_belief(cast(float, ls), hyper.belief_variance)  # one for "se"
         else:
             belief = GPBelief(make_kernel(hyper.belief_kernel, ls, hyper.belief_variance))
     else:
@@ -255,7 +255,7 @@ def run_episode(
     if max_steps is None:
         max_steps = int(np.ceil(facts.budget / min_cost)) + 1
 
-    case = {"budget": facts.budget, "sigma_s": facts.sigma_s, "seed": facts.seed}
+    case: dict[str, Any] = {"budget": facts.budget, "sigma_s": facts.sigma_s, "seed": facts.seed}
     case.update({k: v for k, v in problem.to_dict().items() if k not in case and k != "field"})
     case["goal"] = [float(v) for v in facts.goal]
     case["start"] = [float(v) for v in facts.start]
@@ -290,8 +290,9 @@ def run_episode(
                 if refit:
                     t_fit = time.perf_counter()
                     belief.fit_hyperparameters(
-                        length_scale_bounds=tuple(
-                            v * facts.scale for v in hyper.length_scale_bounds
+                        length_scale_bounds=cast(
+                            tuple[float, float],
+                            tuple(v * facts.scale for v in hyper.length_scale_bounds),
                         ),
                         variance_bounds=hyper.variance_bounds,
                         restarts=hyper.hyper_restarts,

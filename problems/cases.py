@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, fields
+from typing import Any
 
 from aippms_opt.errors import ProblemError
 
@@ -74,7 +75,7 @@ class BenchmarkCase:
         """The trial seeds ``0 .. trials-1``."""
         return range(self.trials)
 
-    def problem(self, trial: int, **overrides: object) -> RoverProblem:
+    def problem(self, trial: int, **overrides: Any) -> RoverProblem:
         """The settings of trial ``trial`` (seed = trial); ``overrides`` change other fields.
 
         Raises
@@ -100,12 +101,12 @@ class BenchmarkCase:
             raise ProblemError(f"unknown RoverProblem settings {unknown}; allowed are {allowed}.")
         return RoverProblem(budget=self.budget, sigma_s=self.sigma_s, seed=trial, **overrides)
 
-    def problems(self, **overrides: object) -> Iterator[RoverProblem]:
+    def problems(self, **overrides: Any) -> Iterator[RoverProblem]:
         """The settings of every trial, in seed order."""
         for trial in self.seeds:
             yield self.problem(trial, **overrides)
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary (with the name)."""
         return {
             "name": self.name,

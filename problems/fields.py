@@ -23,6 +23,7 @@ import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -211,7 +212,7 @@ class Field:
         values = self.value_at(domain_points((nx, ny), self.bounds)).reshape(nx, ny)
         return Field(values, self.bounds, self.source)
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary; :meth:`from_dict` inverts it."""
         return {
             "values": self.values.tolist(),
@@ -220,7 +221,7 @@ class Field:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Field:
+    def from_dict(cls, data: dict[str, Any]) -> Field:
         try:
             return cls(data["values"], data.get("bounds", UNIT_BOUNDS), data.get("source", ""))
         except (KeyError, TypeError, AttributeError) as exc:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -89,7 +90,7 @@ class Disc:
         r = self.radius / math.cos(math.pi / _DISC_SIDES) * (1 + 1e-7)
         return self.center + r * np.column_stack([np.cos(ang), np.sin(ang)])
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         return {"kind": "disc", "center": self.center.tolist(), "radius": self.radius}
 
     def __repr__(self) -> str:
@@ -178,7 +179,7 @@ class Polygon:
         out = v - centre
         return centre + out * (1 + 1e-7) + np.sign(out) * 1e-9 * size
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         return {"kind": "polygon", "vertices": self.vertices.tolist()}
 
     def __repr__(self) -> str:

@@ -16,6 +16,7 @@ import math
 import os
 from dataclasses import dataclass, fields
 from dataclasses import field as dc_field
+from typing import Any
 
 import numpy as np
 
@@ -200,7 +201,7 @@ class WorldFacts:
             return self.drill
         raise ProblemError(f"unknown sensor {name!r}; known sensors are {SENSOR_NAMES}.")
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary (the lattice is left out: it is ``lattice_points(n)``)."""
         return {
             "start": self.start.tolist(),
@@ -221,7 +222,7 @@ class WorldFacts:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> WorldFacts:
+    def from_dict(cls, data: dict[str, Any]) -> WorldFacts:
         """Rebuild facts from :meth:`to_dict` output."""
         data = dict(data)
         try:
@@ -472,7 +473,7 @@ class RoverProblem:
         """A fresh generator of the seed's "planner" stream (independent of map, start, noise)."""
         return stream_rng(self.seed, "planner")
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary of the settings; :meth:`from_dict` inverts it.
 
         ``field``, ``bounds`` and ``obstacles`` appear only when set (so the dictionary of a
@@ -492,7 +493,7 @@ class RoverProblem:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> RoverProblem:
+    def from_dict(cls, data: dict[str, Any]) -> RoverProblem:
         """Rebuild settings from :meth:`to_dict` output; unknown keys are rejected."""
         known = {f.name for f in fields(cls) if f.init}
         unknown = sorted(set(data) - known)

@@ -9,6 +9,7 @@ reading at that point by an exact one (docs/method.md §1).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from aippms_opt.errors import ProblemError
 
@@ -53,12 +54,12 @@ class Sensor:
         )
         object.__setattr__(self, "cost", check_float("Sensor cost", self.cost, minimum=0.0))
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary of the sensor."""
         return {"name": self.name, "noise_var": self.noise_var, "cost": self.cost}
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Sensor:
+    def from_dict(cls, data: dict[str, Any]) -> Sensor:
         """Rebuild a sensor from :meth:`to_dict` output."""
         try:
             return cls(name=data["name"], noise_var=data["noise_var"], cost=data["cost"])

@@ -243,7 +243,7 @@ class SweepSpec:
                 from aippms_opt.simulate import HyperparameterSettings
 
                 # the belief-layer settings (hyperparameters=..., every planner) are the simulator's
-                _, planner_options = HyperparameterSettings.split(self.options[m])
+                _, planner_options = HyperparameterSettings.split(dict(self.options[m]))
                 planner = make_planner(m, **planner_options)
             except ImportError as exc:
                 raise PlannerError(

@@ -179,7 +179,7 @@ def run_sweep(
                 mp_context=mp_context,
             )
     finally:
-        if own_client:
+        if own_client and client is not None:
             client.close()
 
 

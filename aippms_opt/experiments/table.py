@@ -402,6 +402,11 @@ def _sort(df: pd.DataFrame, order: list[str], extra: list[str]) -> pd.DataFrame:
     return df.drop(columns="_rank").reset_index(drop=True)
 
 
+def _parquet_writer(frame: pd.DataFrame) -> Callable[[str], None]:
+    """What writes ``frame`` to a path (for :func:`_atomic`)."""
+    return lambda p: frame.to_parquet(p, index=False, engine="pyarrow")
+
+
 def _atomic(path: Path, write: Callable[[str], None]) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -424,7 +429,7 @@ def write_tables(out: str | Path, tables: SweepTables | None = None) -> SweepTab
     for name in ("runs", "histories", "plan_times", "drills"):
         target = out / ("table.parquet" if name == "runs" else f"{name}.parquet")
         frame = getattr(tables, name)
-        _atomic(target, lambda p, f=frame: f.to_parquet(p, index=False, engine="pyarrow"))
+        _atomic(target, _parquet_writer(frame))
     return tables
 
 

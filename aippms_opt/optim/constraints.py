@@ -394,7 +394,9 @@ def report(
     return active, worst
 
 
-def domain_box(objective: Any) -> tuple[tuple[float, float, tuple[int, ...]], Any]:
+def domain_box(
+    objective: Any,
+) -> tuple[tuple[float | np.ndarray, float | np.ndarray, tuple[int, ...]], Any]:
     """The box of the objective's :class:`BoundaryTerm` and the objective without it."""
     from aippms_opt.optim.objectives import BoundaryTerm, Objective
 

@@ -54,6 +54,7 @@ the per-axis normalisers, the uniform coefficient ``1 / sqrt(L_x L_y)``).
 from __future__ import annotations
 
 import math
+from typing import Any, cast
 
 import numpy as np
 
@@ -103,7 +104,7 @@ def _check_bounds(bounds: object) -> Bounds:
         axes = tuple(_check_bounds(tuple(row)) for row in arr)
         return axes if axes[0] != axes[1] else axes[0]  # type: ignore[return-value]
     try:
-        lo, hi = (float(v) for v in bounds)  # type: ignore[union-attr]
+        lo, hi = (float(v) for v in cast(Any, bounds))
     except (TypeError, ValueError) as exc:
         raise ProblemError(f"bounds must be two numbers (lo, hi), got {bounds!r}.") from exc
     if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
@@ -114,8 +115,8 @@ def _check_bounds(bounds: object) -> Bounds:
 def _axes(bounds: Bounds) -> tuple[tuple[float, float], tuple[float, float]]:
     """The per-axis intervals of checked bounds."""
     if isinstance(bounds[0], tuple):
-        return bounds  # type: ignore[return-value]
-    return (bounds, bounds)  # type: ignore[return-value]
+        return bounds
+    return (bounds, bounds)
 
 
 def _check_states(x: object) -> np.ndarray:
@@ -334,7 +335,7 @@ class ErgodicTerm(ObjectiveTerm):
         if not (math.isfinite(q) and q > 0):
             raise ProblemError(f"ErgodicTerm: q must be a finite number > 0, got {q!r}.")
         self.q = q
-        dims = tuple(int(d) for d in dims)
+        dims = cast(tuple[int, int], tuple(int(d) for d in dims))  # two (checked below)
         if len(dims) != 2 or dims[0] == dims[1] or min(dims) < 0:
             raise ProblemError(f"ErgodicTerm: dims must be two distinct state indices, got {dims}.")
         self.dims = dims

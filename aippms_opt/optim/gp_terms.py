@@ -315,7 +315,7 @@ class ExpectedImprovementTerm(_CandidateTerm):
         if self.weight <= 0:
             raise ProblemError(f"ExpectedImprovementTerm: weight must be > 0, got {weight!r}.")
         try:
-            self.y_min = float(belief.y_min if y_min is None else y_min)  # type: ignore[arg-type]
+            self.y_min = float(belief.y_min if y_min is None else y_min)
         except (TypeError, ValueError) as exc:
             raise ProblemError(
                 f"ExpectedImprovementTerm: y_min must be a number, got {y_min!r}."

@@ -60,7 +60,7 @@ def _box(objective: Objective) -> tuple[float, float, float] | None:
     for t in objective.terms:
         scalar = isinstance(t, BoundaryTerm) and isinstance(t.lo, float)
         if type(t) is BoundaryTerm and scalar and sorted(t.dims) == [0, 1] and t.c > 0.0:
-            return t.lo, t.hi, t.c
+            return float(t.lo), float(t.hi), t.c
     return None
 
 
@@ -93,7 +93,7 @@ class PlanarTrial:
 
     def step_constants(self, dynamics: Dynamics, T: int) -> list[tuple[float, float, float]]:
         """Per step ``(h_t, bound on |mu_t|^2 of the open-loop prefix, clamp radius)``."""
-        h = float(dynamics.h)  # type: ignore[attr-defined]
+        h = float(dynamics.h)
         speed = dynamics.max_speed  # type: ignore[attr-defined]
         cap = math.inf if speed is None else float(speed)
         return [(h, cap * cap, cap)] * T
@@ -177,7 +177,7 @@ def make_trial(
         and dynamics.n == 2
     )
     if fast and planar:
-        return PlanarTrial(dynamics, objective, x0, x, u, z, v, K)  # type: ignore[arg-type]
+        return PlanarTrial(dynamics, objective, x0, x, u, z, v, K)
     return ReferenceTrial(dynamics, x0, x, u, z, v, K)
 
 

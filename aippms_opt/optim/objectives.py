@@ -329,7 +329,10 @@ class GoalTerm(ObjectiveTerm):
     lower_bound = 0.0
 
     def __init__(
-        self, goal: Sequence[float], Q_f: float | np.ndarray = 1000.0, dims: Sequence[int] = (0, 1)
+        self,
+        goal: Sequence[float] | np.ndarray,
+        Q_f: float | np.ndarray = 1000.0,
+        dims: Sequence[int] = (0, 1),
     ) -> None:
         self.dims = _check_dims(dims, "GoalTerm")
         try:
@@ -403,9 +406,15 @@ class BoundaryTerm(ObjectiveTerm):
     lower_bound = 0.0
 
     def __init__(
-        self, lo: float = 0.0, hi: float = 1.0, c: float = 1e5, dims: Sequence[int] = (0, 1)
+        self,
+        lo: float | Sequence[float] | np.ndarray = 0.0,
+        hi: float | Sequence[float] | np.ndarray = 1.0,
+        c: float = 1e5,
+        dims: Sequence[int] = (0, 1),
     ) -> None:
         what = "BoundaryTerm"
+        self.lo: float | np.ndarray
+        self.hi: float | np.ndarray
         if np.ndim(lo) == 0 and np.ndim(hi) == 0:
             self.lo, self.hi = _finite_float("lo", lo, what), _finite_float("hi", hi, what)
         else:  # one interval per dimension

@@ -35,7 +35,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
@@ -470,7 +470,7 @@ def _direction(
         if np.isfinite(z).all() and np.isfinite(v).all():
             return z, v, gains.K
     sol = descent_direction(dynamics, x, u, gx, gu, s)
-    return sol.z, sol.v, sol.K
+    return sol.z, sol.v, cast(np.ndarray, sol.K)  # descent_direction fills in the gains
 
 
 def project(
@@ -742,7 +742,7 @@ def _optimize(
                 infeasible |= sol.status == "infeasible"
             if sol.ok:
                 sol = dataclasses.replace(sol, z=sol.z / ref, v=sol.v / ref, k=None)
-            z, v, K = sol.z, sol.v, sol.K
+            z, v, K = sol.z, sol.v, cast(np.ndarray, sol.K)  # filled in as above
         dd = float(np.vdot(gx, z) + np.vdot(gu, v))
         stat = math.sqrt(s.Qn * float(np.vdot(z, z)) + s.Rn * float(np.vdot(v, v)))
         t_desc = clock() - t0
@@ -795,9 +795,11 @@ def _optimize(
         n_evals, t_ls, t_proj, timed_out = ls.n_evals, ls.t_value, ls.t_projection, ls.timed_out
         perturbed = False
         if accepted:
-            last_k, x, u, terms = ls.k, ls.x, ls.u, ls.terms
+            # an accepted step has its trajectory and terms
+            last_k, x, u = ls.k, cast(np.ndarray, ls.x), cast(np.ndarray, ls.u)
+            terms = cast(dict[str, float], ls.terms)
             if merit:
-                pen = terms.pop(_ViolationPenalty.name)  # type: ignore[union-attr]
+                pen = terms.pop(_ViolationPenalty.name)
                 viol = pen / cons.rho  # type: ignore[union-attr]
             J = float(sum(terms.values()))
             have_grad = False

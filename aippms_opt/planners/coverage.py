@@ -92,14 +92,14 @@ class CoverageSettings:
     def __post_init__(self) -> None:
         put = object.__setattr__
         try:
-            axes = tuple(self.axes)
+            axes: tuple[Any, ...] = tuple(self.axes)
         except TypeError:
             axes = (None,)
         if not axes or any(a not in ("x", "y") for a in axes) or len(set(axes)) != len(axes):
             raise PlannerError(f"axes must be distinct values of ('x', 'y'), got {self.axes!r}.")
         put(self, "axes", axes)
         try:
-            insets = tuple(self.insets)
+            insets: tuple[Any, ...] = tuple(self.insets)
         except TypeError:
             insets = (None,)
         if not insets or any(

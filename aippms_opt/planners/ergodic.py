@@ -347,6 +347,7 @@ class ErgodicPlanner(_ErgodicBase):
                 if np.linalg.norm(res.u, axis=1).max() <= f.max_speed * (1 + 1e-9):
                     break
                 R *= 2.0  # the original's rule: double the control penalty and re-solve
+            assert res is not None  # at least one solve
             x = clamped.rollout(x0, res.u)  # the clamp only acts if the doublings ran out
             if np.linalg.norm(x[-1] - self._goal) <= self._goal_tol:
                 break

@@ -41,7 +41,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -261,7 +261,7 @@ class GPPTOSettings:
             raise PlannerError(f"drill_probability must lie in [0, 1], got {p!r}.")
         put(self, "drill_probability", p)
         try:
-            fr = tuple(self.drill_fractions)
+            fr: tuple[Any, ...] = tuple(self.drill_fractions)
         except TypeError:
             fr = (None,)
         if any(isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1 for f in fr):
@@ -470,13 +470,14 @@ class GPPTOPlanner(Planner):
         self._drills: tuple[int, ...] = ()
         self._last_step = -1
         self._done = False
-        self._trace = None  # the lattice objective of the last plan (trace_update)
+        # the lattice objective of the last plan (trace_update)
+        self._trace: TraceObjective | None = None
 
     # -- the two starting points --------------------------------------------------------------
 
     def _start(self, state: RoverState, x0: np.ndarray) -> tuple[np.ndarray, tuple[int, ...], str]:
         """Controls ``[T, 2]`` and drills to start from, and which start it is."""
-        f, s = self._facts, self.settings
+        f, s = cast("WorldFacts", self._facts), self.settings  # set by reset()
         left = state.budget_left
         warm = (
             s.warm_start
@@ -648,10 +649,10 @@ class GPPTOPlanner(Planner):
         hard = obstacle_constraints(f) if s.descent == "constrained" else ()
         res = optimize(dyn, objective, x0, u_init, pto, perturb=perturb, constraints=hard)
         x, u, obj = res.x, res.u, res.objective
-        drills = obj["variance"].drills
+        drills = cast(Any, obj["variance"]).drills
         refined = 0
         if s.refine_evals and drills:
-            term = obj["variance"]
+            term = cast(Any, obj["variance"])
             drills, _, refined = refine_drills(
                 drills,
                 res.terms["variance"],  # the term's value at the returned (x, u)
@@ -683,7 +684,7 @@ class GPPTOPlanner(Planner):
             trace = TraceObjective(belief, lattice)
         else:
             trace = last.extended(belief)
-        self._trace: TraceObjective | None = trace
+        self._trace = trace
         return trace
 
     def _pto_settings(self) -> PTOSettings:
@@ -807,8 +808,8 @@ class GPPTOPlanner(Planner):
                 break
             sel = select(x, objective)
             changed = False
-            if sel.drills != objective["variance"].drills:
-                trial = objective.replace("variance", objective["variance"].with_drills(sel.drills))
+            if sel.drills != cast(Any, objective["variance"]).drills:
+                trial = objective.replace("variance", cast(Any, objective["variance"]).with_drills(sel.drills))
                 n = min(s.selection_iters, s.max_iters - used)
                 if n >= 1:
                     res2 = optimize(dyn, trial, x0, sel.u, s.pto(n))
@@ -823,7 +824,7 @@ class GPPTOPlanner(Planner):
                     history.append(J)
             if not improved and not changed:
                 break  # neither the trajectory nor the drills improve
-        drills = objective["variance"].drills
+        drills = cast(Any, objective["variance"]).drills
         info = {
             "history": history,
             "status": statuses[-1] if statuses else "max_iters",

@@ -39,7 +39,7 @@ steps of the tail (``drill_payment="end"``); the refinement moves window drills 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -85,6 +85,7 @@ class StepwiseIntegrator(Dynamics):
     """
 
     n = m = 2
+    h: Any  # the durations [T] (one float in the other dynamics)
 
     def __init__(self, h: np.ndarray, max_speed: float) -> None:
         try:
@@ -96,7 +97,7 @@ class StepwiseIntegrator(Dynamics):
                 f"StepwiseIntegrator: h must be a 1-d array of durations > 0, got {h!r}."
             )
         hh.flags.writeable = False
-        self.h = hh  # type: ignore[assignment]
+        self.h = hh
         if not (isinstance(max_speed, (int, float)) and math.isfinite(max_speed) and max_speed > 0):
             raise ProblemError(
                 f"StepwiseIntegrator: max_speed must be a number > 0, got {max_speed!r}."
@@ -307,7 +308,7 @@ def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
 def _objective(base: Objective, c: Coarse, spec_var: float) -> Objective:
     """``base`` (the full planner's objective) with the tail's noises (its control term, on the
     scaled controls of :class:`StepwiseIntegrator`, is already the unit steps' control cost)."""
-    return base.replace("variance", base["variance"].with_noise(c.noise(spec_var), c.drills))
+    return base.replace("variance", cast(Any, base["variance"]).with_noise(c.noise(spec_var), c.drills))
 
 
 def plan_receding(
@@ -363,7 +364,7 @@ def plan_receding(
                 accepted += 1
     refined = 0
     if s.refine_evals and c.drills:
-        term = obj["variance"]
+        term = cast(Any, obj["variance"])
         d, _, refined = refine_drills(
             c.drills,
             term.value(x, w),

@@ -42,7 +42,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -133,7 +133,7 @@ class SelectionContext:
         drills = tuple(sorted(drills))
         if drills not in self._cache:
             x, u = self.path(len(drills))
-            term = self.objective["variance"].with_drills(drills)
+            term = cast(Any, self.objective["variance"]).with_drills(drills)
             self._cache[drills] = self.objective.replace("variance", term).value(x, u)
             self.evaluations += 1
         return self._cache[drills]
@@ -228,7 +228,7 @@ def _exact(ctx: SelectionContext) -> tuple[tuple[int, ...], dict[str, Any]] | No
     total = sum(math.comb(ctx.horizon(k), k) for k in range(kmax + 1))
     if total > ctx.max_subsets:
         return None
-    best = (ctx.value(()), ())
+    best: tuple[float, tuple[int, ...]] = (ctx.value(()), ())
     for k in range(1, kmax + 1):
         for subset in itertools.combinations(range(1, ctx.horizon(k) + 1), k):
             best = min(best, (ctx.value(subset), subset))
@@ -239,6 +239,7 @@ def _relaxed(ctx: SelectionContext, belief: Any) -> tuple[tuple[int, ...], dict[
     """The relaxation on the longest path's lattice-trace problem, rounded under the planner's
     objective, then single drills moved to neighbouring states."""
     x_full, _ = ctx.path(0)
+    assert ctx.lattice is not None  # the relaxed rule runs on the lattice-trace problem
     problem = DrillProblem(
         points=x_full[1:],
         query=ctx.lattice,

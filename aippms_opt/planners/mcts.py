@@ -316,6 +316,7 @@ class MCTSDPWPlanner(Planner):
         _, nxt, cost, k, noise = move[:5]
         col = self._column(node.V, k)
         denom = float(col[k]) + noise
+        assert self._rng is not None  # set by reset()
         y = float(node.mean[k]) + math.sqrt(max(denom, 0.0)) * float(self._rng.standard_normal())
         if denom <= _MIN_DENOM:
             return _State(nxt, node.spent + cost, node.mean, node.V, (k, y, noise)), 0.0
