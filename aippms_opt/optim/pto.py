@@ -13,11 +13,10 @@ One iteration from a feasible trajectory ``(x, u)`` with objective ``J``:
    ``D = sum a'z + b'v < 0`` is the directional derivative (:mod:`aippms_opt.optim.linesearch`).
 
 Stopping (docs/method.md §3, statuses :class:`PTOStatus`): ``max_iters`` ("max_iterations");
-``-D < dd_tol`` ("converged"); the watched term
-(``stall_term``,
-the variance) unchanged by ``stall_tol`` for ``stall_iters`` accepted iterations ("stalled"); no
-acceptable step ("line_search_failed"); the wall-clock ``time_limit`` ("time_limit", anytime:
-the best plan so far is returned). The best iterate (lowest total objective) is returned.
+``-D < dd_tol`` ("converged"); the watched term (``stall_term``, the variance) unchanged by
+``stall_tol`` for ``stall_iters`` accepted iterations ("stalled"); no acceptable step
+("line_search_failed"); the wall-clock ``time_limit`` ("time_limit", anytime: the best plan so far
+is returned). The best iterate (lowest total objective) is returned.
 
 Cost per iteration: one value-and-gradient at the accepted point (reused as the next linearisation),
 one LQ solve, and per line-search trial one projection and one value-only evaluation (cheap terms
@@ -44,6 +43,7 @@ from aippms_opt.errors import CapabilityError, PlannerError, ProblemError
 from aippms_opt.optim import constraints as cons_mod
 from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.dynamics import Dynamics, SingleIntegrator
+from aippms_opt.optim.kkt import kkt_residual, state_row_gradients
 from aippms_opt.optim.linesearch import armijo_search, make_trial
 from aippms_opt.optim.objectives import Objective, ObjectiveTerm
 from aippms_opt.solvers import (
@@ -70,12 +70,21 @@ __all__ = [
 ]
 
 LINE_SEARCHES = ("halving", "warm", "expand")
-DESCENTS = ("unconstrained", "constrained")
+DESCENTS = ("unconstrained", "constrained", "lbfgs", "sqp")
+#: Descents implemented in their own modules (``lbfgs``: :mod:`aippms_opt.optim.quasi_newton`),
+#: registered there: ``name -> run(dynamics, objective,
+#: x0, u, settings, perturb, callback, constraints)`` returning a ``PTOResult``.
+SECOND_ORDER: dict[str, Callable[..., Any]] = {}
 #: Constrained descent from an iterate that violates a constraint: the fractions of the violation
 #: the direction is asked to remove, tried in turn until the QP is feasible (0 always is when the
 #: limits are).
 RELAXATIONS = (1.0, 0.5, 0.1, 0.0)
+#: Lateral nudges per run of the constrained descents off a violated state constraint whose
+#: gradient vanishes (:func:`_escape`), and what counts as vanishing (relative to 1 + |g|).
+MAX_ESCAPES = 3
+ZERO_GRADIENT = 1e-9
 DOMAINS = ("penalty", "constraint")
+HESSIANS = ("gauss-newton", "identity")
 
 
 class PTOStatus(str, enum.Enum):
@@ -189,14 +198,16 @@ class PTOSettings:
         rollout leaves the boundary box); False always uses the reference evaluator
         (``Dynamics.project`` and ``Objective.term_values_below``). Both accept the same steps
         and give the same iterates; only the work differs.
-    descent : {"unconstrained", "constrained"}
+    descent : {"unconstrained", "constrained", "lbfgs", "sqp"}
         ``"unconstrained"`` (docs/method.md §3, the default): the descent QP has no constraints
         and the projection's clamp enforces the limits. ``"constrained"``: each iteration
         linearises the dynamics' limits, the domain box (with ``domain="constraint"``) and the
         ``constraints=`` of :func:`optimize` into the descent QP
         (:mod:`aippms_opt.optim.constraints`), solved by ``solver``, which must take those
         constraint kinds (not "riccati"; "osqp", "clarabel", "piqp", "cvxpy" and "casadi" do).
-        ``solver_options`` may hold ``ball_sides``.
+        ``solver_options`` may hold ``ball_sides``. ``"sqp"``: the constrained descent with the
+        terms' Gauss-Newton curvature in its QP (``hessian``; docs/method.md §3). ``"lbfgs"``:
+        L-BFGS-B on the controls (:mod:`aippms_opt.optim.quasi_newton`).
     domain : {"penalty", "constraint"}
         ``"penalty"``: the objective's :class:`BoundaryTerm` stays a penalty. ``"constraint"``
         (constrained descent only): it is dropped from the objective and its box becomes a
@@ -205,6 +216,22 @@ class PTOSettings:
         Initial weight ``rho`` (> 0) of the line search's merit ``J + rho sum max(g, 0)`` over the
         constraints an iterate may violate (domain, state speed, ``ConstraintTerm``); it grows as
         needed (:func:`aippms_opt.optim.constraints.merit_rho`).
+
+    max_evals : int
+        ``descent="lbfgs"``: evaluations of value and gradient per call (>= 1; 200).
+    memory : int
+        ``descent="lbfgs"``: curvature pairs of L-BFGS (>= 1; 10).
+    kkt_tol : float
+        Stationarity tolerance (>= 0; 1e-6), relative to the first iterate's, of ``"lbfgs"``
+        (largest entry of the projected gradient), ``"sqp"`` and ``"constrained"`` (the KKT
+        test, docs/method.md §3).
+    coarse_steps, coarse_evals : int
+        ``descent="lbfgs"``: the first ``coarse_evals`` evaluations optimise controls held for
+        ``coarse_steps`` steps each, then the full controls take the rest of ``max_evals``
+        (1 and 0: no coarse stage).
+    hessian : {"gauss-newton", "identity"}
+        ``descent="sqp"``: the descent QP's Hessian (docs/method.md §3); ``"identity"`` is the
+        first-order ``Qn I, Rn I`` of ``descent="constrained"``.
 
     ``stall_iters = 0`` disables the stall rule.
     """
@@ -228,6 +255,12 @@ class PTOSettings:
     descent: str = "unconstrained"
     domain: str = "penalty"
     constraint_penalty: float = 1.0
+    max_evals: int = 200
+    memory: int = 10
+    kkt_tol: float = 1e-6
+    coarse_steps: int = 1
+    coarse_evals: int = 0
+    hessian: str = "gauss-newton"
 
     def __post_init__(self) -> None:
         def bad(name: str, rule: str) -> ProblemError:
@@ -257,8 +290,19 @@ class PTOSettings:
             raise bad("descent", f"one of {DESCENTS}")
         if self.domain not in DOMAINS:
             raise bad("domain", f"one of {DOMAINS}")
-        if self.domain == "constraint" and self.descent != "constrained":
-            raise bad("domain", '"penalty" unless descent="constrained" (a constraint needs it)')
+        if self.domain == "constraint" and self.descent not in ("constrained", "sqp"):
+            raise bad(
+                "domain", '"penalty" unless descent="constrained" or "sqp" (a constraint needs it)'
+            )
+        for name in ("max_evals", "memory", "coarse_steps", "coarse_evals"):
+            v = getattr(self, name)
+            low = 0 if name == "coarse_evals" else 1
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise bad(name, f"an integer >= {low}")
+        if not (math.isfinite(self.kkt_tol) and self.kkt_tol >= 0):
+            raise bad("kkt_tol", "a finite number >= 0")
+        if self.hessian not in HESSIANS:
+            raise bad("hessian", f"one of {HESSIANS}")
         if not (math.isfinite(self.constraint_penalty) and self.constraint_penalty > 0):
             raise bad("constraint_penalty", "a finite number > 0")
         if not isinstance(self.solver_options, Mapping):
@@ -340,6 +384,8 @@ def descent_direction(
     *,
     constraints: Mapping[str, np.ndarray] | None = None,
     raise_on_failure: bool = True,
+    hessians: tuple[np.ndarray, np.ndarray] | None = None,
+    metric: float = 1.0,
 ) -> LQSolution:
     """The descent direction ``(z, v)`` and Riccati gains ``K`` at ``(x, u)`` (paper eq. descent).
 
@@ -348,24 +394,32 @@ def descent_direction(
     :class:`~aippms_opt.solvers.LQSolution`; if the backend gives no gains, ``K`` is filled from
     the Riccati gains of the same problem (:func:`~aippms_opt.solvers.riccati_gains`).
 
+    ``hessians = (Hx [T+1, n, n], Hu [T, m, m])`` are added to the metric ``metric (Qn I, Rn I)``
+    of the descent problem (the SQP descent: ``Objective.stage_hessian``, ``metric = 1/step0``).
+
     Without constraints, with the built-in "riccati" backend and no solver options, the problem
     is built from per-horizon arrays (:func:`_riccati_descent`) and handed to the backend
     directly: the same numbers as through ``LQProblem(...)`` and ``solve_lq``, without their
     checks of arrays built here.
     """
-    fast = None if constraints else _riccati_descent(dynamics, x, u, gx, gu, settings)
+    plain = hessians is None and metric == 1.0
+    fast = None if constraints or not plain else _riccati_descent(dynamics, x, u, gx, gu, settings)
     if fast is not None:
         sol = riccati.solve(fast[0], None, {})
         if sol.ok:
             return sol
     A, B = dynamics.jacobians(x[:-1], u)
     T, n, m = B.shape
+    Q = np.broadcast_to(metric * settings.Qn * np.eye(n), (T + 1, n, n))
+    R = np.broadcast_to(metric * settings.Rn * np.eye(m), (T, m, m))
+    if hessians is not None:
+        Q, R = Q + hessians[0], R + hessians[1]
     problem = LQProblem(
         A=A,
         B=B,
-        Q=np.broadcast_to(settings.Qn * np.eye(n), (T + 1, n, n)),
+        Q=Q,
         q=gx,
-        R=np.broadcast_to(settings.Rn * np.eye(m), (T, m, m)),
+        R=R,
         r=gu,
         z0=np.zeros(n),
         **(constraints or {}),
@@ -553,7 +607,7 @@ def optimize(
     callback : callable, optional
         ``callback(record)`` after every iteration; returning True stops (status "callback").
     constraints : sequence of ConstraintTerm
-        Hard constraints ``g <= 0`` (needs ``settings.descent == "constrained"``).
+        Hard constraints ``g <= 0`` (needs ``settings.descent`` "constrained" or "sqp").
 
     Returns
     -------
@@ -573,6 +627,10 @@ def optimize(
     cons = _Constraints.build(dynamics, objective, settings, constraints)
     if cons is not None:
         objective = cons.strip(objective)
+    if settings.descent in SECOND_ORDER:
+        with single_threaded_blas():
+            run = SECOND_ORDER[settings.descent]
+            return run(dynamics, objective, x0, u, settings, perturb, callback, cons)
     with single_threaded_blas():
         return _optimize(dynamics, objective, x0, u, settings, perturb, callback, cons)
 
@@ -598,7 +656,7 @@ class _Constraints:
             raise ProblemError(
                 f"optimize: constraints must be ConstraintTerm objects, got {type(bad[0])!r}."
             )
-        if s.descent != "constrained":
+        if s.descent not in ("constrained", "sqp"):
             state_limits = [lim for lim in cons_mod.dynamics_limits(dynamics)
                             if lim.kind == "state_ball"]  # fmt: skip
             if state_limits:
@@ -609,7 +667,8 @@ class _Constraints:
                 )
             if terms:
                 raise ProblemError(
-                    'optimize: constraints= needs PTOSettings(descent="constrained") and a QP '
+                    'optimize: constraints= needs PTOSettings(descent="constrained") (or "sqp") '
+                    "and a QP "
                     f"solver that takes them (e.g. {', '.join(capable_solvers({'linear'}))})."
                 )
             return None
@@ -674,6 +733,48 @@ class _ViolationPenalty(ObjectiveTerm):
         raise NotImplementedError("the merit penalty is valued, never differentiated")
 
 
+def _escape(
+    dynamics: Dynamics,
+    x0: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    lq: Mapping[str, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The plan nudged sideways where a violated state row has no gradient, or None if none has.
+
+    A first guess through the exact centre of a keep-out disc violates the disc at a state where
+    the constraint's gradient is zero (and its neighbours' point along the path): the linearised
+    rows cannot move it, and the descent would stay inside. The nudge moves the first such state
+    ``x_t`` by its step length ``|x_t - x_{t-1}|`` along the state axis least aligned with the
+    motion there, made orthogonal to it, through the least-norm control change of first order
+    (the adjoint of ``n . x_t``), clamped and rolled out. Deterministic; at most
+    :data:`MAX_ESCAPES` per run.
+    """
+    if "F" not in lq:
+        return None
+    F, f = lq["F"], lq["f"]
+    flat = np.linalg.norm(F, axis=2) <= ZERO_GRADIENT * (1.0 + np.abs(f))
+    ts, _ = np.nonzero(flat & (f < -cons_mod.FEAS_TOL))
+    if not len(ts):
+        return None
+    t = int(ts[0])
+    T = u.shape[0]
+    motion = x[min(t + 1, T)] - x[t - 1]
+    size = float(np.linalg.norm(x[t] - x[t - 1])) or 1e-3 * (1.0 + float(np.abs(x[t]).max()))
+    if not np.any(motion):
+        motion = np.eye(x.shape[1])[0]
+    motion = motion / np.linalg.norm(motion)
+    n = np.eye(x.shape[1])[int(np.argmin(np.abs(motion)))]
+    n = n - (n @ motion) * motion
+    n /= np.linalg.norm(n)
+    c = state_row_gradients(dynamics, x, u, np.array([t]), n[None, :])[0]
+    c2 = float(np.vdot(c, c))
+    if c2 <= 0.0:
+        return None
+    u_new = dynamics.clamp_control(u + (size / c2) * c)
+    return dynamics.rollout(x0, u_new), u_new
+
+
 def _optimize(
     dynamics: Dynamics,
     objective: Objective,
@@ -704,9 +805,17 @@ def _optimize(
     have_grad = True
     watch, same = _watched(terms, s.stall_term), 0
     status = PTOStatus.MAX_ITERATIONS
-    steps = (s.step0 * np.float64(0.5) ** np.arange(s.max_halvings + 1)).tolist()
+    # The SQP with the Gauss-Newton curvature poses its QP in the metric (Qn I, Rn I) / step0
+    # plus the curvature and searches from the full (Newton) step 1: without curvature its step
+    # 1 would be the constrained descent's step step0. hessian="identity" is that descent.
+    gauss_newton = s.descent == "sqp" and s.hessian == "gauss-newton"
+    metric = 1.0 / s.step0 if gauss_newton else 1.0
+    first = 1.0 if gauss_newton else s.step0
+    steps = (first * np.float64(0.5) ** np.arange(s.max_halvings + 1)).tolist()
     last_k: int | None = None  # grid index of the last accepted step (warm_step)
+    escapes = 0  # lateral nudges off a violated constraint with no gradient (_escape)
     stat = math.nan
+    kkt_scale: float | None = None  # the first feasible iterate's gradient norm
     for it in range(1, s.max_iters + 1):
         if clock() >= deadline:
             status = PTOStatus.TIME_LIMIT
@@ -731,12 +840,25 @@ def _optimize(
             # physical units): the same direction, better scaled for the QP backends.
             lin = cons.linearise(dynamics, x, u)
             viol = lin.violation if merit else 0.0
+            if viol > 0.0 and escapes < MAX_ESCAPES:
+                nudged = _escape(dynamics, x0, x, u, lin.lq)
+                if nudged is not None:  # a fresh linearisation at the nudged plan
+                    escapes += 1
+                    x, u = nudged
+                    terms, gx, gu = objective.term_values_and_gradient(x, u)
+                    J = float(sum(terms.values()))
+                    lin = cons.linearise(dynamics, x, u)
+                    viol = lin.violation
             ga, gb = ref * gx, ref * gu
+            # in the step's units d~ = ref d the QP's cost is ref^2 (g'd + d'Md/2)
+            # = ref g'd~ + d~'Md~/2: its curvature M stays as it is
+            hess = objective.stage_hessian(x, u) if gauss_newton else None
             infeasible = False
             for theta in RELAXATIONS if viol > 0.0 else (1.0,):
                 sol = descent_direction(
-                    dynamics, x, u, ga, gb, s, constraints=lin.relax(theta), raise_on_failure=False
-                )
+                    dynamics, x, u, ga, gb, s, constraints=lin.relax(theta),
+                    raise_on_failure=False, hessians=hess, metric=metric,
+                )  # fmt: skip
                 if sol.ok:
                     break
                 infeasible |= sol.status == "infeasible"
@@ -764,7 +886,12 @@ def _optimize(
             penalty = _ViolationPenalty(cons)  # type: ignore[arg-type]
             ls_objective = Objective((*objective.terms, penalty))
             J_ls, dd_ls = J + cons.rho * viol, dd - cons.rho * gain  # type: ignore[union-attr]
-        if not math.isfinite(dd_ls) or -dd_ls < s.dd_tol:
+        kkt_stop = False
+        if cons is not None and viol <= 0.0:  # the KKT test at a feasible iterate
+            res_kkt, g_norm = kkt_residual(dynamics, x, u, gx, gu, lin.lq)
+            kkt_scale = max(1.0, g_norm) if kkt_scale is None else kkt_scale
+            kkt_stop = res_kkt <= s.kkt_tol * kkt_scale
+        if kkt_stop or not math.isfinite(dd_ls) or -dd_ls < s.dd_tol:
             history.append(
                 IterationRecord(
                     it, J, terms, 0.0, dd, False, 0, t_grad, t_desc, 0.0, 0.0,
