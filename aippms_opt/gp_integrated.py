@@ -43,7 +43,7 @@ derivative of ``w`` in its first argument,
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from scipy.linalg import lapack
@@ -73,7 +73,7 @@ _SQRT_PI = math.sqrt(math.pi)
 def check_bounds(bounds: object, dim: int) -> tuple[np.ndarray, np.ndarray]:
     """``(lo [d], hi [d])`` of a box given as ``(lo, hi)`` (scalars or one value per axis)."""
     try:
-        lo_in, hi_in = bounds  # type: ignore[misc]
+        lo_in, hi_in = cast(tuple[Any, Any], bounds)
         lo = np.broadcast_to(np.asarray(lo_in, dtype=float), (dim,)).copy()
         hi = np.broadcast_to(np.asarray(hi_in, dtype=float), (dim,)).copy()
     except (TypeError, ValueError) as exc:
@@ -114,7 +114,8 @@ def box_product_integral(
 ) -> np.ndarray:
     """``W_ij = integral over the box of k(x, a_i) k(x, b_j) dx``, ``[a, b]`` (no validation)."""
     lo, hi = bounds
-    ws, _ = _axis_factors(A, B, lo, hi, kernel.length_scale, grad=False)
+    ls = cast(float, kernel.length_scale)  # one shared by the axes (no validation)
+    ws, _ = _axis_factors(A, B, lo, hi, ls, grad=False)
     W = ws[0] * (kernel.variance * kernel.variance)
     for w in ws[1:]:
         W *= w
@@ -158,6 +159,7 @@ class IntegratedVarianceObjective:
 
     def __init__(self, belief: GPBelief, bounds: object) -> None:
         self.kernel = _check_se(belief)
+        self._ls = cast(float, self.kernel.length_scale)  # one shared by the axes (_check_se)
         self.dim = belief.dim
         self.bounds = check_bounds(bounds, self.dim)
         self.jitter = belief.jitter
@@ -209,7 +211,8 @@ class IntegratedVarianceObjective:
             # one route): the kernel integrals and covariances are kept, only C changes
             return self._factor(Xc, nc, self._state)
         self._key = None
-        kern, st = self.kernel, {}
+        kern = self.kernel
+        st: dict[str, Any] = {}
         m, k = Xc.shape[0], self.n_obs
         Z = np.vstack([Xc, self._X]) if k else Xc
         W, aux = self._box_integrals(Xc, Z)
@@ -233,7 +236,7 @@ class IntegratedVarianceObjective:
         ``Z = [Xc; X]``, in closed form, and what :meth:`_box_gradient` needs of them."""
         kern = self.kernel
         m = Xc.shape[0]
-        ls, s2 = kern.length_scale, kern.variance
+        ls, s2 = self._ls, kern.variance
         lo, hi = self.bounds
         # per axis the brackets erf(u) + erf(v) over the pairs (candidate, [candidates;
         # observations]): two erf per pair and axis, the bulk of the cost
@@ -259,7 +262,7 @@ class IntegratedVarianceObjective:
 
     def _box_gradient(self, Xc: np.ndarray, G: np.ndarray, st: dict) -> np.ndarray:
         """``sum_j G_ij dW(c_i, z_j)/dc_i`` ``[m, d]`` (the first argument only)."""
-        ls = self.kernel.length_scale
+        ls = self._ls
         W, Z, e, brs = st["W"], st["Z"], st["e"], st["brs"]
         GW = G * W
         d_x = np.empty((Xc.shape[0], self.dim))
@@ -344,7 +347,7 @@ class GaussLegendreVarianceObjective(IntegratedVarianceObjective):
         if isinstance(nodes, bool) or not isinstance(nodes, (int, np.integer)) or nodes < 2:
             raise BeliefError(f"nodes must be an integer >= 2 per axis, got {nodes!r}.")
         lo, hi = self.bounds
-        ls = self.kernel.length_scale
+        ls = self._ls
         self._rules = []
         for t in range(self.dim):
             n_t = max(int(nodes), math.ceil(GL_NODES_PER_LENGTH_SCALE * (hi[t] - lo[t]) / ls))
@@ -357,10 +360,10 @@ class GaussLegendreVarianceObjective(IntegratedVarianceObjective):
     def _phi(self, a: np.ndarray, t: int) -> np.ndarray:
         xi = self._rules[t][0]
         r = xi[None, :] - a[:, None]
-        return np.exp(r * r * (-0.5 / (self.kernel.length_scale**2)))
+        return np.exp(r * r * (-0.5 / (self._ls**2)))
 
     def _box_integrals(self, Xc: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, dict]:
-        inv_l2 = 1.0 / (self.kernel.length_scale**2)
+        inv_l2 = 1.0 / (self._ls**2)
         ws, dws = [], []
         for t in range(self.dim):
             xi, omega = self._rules[t]
@@ -398,7 +401,7 @@ def integrated_variance(
     if (Xc is None) != (noise_c is None):
         raise BeliefError("pass Xc and noise_c together (one noise variance per candidate).")
     obj = IntegratedVarianceObjective(belief, bounds)
-    if Xc is None:
+    if Xc is None or noise_c is None:
         return obj.base_value
     return obj.value(Xc, noise_c)
 

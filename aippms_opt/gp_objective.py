@@ -271,7 +271,7 @@ class TraceObjective:
 
     def _ensure_forward(self, Xc: np.ndarray, nc: np.ndarray, ws: _Workspace) -> float:
         if ws.key_X is not None and np.array_equal(ws.key_X, Xc):
-            if np.array_equal(ws.key_n, nc):
+            if ws.key_n is not None and np.array_equal(ws.key_n, nc):
                 return ws.value
             if ws.has_B:
                 # the same points with other noises (a drill moved, e.g. the drill refinement):

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -44,6 +44,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.image import AxesImage
     from matplotlib.legend import Legend
 
+    from aippms_opt.problems.fields import Bounds
     from aippms_opt.record import EpisodeRecord
 
 __all__ = [
@@ -129,7 +130,7 @@ def value_scale(*arrays: object) -> tuple[float, float]:
 def label_domain_axes(ax: Axes, bounds: object = None, length_units: str | None = None) -> None:
     """Label ``ax`` "x" and "y" (with ``length_units`` when known, e.g. "x (m)"), limit it to
     the domain ``bounds`` with a 2 % margin, and keep the domain's aspect ratio."""
-    (x0, x1), (y0, y1) = ((0.0, 1.0), (0.0, 1.0)) if bounds is None else bounds
+    (x0, x1), (y0, y1) = cast("Bounds", ((0.0, 1.0), (0.0, 1.0)) if bounds is None else bounds)
     suffix = f" ({length_units})" if length_units else ""
     ax.set_xlabel("x" + suffix)
     ax.set_ylabel("y" + suffix)
@@ -151,7 +152,11 @@ def legend_below(fig: Figure, axes: Sequence[Axes] | None = None, **kwargs: Any)
             handles.setdefault(label, handle)
     if not handles:
         return None
-    options = {"loc": "outside lower center", "ncol": min(len(handles), 7), "frameon": False}
+    options: dict[str, Any] = {
+        "loc": "outside lower center",
+        "ncol": min(len(handles), 7),
+        "frameon": False,
+    }
     options.update(kwargs)
     return fig.legend(list(handles.values()), list(handles), **options)
 
@@ -264,7 +269,7 @@ def draw_field(
 ) -> AxesImage:
     """Draw grid values [size*size] (row k = i*size + j at (i, j)) with x right and y up, over
     the domain ``bounds`` (default the unit square), axes labelled in ``length_units``."""
-    (x0, x1), (y0, y1) = bounds  # type: ignore[misc]
+    (x0, x1), (y0, y1) = cast("Bounds", bounds)
     img = np.asarray(values).reshape(size, size).T  # [j, i]: rows are y
     im = ax.imshow(
         img,
@@ -286,13 +291,20 @@ def draw_obstacles(ax: Axes, obstacles: object) -> None:
     from matplotlib.patches import Circle
     from matplotlib.patches import Polygon as PolygonPatch
 
-    from aippms_opt.problems import obstacle_from_dict
+    from aippms_opt.problems import Disc, obstacle_from_dict
 
-    for k, ob in enumerate(obstacles or ()):  # type: ignore[attr-defined]
-        ob = obstacle_from_dict(ob)
+    for k, item in enumerate(cast(Iterable[Any], obstacles or ())):
+        ob = obstacle_from_dict(item)
         label = "obstacle" if k == 0 else None
-        style = {"fill": True, "fc": "0.35", "ec": "k", "alpha": 0.85, "label": label}
-        if ob.kind == "disc":
+        style: dict[str, Any] = {
+            "fill": True,
+            "fc": "0.35",
+            "ec": "k",
+            "alpha": 0.85,
+            "label": label,
+        }
+        patch: Circle | PolygonPatch
+        if isinstance(ob, Disc):
             patch = Circle(tuple(ob.center), ob.radius, **style)
         else:
             patch = PolygonPatch(ob.vertices, closed=True, **style)

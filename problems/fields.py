@@ -23,7 +23,7 @@ import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -209,7 +209,7 @@ class Field:
     def resampled(self, shape: tuple[int, int]) -> Field:
         """The field sampled (nearest grid point) on a ``shape`` grid over the same bounds."""
         nx, ny = (check_int("shape", int(v), minimum=2) for v in shape)
-        values = self.value_at(domain_points((nx, ny), self.bounds)).reshape(nx, ny)
+        values = np.reshape(self.value_at(domain_points((nx, ny), self.bounds)), (nx, ny))
         return Field(values, self.bounds, self.source)
 
     def to_dict(self) -> dict[str, Any]:
@@ -433,7 +433,7 @@ def jacksboro_field(vmax: float = 0.9, bounds: object = UNIT_BOUNDS) -> Field:
 def _jacksboro_elevation() -> np.ndarray:
     from matplotlib import cbook
 
-    with cbook.get_sample_data(_JACKSBORO) as data:  # an NpzFile
+    with cast(Any, cbook.get_sample_data(_JACKSBORO)) as data:  # an NpzFile
         elevation = np.asarray(data["elevation"], dtype=float)
     elevation.setflags(write=False)
     return elevation

@@ -220,7 +220,7 @@ def blocked_moves(n: int, bounds: Bounds, obstacles: tuple) -> frozenset[tuple[i
     from .obstacles import first_crossing, inside_any
 
     pts = domain_points((n, n), bounds).reshape(n, n, 2)
-    out = set()
+    out: set[tuple[int, int, str]] = set()
     for i in range(n):
         for j in range(n):
             a = pts[i, j]

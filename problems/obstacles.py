@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -214,7 +215,7 @@ def check_obstacles(obstacles: object, bounds: Bounds) -> tuple[Disc | Polygon, 
     if isinstance(obstacles, (Disc, Polygon, dict)):
         obstacles = [obstacles]
     try:
-        items = tuple(obstacle_from_dict(o) for o in obstacles)  # type: ignore[union-attr]
+        items = tuple(obstacle_from_dict(o) for o in cast(Iterable[Any], obstacles))
     except TypeError as exc:
         raise ProblemError(f"obstacles must be a list of obstacles, got {obstacles!r}.") from exc
     (x0, x1), (y0, y1) = bounds

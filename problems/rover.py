@@ -16,7 +16,7 @@ import math
 import os
 from dataclasses import dataclass, fields
 from dataclasses import field as dc_field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -347,7 +347,8 @@ class RoverProblem:
         if self.field is not None and self.field.bounds != bounds:
             put(self, "field", self.field.with_bounds(bounds))
         goal = self.goal if self.goal is not None else (bounds[0][1], bounds[1][1])
-        put(self, "goal", check_point("goal", goal, bounds))
+        goal = check_point("goal", goal, bounds)
+        put(self, "goal", goal)
         if self.start is not None:
             put(self, "start", check_point("start", self.start, bounds))
             put(self, "_start_point", self.start)
@@ -355,7 +356,7 @@ class RoverProblem:
             put(self, "_start_point", tuple(float(v) for v in jittered_start(self.seed, bounds)))
         obstacles = check_obstacles(self.obstacles, bounds)
         put(self, "obstacles", obstacles)
-        put(self, "_path_length", math.dist(self._start_point, self.goal))
+        put(self, "_path_length", math.dist(self._start_point, goal))
         if obstacles:
             self._check_obstacle_path(obstacles, bounds)
         if self.budget < self.min_budget - 1e-9:
@@ -374,7 +375,8 @@ class RoverProblem:
             )
 
     def _check_obstacle_path(self, obstacles: tuple, bounds: Bounds) -> None:
-        for name, point in (("start", self._start_point), ("goal", self.goal)):
+        goal = cast(tuple[float, float], self.goal)  # set by __post_init__
+        for name, point in (("start", self._start_point), ("goal", goal)):
             k = inside_any(np.asarray(point), obstacles)
             if k is not None:
                 raise ProblemError(
@@ -480,7 +482,7 @@ class RoverProblem:
         unit-square world is what it always was).
         """
         data = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
-        data["goal"] = list(self.goal)
+        data["goal"] = list(cast(tuple[float, float], self.goal))  # set by __post_init__
         data["start"] = None if self.start is None else list(self.start)
         for key in ("field", "bounds", "obstacles"):
             del data[key]

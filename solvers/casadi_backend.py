@@ -216,9 +216,9 @@ def solve(
         g, lbx, ubx = g[perm], lbx[perm], ubx[perm]
     h_data = h_pat.data(qp.cost_values(problem))
     a_data = a_pat.data(values)
-    if entry.h is None or not np.array_equal(h_data, entry.h_data):
+    if entry.h is None or entry.h_data is None or not np.array_equal(h_data, entry.h_data):
         entry.h, entry.h_data = ca.DM(entry.h_sp, h_data), h_data
-    if entry.a is None or not np.array_equal(a_data, entry.a_data):
+    if entry.a is None or entry.a_data is None or not np.array_equal(a_data, entry.a_data):
         entry.a, entry.a_data = ca.DM(entry.a_sp, a_data), a_data
     args: dict[str, Any] = {"h": entry.h, "g": g, "a": entry.a, "lba": lba, "uba": uba}
     if problem.has_bounds or stage:

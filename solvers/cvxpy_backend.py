@@ -19,7 +19,7 @@ import functools
 import time
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import cvxpy as cp
 import numpy as np
@@ -44,7 +44,7 @@ INNER_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 CACHE_SIZE = 16
 
-_STATUS = {
+_STATUS: dict[str | None, LQStatus] = {
     cp.OPTIMAL: LQStatus.OPTIMAL,
     cp.OPTIMAL_INACCURATE: LQStatus.INACCURATE,
     cp.INFEASIBLE: LQStatus.INFEASIBLE,
@@ -108,7 +108,10 @@ class _Built:
 
 def _apply(F: cp.Parameter, x: cp.Expression, rows: int, cols: int) -> list[cp.Expression]:
     """Row i of ``F_t x_t`` for every t at once: ``sum_j F[:, i cols + j] * x[:, j]``."""
-    return [sum(cp.multiply(F[:, i * cols + j], x[:, j]) for j in range(cols)) for i in range(rows)]
+    return [
+        cast(cp.Expression, sum(cp.multiply(F[:, i * cols + j], x[:, j]) for j in range(cols)))
+        for i in range(rows)
+    ]
 
 
 def _build(
@@ -143,7 +146,7 @@ def _build(
     quad = sum(cp.sum_squares(w) for w in _apply(FQ, z, n, n) + _apply(FR, v, m, m))
     cost = 0.5 * quad + cp.sum(cp.multiply(q, z)) + cp.sum(cp.multiply(rr, v))
     prob = cp.Problem(cp.Minimize(cost), cons)
-    if not prob.is_dcp(dpp=True):  # pragma: no cover - guarded by construction
+    if not prob.is_dpp():  # pragma: no cover - guarded by construction
         raise CapabilityError("internal: the cvxpy LQ problem is not DPP")
     return _Built(prob, z, v, A, B, FQ, FR, q, rr, z0, hi, lo, **rows)
 
@@ -179,11 +182,14 @@ def solve(
         built.hi.value = hi[upper]
     if built.lo is not None:
         built.lo.value = lo[lower]
-    if p:
+    if p:  # the cache key holds p, r and ball: built has these parameters exactly when present
+        assert built.E is not None and built.e is not None and problem.E is not None
         built.E.value, built.e.value = problem.E.reshape(T, p * m), problem.e
     if r:
+        assert built.F is not None and built.f is not None and problem.F is not None
         built.F.value, built.f.value = problem.F.reshape(T + 1, r * n), problem.f
     if ball:
+        assert built.center is not None and built.radius is not None
         built.center.value, built.radius.value = problem.ball_center, problem.ball_radius
     if warm_start is not None:
         built.z.value, built.v.value = warm_start

@@ -38,7 +38,9 @@ SYMMETRY_RTOL = 1e-9
 PSD_RTOL = 1e-10
 
 
-def _as_array(name: str, value: object, shape: tuple[int, ...], *, allow_inf: bool = False):
+def _as_array(
+    name: str, value: object, shape: tuple[int, ...], *, allow_inf: bool = False
+) -> np.ndarray:
     """A read-only float64 copy of ``value`` with exactly ``shape``, or a ProblemError."""
     try:
         arr = np.array(value, dtype=np.float64)
@@ -149,7 +151,7 @@ class LQProblem:
     q: np.ndarray
     R: np.ndarray
     r: np.ndarray
-    z0: np.ndarray | None = None
+    z0: np.ndarray = None  # type: ignore[assignment]  # None: zeros (set in __post_init__)
     v_min: np.ndarray | None = None
     v_max: np.ndarray | None = None
     E: np.ndarray | None = None
@@ -218,11 +220,12 @@ class LQProblem:
             )
         if self.ball_center is not None:
             put(self, "ball_center", _as_array("ball_center", self.ball_center, (T, m)))
-            put(self, "ball_radius", _as_array("ball_radius", self.ball_radius, (T,)))
-            if (self.ball_radius < 0).any():
-                t = int(np.argmax(self.ball_radius < 0))
+            radius = _as_array("ball_radius", self.ball_radius, (T,))
+            put(self, "ball_radius", radius)
+            if (radius < 0).any():
+                t = int(np.argmax(radius < 0))
                 raise ProblemError(
-                    f"LQProblem.ball_radius[{t}] = {self.ball_radius[t]} is negative: no control "
+                    f"LQProblem.ball_radius[{t}] = {radius[t]} is negative: no control "
                     "lies in the ball; radii must be >= 0"
                 )
 
@@ -309,11 +312,11 @@ class LQProblem:
             lo, hi = self.bounds()
             with np.errstate(invalid="ignore"):
                 out["box"] = np.stack((v - hi, lo - v), axis=-1)
-        if self.p_rows:
+        if self.E is not None and self.p_rows:
             out["control_rows"] = np.einsum("tij,tj->ti", self.E, v) - self.e
-        if self.r_rows:
+        if self.F is not None and self.r_rows:
             out["state_rows"] = np.einsum("tij,tj->ti", self.F, z) - self.f
-        if self.has_ball:
+        if self.ball_center is not None:
             out["ball"] = np.linalg.norm(v - self.ball_center, axis=1) - self.ball_radius
         return out
 
@@ -430,10 +433,10 @@ def ball_as_polygon(problem: LQProblem, sides: int = DEFAULT_BALL_SIDES) -> LQPr
     CapabilityError
         For ``m > 2`` (no polygon is built; use a backend that takes the cone natively).
     """
-    if not problem.has_ball:
+    c, rho = problem.ball_center, problem.ball_radius
+    if c is None or rho is None:
         return problem
     T, m = problem.T, problem.m
-    c, rho = problem.ball_center, problem.ball_radius
     if m == 1:
         normals, inradius = np.array([[1.0], [-1.0]]), 1.0
     elif m == 2:

@@ -159,13 +159,13 @@ def constraint_pattern(
     src.append(f_off + t * r * n + i * n + j)
     base += (T + 1) * r
     if ball:  # row t (m + 1) holds nothing (the radius); then -v_t
-        t, k = np.meshgrid(np.arange(T), np.arange(m), indexing="ij")
-        rows.append(base + t * (m + 1) + 1 + k)
-        cols.append(nz + t * m + k)
-        src.append(np.ones_like(t))
+        tb, kb = np.meshgrid(np.arange(T), np.arange(m), indexing="ij")
+        rows.append(base + tb * (m + 1) + 1 + kb)
+        cols.append(nz + tb * m + kb)
+        src.append(np.ones_like(tb))
         base += T * (m + 1)
-    rows, cols, src = (np.concatenate([x.ravel() for x in part]) for part in (rows, cols, src))
-    return Pattern.from_entries(rows, cols, src, (base, N))
+    r_all, c_all, s_all = (np.concatenate([x.ravel() for x in part]) for part in (rows, cols, src))
+    return Pattern.from_entries(r_all, c_all, s_all, (base, N))
 
 
 def constraint_values(problem: LQProblem) -> np.ndarray:
@@ -194,9 +194,10 @@ def linear_rhs(problem: LQProblem) -> np.ndarray:
 
 def ball_rhs(problem: LQProblem) -> np.ndarray:
     """``b`` of the cone rows: per stage ``(rho_t, -c_t)`` (so ``b - A x = (rho_t, v_t - c_t)``)."""
-    if not problem.has_ball:
+    c, rho = problem.ball_center, problem.ball_radius
+    if c is None or rho is None:
         return np.zeros(0)
-    return np.concatenate((problem.ball_radius[:, None], -problem.ball_center), axis=1).ravel()
+    return np.concatenate((rho[:, None], -c), axis=1).ravel()
 
 
 def dynamics_rhs(problem: LQProblem) -> np.ndarray:

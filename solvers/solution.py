@@ -98,10 +98,9 @@ class LQSolution:
         put = object.__setattr__
         z = _frozen("z", self.z, None)
         v = _frozen("v", self.v, None)
-        if z.ndim != 2 or v.ndim != 2 or z.shape[0] != v.shape[0] + 1:
-            raise SolverError(
-                f"LQSolution needs z [T+1, n] and v [T, m]; got {z.shape} and {v.shape}"
-            )
+        if z is None or v is None or z.ndim != 2 or v.ndim != 2 or z.shape[0] != v.shape[0] + 1:
+            shapes = f"{np.shape(self.z)} and {np.shape(self.v)}"
+            raise SolverError(f"LQSolution needs z [T+1, n] and v [T, m]; got {shapes}")
         (T, m), n = v.shape, z.shape[1]
         put(self, "z", z)
         put(self, "v", v)

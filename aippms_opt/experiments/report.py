@@ -76,7 +76,9 @@ def summary_table(
         stats = grp.groupby("method")[column].agg(["mean", "std", "count"])
         means = {m: stats.loc[m, "mean"] * scale for m in methods if m in stats.index}
         finite = {m: v for m, v in means.items() if np.isfinite(v)}
-        best = (max if higher_is_better else min)(finite, key=lambda m: finite[m]) if finite else None
+        best = (
+            (max if higher_is_better else min)(finite, key=lambda m: finite[m]) if finite else None
+        )
         counts = {m: int(stats.loc[m, "count"]) for m in methods if m in stats.index}
         lo, hi = min(counts.values()), max(counts.values())
         row: dict[str, Any] = {"case": _case_label(b, s), "n": hi if lo == hi else f"{lo}-{hi}"}

@@ -387,11 +387,13 @@ def lbfgs_descent(
                 status = "stalled"
                 # L-BFGS-B can stall with a poor memory next to a bound; a restart from the
                 # best point with no memory goes on, until a restart itself makes no progress
-                gain = stage_best - run.best[0]  # type: ignore[index]
-                progressed = gain > 10.0 * FTOL * max(1.0, abs(run.best[0]))  # type: ignore[index]
+                best = run.best
+                assert best is not None  # the stage evaluated its start
+                gain = stage_best - best[0]
+                progressed = gain > 10.0 * FTOL * max(1.0, abs(best[0]))
                 if progressed and run.n_evals < s.max_evals and run.iteration < s.max_iters:
-                    if run.best[4] is objective:
-                        u = run.best[2]
+                    if best[4] is objective:
+                        u = best[2]
                     coarse_left = max(coarse_left - (run.n_evals - stage_start), 0)
                     continue
             elif "ABNORMAL" in msg or "LINE SEARCH" in msg:

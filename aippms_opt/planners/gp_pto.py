@@ -278,7 +278,7 @@ class GPPTOPlanner(Planner):
             trace = TraceObjective(belief, lattice)
         else:
             trace = last.extended(belief)
-        self._trace: TraceObjective | None = trace
+        self._trace = trace
         return trace
 
 

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aippms_opt.planners.budget import pay_steps
-from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld
+from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld, variance_term
 from aippms_opt.planners.gp_pto_selection import SelectionContext, select_in_loop
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
@@ -101,7 +101,7 @@ class PerturbationDrills(DrillStrategy):
         def perturb(it, x, u, obj):
             if s.drill_probability == 0.0 or rng.random() >= s.drill_probability:
                 return None
-            d = obj["variance"].drills
+            d = variance_term(obj).drills
             T_new = world.horizon(len(d) + 1)
             if T_new < 1:
                 return None
@@ -119,7 +119,7 @@ class PerturbationDrills(DrillStrategy):
             if len(trial) != len(d) + 1:
                 return None  # merged into an existing drill: nothing changes
             x_new = dyn.rollout(x0, u_new)
-            obj_new = obj.replace("variance", obj["variance"].with_drills(trial))
+            obj_new = obj.replace("variance", variance_term(obj).with_drills(trial))
             if self.accept(self.score(obj_new, x_new, u_new), self.score(obj, x, u)):
                 counts["accepted"] += 1
                 return x_new, u_new, obj_new
@@ -142,7 +142,7 @@ class PerturbationDrills(DrillStrategy):
         s = world.settings
         if not s.refine_evals or not drills:
             return drills, 0
-        term = objective["variance"]
+        term = variance_term(objective)
         drills, _, evals = refine_drills(
             drills,
             value,
@@ -164,7 +164,7 @@ class PerturbationDrills(DrillStrategy):
             obj,
             x,
             u,
-            obj["variance"].drills,
+            variance_term(obj).drills,
             res.terms.get("variance", math.nan),  # the term's value at the returned (x, u)
             range(1, len(u) + 1),
         )
@@ -249,8 +249,10 @@ class SelectionDrills(DrillStrategy):
             evaluations += sel.info.get("evaluations", 0)
             selection_info = sel.info
             changed = False
-            if sel.drills != objective["variance"].drills:
-                trial = objective.replace("variance", objective["variance"].with_drills(sel.drills))
+            if sel.drills != variance_term(objective).drills:
+                trial = objective.replace(
+                    "variance", variance_term(objective).with_drills(sel.drills)
+                )
                 n = min(s.selection_iters, s.max_iters - used)
                 if n >= 1:
                     res2 = world.optimize(trial, sel.u, max_iters=n)
@@ -281,7 +283,7 @@ class SelectionDrills(DrillStrategy):
         for key in ("relaxed_bound", "relaxed_trace", "relaxed_drills", "relaxed_points", "exact"):
             if key in selection_info:
                 info[key] = selection_info[key]
-        return PlanOutcome(x, u, objective["variance"].drills, info)
+        return PlanOutcome(x, u, variance_term(objective).drills, info)
 
 
 def drill_strategy(name: str) -> DrillStrategy:

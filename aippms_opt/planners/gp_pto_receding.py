@@ -53,7 +53,7 @@ from aippms_opt.errors import PlannerError, ProblemError
 from aippms_opt.optim.dynamics import Dynamics, displacement_rollout, norm_clamp
 from aippms_opt.optim.linesearch import PlanarTrial
 from aippms_opt.planners.gp_pto_drills import DrillStrategy, PerturbationDrills
-from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld
+from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld, variance_term
 from aippms_opt.planners.gp_pto_settings import GPPTOSettings
 from aippms_opt.sensing import propose_drill, snap_drills
 
@@ -94,6 +94,7 @@ class StepwiseIntegrator(Dynamics):
     """
 
     n = m = 2
+    h: np.ndarray  # type: ignore[assignment]  # one duration per step, not the base's one h
 
     def __init__(self, h: np.ndarray, max_speed: float) -> None:
         try:
@@ -105,7 +106,7 @@ class StepwiseIntegrator(Dynamics):
                 f"StepwiseIntegrator: h must be a 1-d array of durations > 0, got {h!r}."
             )
         hh.flags.writeable = False
-        self.h = hh  # type: ignore[assignment]
+        self.h = hh
         if not (isinstance(max_speed, (int, float)) and math.isfinite(max_speed) and max_speed > 0):
             raise ProblemError(
                 f"StepwiseIntegrator: max_speed must be a number > 0, got {max_speed!r}."
@@ -316,7 +317,7 @@ def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
 def _objective(base: Objective, c: Coarse, spec_var: float) -> Objective:
     """``base`` (the full planner's objective) with the tail's noises (its control term, on the
     scaled controls of :class:`StepwiseIntegrator`, is already the unit steps' control cost)."""
-    return base.replace("variance", base["variance"].with_noise(c.noise(spec_var), c.drills))
+    return base.replace("variance", variance_term(base).with_noise(c.noise(spec_var), c.drills))
 
 
 class FullHorizon:
@@ -405,7 +406,7 @@ class RecedingHorizon:
         refined = 0
         if s.refine_evals and c.drills:
             d, refined = strategy.refine(
-                world, obj, x, w, c.drills, obj["variance"].value(x, w), window
+                world, obj, x, w, c.drills, variance_term(obj).value(x, w), window
             )
             c = Coarse(c.u, c.h, d, c.window)
         u_out, drills_out = expand(c)

@@ -178,7 +178,7 @@ class GPPTOSettings:
             raise PlannerError(f"drill_probability must lie in [0, 1], got {p!r}.")
         put(self, "drill_probability", p)
         try:
-            fr = tuple(self.drill_fractions)
+            fr: tuple[Any, ...] = tuple(self.drill_fractions)
         except TypeError:
             fr = (None,)
         if any(isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1 for f in fr):

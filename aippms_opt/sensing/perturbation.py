@@ -35,18 +35,18 @@ def snap_drills(drills: Iterable[int], allowed: Sequence[int]) -> tuple[int, ...
 
     Ties go to the lower index. Returns the sorted, distinct drills (empty if ``allowed`` is).
     """
-    allowed = np.asarray(allowed, dtype=int)
-    if allowed.size == 0:
+    idx = np.asarray(allowed, dtype=int)
+    if idx.size == 0:
         return ()
     out = set()
     for d in drills:
-        pos = int(np.searchsorted(allowed, d))
+        pos = int(np.searchsorted(idx, d))
         if pos == 0:
-            out.add(int(allowed[0]))
-        elif pos == allowed.size:
-            out.add(int(allowed[-1]))
+            out.add(int(idx[0]))
+        elif pos == idx.size:
+            out.add(int(idx[-1]))
         else:
-            lo, hi = int(allowed[pos - 1]), int(allowed[pos])
+            lo, hi = int(idx[pos - 1]), int(idx[pos])
             out.add(lo if d - lo <= hi - d else hi)
     return tuple(sorted(out))
 
@@ -130,9 +130,9 @@ def select_perturbation(
     refine_evals
         Evaluation cap of the final neighbour refinement, >= 0 (0 switches it off).
     """
-    for name, value in (("iterations", iterations), ("refine_evals", refine_evals)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise ProblemError(f"{name} must be an integer >= 0, got {value!r}.")
+    for name, count in (("iterations", iterations), ("refine_evals", refine_evals)):
+        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+            raise ProblemError(f"{name} must be an integer >= 0, got {count!r}.")
     try:
         p = float(p)
     except (TypeError, ValueError) as exc:

@@ -131,14 +131,16 @@ class DrillProblem:
 
     points: np.ndarray
     query: np.ndarray
-    noise_var: float | None = None  # required; a default only so that spec_var= still works
-    budget: float | None = None  # required
-    belief: GPBelief | None = None
+    # The field types are those after construction; a None default marks an argument not given
+    # (__post_init__ fills it in or raises), so the typed attributes are never None.
+    noise_var: float = None  # type: ignore[assignment]  # required; None so spec_var= still works
+    budget: float = None  # type: ignore[assignment]  # required
+    belief: GPBelief = None  # type: ignore[assignment]  # None: the prior of GPBelief()
     drill_var: float = 1e-9
     step_cost: float = 1.0
     drill_cost: float = 3.0
     shorten: bool = False
-    candidates: tuple[int, ...] | None = field(default=None)
+    candidates: tuple[int, ...] = None  # type: ignore[assignment]  # None: all
     spec_var: InitVar[float | None] = None  # deprecated name of noise_var
 
     def __post_init__(self, spec_var: float | None) -> None:
@@ -251,7 +253,7 @@ class DrillProblem:
         """Posterior covariance given the belief over ``[points; query]``, ``[N+q, N+q]``."""
         Z = np.vstack([self.points, self.query])
         try:
-            _, cov = self.belief.predict(Z, full_cov=True)  # type: ignore[union-attr]
+            _, cov = self.belief.predict(Z, full_cov=True)
         except BeliefError as exc:  # pragma: no cover - points are validated above
             raise ProblemError(f"cannot evaluate the belief at the points: {exc}") from exc
         cov.flags.writeable = False
@@ -348,9 +350,9 @@ def _deprecated_spec_var(stacklevel: int) -> None:
 def _spec_var(self: DrillProblem) -> float:
     """Deprecated name of :attr:`DrillProblem.noise_var`."""
     _deprecated_spec_var(stacklevel=3)
-    return self.noise_var  # type: ignore[return-value]
+    return self.noise_var
 
 
 # set after the class is built: as a class attribute before, dataclass would take the property
 # for the default of the spec_var init argument
-DrillProblem.spec_var = property(_spec_var)  # type: ignore[attr-defined,assignment]
+DrillProblem.spec_var = property(_spec_var)  # type: ignore[attr-defined]
