@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -58,6 +59,9 @@ from aippms_opt.linalg import (
     tri_inverse,
     tri_solve,
 )
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.hyper import HyperparameterFit
 
 __all__ = [
     "Kernel",
@@ -312,7 +316,7 @@ class GPBelief:
         restarts: int = 2,
         priors: dict[str, tuple[float, float]] | None = None,
         rng: np.random.Generator | int | None = 0,
-    ):
+    ) -> HyperparameterFit:
         """Type-II maximum likelihood of the kernel on the readings; the belief is refitted.
 
         Maximises the log marginal likelihood over the log length scale(s) (one per axis for an ARD

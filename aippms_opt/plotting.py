@@ -43,6 +43,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
     from matplotlib.image import AxesImage
     from matplotlib.legend import Legend
+    from matplotlib.text import Text
 
     from aippms_opt.problems.fields import Bounds
     from aippms_opt.record import EpisodeRecord
@@ -187,7 +188,7 @@ def check_drawable(record: EpisodeRecord) -> None:
             )
 
 
-def _mpl():
+def _mpl() -> Any:
     import matplotlib
 
     if os.environ.get("MPLBACKEND") is None:
@@ -197,7 +198,7 @@ def _mpl():
     return plt
 
 
-def colorbar_extend(values, vmin: float | None, vmax: float | None) -> str:
+def colorbar_extend(values: object, vmin: float | None, vmax: float | None) -> str:
     """The colour bar ``extend`` for ``values`` drawn on ``[vmin, vmax]``: "neither", "min",
     "max" or "both", by which side the values leave the scale (beyond rounding)."""
     v = np.asarray(values, dtype=float)
@@ -214,7 +215,7 @@ def colorbar_extend(values, vmin: float | None, vmax: float | None) -> str:
     )
 
 
-def fit_suptitle(fig: Figure, text: str, *, fontsize: float = 12.0, **kwargs):
+def fit_suptitle(fig: Figure, text: str, *, fontsize: float = 12.0, **kwargs: Any) -> Text:
     """``fig.suptitle(text)`` wrapped onto as many lines as the figure's width needs.
 
     The width is estimated at 0.6 em per character, a safe bound for the default sans-serif fonts

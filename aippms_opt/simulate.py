@@ -76,7 +76,9 @@ HYPERPARAMETER_KEYS = (
 )
 
 
-def make_belief(length_scale: float = 0.1, variance: float = 1.0, prior_mean: float = 0.0):
+def make_belief(
+    length_scale: float = 0.1, variance: float = 1.0, prior_mean: float = 0.0
+) -> GPBelief:
     """The planning belief of docs/method.md §2: SE kernel (0.1, 1), zero prior mean, no
     readings."""
     return GPBelief(SquaredExponential(length_scale, variance), prior_mean=prior_mean)
@@ -385,7 +387,7 @@ def run_episode(
     return record
 
 
-def _progress_bar(budget: float):
+def _progress_bar(budget: float) -> Any:
     """A tqdm bar over the energy budget (steps in the postfix; tqdm adds rate and ETA)."""
     from tqdm.auto import tqdm
 

@@ -303,7 +303,7 @@ def _read_csv(path: Path) -> np.ndarray:
         ) from exc
 
 
-def _np_load(path: Path):  # noqa: ANN202 - an array or an NpzFile
+def _np_load(path: Path) -> Any:  # an array or an NpzFile
     """``np.load`` without pickles, its failures as one clear error."""
     try:
         return np.load(path, allow_pickle=False)
@@ -439,7 +439,9 @@ def _jacksboro_elevation() -> np.ndarray:
     return elevation
 
 
-def jacksboro_window(n: int, rng: np.random.Generator, vmax: float = 0.9, fraction: float = 0.5):
+def jacksboro_window(
+    n: int, rng: np.random.Generator, vmax: float = 0.9, fraction: float = 0.5
+) -> np.ndarray:
     """One map of the "jacksboro" family: a random square window of the DEM on the ``n x n``
     lattice.
 

@@ -41,7 +41,9 @@ class Pattern:
     src: np.ndarray
 
     @classmethod
-    def from_entries(cls, rows, cols, src, shape: tuple[int, int]) -> Pattern:
+    def from_entries(
+        cls, rows: np.ndarray, cols: np.ndarray, src: np.ndarray, shape: tuple[int, int]
+    ) -> Pattern:
         rows, cols, src = (np.asarray(x, dtype=np.int64).ravel() for x in (rows, cols, src))
         order = np.lexsort((rows, cols))  # column-major, rows ascending within a column
         indptr = np.zeros(shape[1] + 1, dtype=np.int64)

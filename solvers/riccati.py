@@ -53,7 +53,9 @@ class Gains(NamedTuple):
     band_z: np.ndarray | None = None
 
 
-def _sweep_2x2(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
+def _sweep_2x2(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
+) -> tuple[list, list, list]:
     """Gain sweep for n = m = 2 on Python floats; returns K [T,4], P [T+1,4], Hinv [T,4] lists."""
     T = B.shape[0]
     Al, Bl = A.reshape(T, 4).tolist(), B.reshape(T, 4).tolist()
@@ -94,7 +96,9 @@ def _sweep_2x2(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
     return Ks, Ps, Hs
 
 
-def _sweep_general(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
+def _sweep_general(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gain sweep for any n, m with numpy per step; returns K, P, Hinv arrays."""
     T, n, m = B.shape
     K = np.empty((T, m, n))
@@ -115,7 +119,7 @@ def _sweep_general(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
     return K, P, Hinv
 
 
-def _check_gain_inputs(A, B, Q, R) -> tuple[np.ndarray, ...]:
+def _check_gain_inputs(A: object, B: object, Q: object, R: object) -> tuple[np.ndarray, ...]:
     A, B, Q, R = (np.asarray(x, dtype=np.float64) for x in (A, B, Q, R))
     if B.ndim != 3:
         raise ProblemError(f"riccati_gains: B must have shape [T, n, m]; got {B.shape}")

@@ -71,7 +71,7 @@ __all__ = [
 METRIC_LABELS = {"trace": r"Tr($\Sigma$)", "rmse": "RMSE", "ei": "expected improvement"}
 
 
-def _plt():
+def _plt() -> Any:
     import matplotlib
 
     if os.environ.get("MPLBACKEND") is None:

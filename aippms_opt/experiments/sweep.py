@@ -318,7 +318,7 @@ def _session(summary: SweepSummary, workers: int, scheduler: Any) -> dict[str, A
     }
 
 
-def _progress_bar(summary: SweepSummary, enabled: bool):
+def _progress_bar(summary: SweepSummary, enabled: bool) -> Any:
     if not enabled:
         return None
     from tqdm.auto import tqdm
@@ -334,7 +334,7 @@ def _progress_bar(summary: SweepSummary, enabled: bool):
 
 
 # ------------------------------------------------------------------------------------ processes
-def _context(name: str | None):
+def _context(name: str | None) -> Any:  # a multiprocessing context
     if name is None:
         methods = multiprocessing.get_all_start_methods()
         name = "forkserver" if "forkserver" in methods else "spawn"
@@ -433,7 +433,7 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
 
 
 # ----------------------------------------------------------------------------------------- dask
-def _import_dask():
+def _import_dask() -> Any:
     try:
         import dask.distributed as dd
     except ImportError as exc:
@@ -444,7 +444,7 @@ def _import_dask():
     return dd
 
 
-def _connect(scheduler: Any, timeout: float = 10.0):
+def _connect(scheduler: Any, timeout: float = 10.0) -> tuple[Any, bool]:
     """``(client, owned)`` for a scheduler address or an existing ``Client``."""
     dd = _import_dask()
     if isinstance(scheduler, dd.Client):

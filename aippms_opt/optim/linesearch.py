@@ -46,7 +46,16 @@ EARLY_REJECT_RTOL = 1e-9
 class ReferenceTrial:
     """``trial(g, limit) -> (x [T+1, n], u [T, m])``: ``Dynamics.project`` of the candidate."""
 
-    def __init__(self, dynamics: Dynamics, x0, x, u, z, v, K) -> None:
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        x0: np.ndarray,
+        x: np.ndarray,
+        u: np.ndarray,
+        z: np.ndarray,
+        v: np.ndarray,
+        K: np.ndarray,
+    ) -> None:
         self.dynamics, self.x0, self.x, self.u, self.z, self.v, self.K = dynamics, x0, x, u, z, v, K
 
     def __call__(self, g: float, limit: float) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +88,17 @@ class PlanarTrial:
     #: scale ``cap / (|u|^2)**0.5``): the two differ in the last bit for some inputs.
     sqrt_clamp = False
 
-    def __init__(self, dynamics: Dynamics, objective: Objective, x0, x, u, z, v, K) -> None:
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        objective: Objective,
+        x0: np.ndarray,
+        x: np.ndarray,
+        u: np.ndarray,
+        z: np.ndarray,
+        v: np.ndarray,
+        K: np.ndarray,
+    ) -> None:
         T = u.shape[0]
         self.T = T
         self.x, self.z = x, z
@@ -161,7 +180,16 @@ class PlanarTrial:
 
 
 def make_trial(
-    dynamics: Dynamics, objective: Objective, x0, x, u, z, v, K, *, fast: bool = True
+    dynamics: Dynamics,
+    objective: Objective,
+    x0: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    z: np.ndarray,
+    v: np.ndarray,
+    K: np.ndarray,
+    *,
+    fast: bool = True,
 ) -> ReferenceTrial | PlanarTrial:
     """The trial evaluator of one line search: :class:`PlanarTrial` when ``fast`` and the
     dynamics project exactly like the planar single integrator; the dynamics' own

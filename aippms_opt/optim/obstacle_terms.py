@@ -12,7 +12,7 @@ their plans and fall back to the shortest path round the obstacles where one sti
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
@@ -62,7 +62,7 @@ class ObstacleTerm(ObjectiveTerm):
         if len(self._idx) != 2:
             raise ProblemError(f"ObstacleTerm: dims must name 2 coordinates, got {dims!r}.")
 
-    def _parts(self, x: np.ndarray):
+    def _parts(self, x: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         p = x[:, self._idx]
         for ob in self.obstacles:
             d, g = ob.signed_distance(p)  # type: ignore[attr-defined]

@@ -694,7 +694,7 @@ class _Constraints:
         """The objective without its boundary penalty when the domain is a constraint."""
         return objective if self.domain is None else cons_mod.domain_box(objective)[1]
 
-    def linearise(self, dynamics: Dynamics, x: np.ndarray, u: np.ndarray):
+    def linearise(self, dynamics: Dynamics, x: np.ndarray, u: np.ndarray) -> cons_mod.Linearisation:
         return cons_mod.linearise(
             dynamics, x, u, limits=self.limits, domain=self.domain, terms=self.terms,
             sides=self.sides, polygon=self.polygon,
@@ -729,7 +729,9 @@ class _ViolationPenalty(ObjectiveTerm):
     def value(self, x: np.ndarray, u: np.ndarray) -> float:
         return self.cons.rho * self.cons.violation(x, u)
 
-    def gradient(self, x, u):  # pragma: no cover - never linearised
+    def gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - never linearised
         raise NotImplementedError("the merit penalty is valued, never differentiated")
 
 

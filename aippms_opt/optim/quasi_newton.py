@@ -131,7 +131,16 @@ class _Stop(Exception):
 class _Problem:
     """The function and gradient of one stage (coarse or full) over a fixed objective."""
 
-    def __init__(self, dynamics, objective, x0, T, block, limits, run) -> None:
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        objective: Objective,
+        x0: np.ndarray,
+        T: int,
+        block: int,
+        limits: Any,
+        run: _Run,
+    ) -> None:
         self.dynamics, self.objective, self.x0, self.T = dynamics, objective, x0, T
         self.block, self.limits, self.run = block, limits, run
         self.m = dynamics.m
@@ -211,7 +220,15 @@ class _Run:
         self.best: tuple | None = None
         self.iteration = 0
 
-    def offer(self, J, x, u, terms, objective, it: int | None = None) -> None:
+    def offer(
+        self,
+        J: float,
+        x: np.ndarray,
+        u: np.ndarray,
+        terms: dict[str, float],
+        objective: Objective,
+        it: int | None = None,
+    ) -> None:
         if self.best is None or J < self.best[0]:
             # a point evaluated during iteration i + 1 (its line search) or adopted at its end
             if it is None:
@@ -219,7 +236,7 @@ class _Run:
             self.best = (J, x, u, terms, objective, it)
 
 
-def _projected_gradient(g: np.ndarray, w: np.ndarray, bounds) -> float:
+def _projected_gradient(g: np.ndarray, w: np.ndarray, bounds: Any) -> float:
     """Largest entry of the projected gradient (L-BFGS-B's stationarity measure)."""
     if bounds is None:
         return float(np.abs(g).max(initial=0.0))

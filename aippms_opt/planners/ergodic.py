@@ -68,6 +68,7 @@ from aippms_opt.sensing import propose_drill, snap_drills
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.gp import GPBelief
+    from aippms_opt.optim import Objective
     from aippms_opt.problems import WorldFacts
 
 __all__ = ["ErgodicSettings", "ErgodicGPSettings", "ErgodicPlanner", "ErgodicGPPlanner"]
@@ -204,7 +205,9 @@ def drill_indices(fractions: tuple[float, ...], T: int) -> tuple[int, ...]:
     return tuple(sorted({min(T, max(1, round(f * T))) for f in fractions})) if T >= 1 else ()
 
 
-def _fit_drills(x0, goal, left, n_drills, facts) -> tuple[int, int]:
+def _fit_drills(
+    x0: np.ndarray, goal: np.ndarray, left: float, n_drills: int, facts: WorldFacts
+) -> tuple[int, int]:
     """Largest drill count <= ``n_drills`` whose horizon still reaches the goal; (count, T)."""
     dist = float(np.linalg.norm(goal - x0))
     for k in range(n_drills, -1, -1):
@@ -236,7 +239,7 @@ class _ErgodicBase(Planner):
             raise PlannerError("call reset(facts, rng) before plan(); the planner has no world.")
         return self._facts
 
-    def _objective(self, term: ErgodicTerm, Q_f: float, R: float):
+    def _objective(self, term: ErgodicTerm, Q_f: float, R: float) -> Objective:
         s = self.settings
         lo, hi = self._facts.box  # type: ignore[union-attr]
         # weights of the unit square: squared distances grow by L^2 on a domain L times larger,
@@ -402,6 +405,7 @@ class ErgodicGPPlanner(_ErgodicBase):
     def plan(self, state: RoverState, belief: GPBelief) -> Plan:
         f, s = self._facts_or_raise(), self.settings
         rng = self._rng
+        assert rng is not None  # set by reset() (_facts_or_raise checked it was called)
         x0 = np.asarray(state.position, dtype=float)
         u_init, drills = self._warm_start(state, x0)
         if len(u_init) == 0:
@@ -427,7 +431,9 @@ class ErgodicGPPlanner(_ErgodicBase):
         reach = float(np.linalg.norm(self._goal - x0)) + self._goal_tol
         current = {"drills": drills}
 
-        def perturb(it, x, u, objective):
+        def perturb(
+            it: int, x: np.ndarray, u: np.ndarray, objective: Objective
+        ) -> tuple[np.ndarray, np.ndarray, Objective] | None:
             d = current["drills"]
             keep = len(u) - ratio  # a new drill is paid for by the last steps ...
             if rng.random() < s.drill_probability and keep * f.max_speed >= reach:

@@ -98,7 +98,9 @@ class PerturbationDrills(DrillStrategy):
         s, f, rng, dyn, x0 = world.settings, world.facts, world.rng, world.dynamics, world.x0
         counts = {"proposed": 0, "accepted": 0}
 
-        def perturb(it, x, u, obj):
+        def perturb(
+            it: int, x: np.ndarray, u: np.ndarray, obj: Objective
+        ) -> tuple[np.ndarray, np.ndarray, Objective] | None:
             if s.drill_probability == 0.0 or rng.random() >= s.drill_probability:
                 return None
             d = variance_term(obj).drills

@@ -154,7 +154,16 @@ class StepwiseIntegrator(Dynamics):
     def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         return displacement_rollout(self, x0, u, self._S)
 
-    def fast_trial(self, objective: Objective, x0, x, u, z, v, K) -> StepwiseTrial:
+    def fast_trial(
+        self,
+        objective: Objective,
+        x0: np.ndarray,
+        x: np.ndarray,
+        u: np.ndarray,
+        z: np.ndarray,
+        v: np.ndarray,
+        K: np.ndarray,
+    ) -> StepwiseTrial:
         """The line search's trial evaluator for these dynamics (:class:`StepwiseTrial`)."""
         return StepwiseTrial(self, objective, x0, x, u, z, v, K)
 

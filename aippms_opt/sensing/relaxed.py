@@ -225,7 +225,9 @@ def _solve_cvxpy(problem: DrillProblem, poly: _Polytope, solver: str) -> np.ndar
     return np.clip(z.value, lo, hi)
 
 
-def _round(problem: DrillProblem, w: np.ndarray, refine_evals: int):
+def _round(
+    problem: DrillProblem, w: np.ndarray, refine_evals: int
+) -> tuple[tuple[int, ...], float, int]:
     cache: dict[tuple[int, ...], float] = {}
 
     def evaluate(d: tuple[int, ...]) -> float:
@@ -272,9 +274,9 @@ def select_relaxed(
     """
     if solver not in RELAXED_SOLVERS:
         raise ProblemError(f"unknown solver {solver!r}; choose one of {RELAXED_SOLVERS}.")
-    for name, value in (("fw_iters", fw_iters), ("refine_evals", refine_evals)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise ProblemError(f"{name} must be an integer >= 0, got {value!r}.")
+    for name, count in (("fw_iters", fw_iters), ("refine_evals", refine_evals)):
+        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+            raise ProblemError(f"{name} must be an integer >= 0, got {count!r}.")
     if problem.drill_var <= 0:
         raise ProblemError("the relaxation needs drill_var > 0 (paper: 1e-9); got 0.")
     t0 = time.perf_counter()
