@@ -20,7 +20,7 @@ import time
 import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -66,8 +66,8 @@ class BeliefMismatchWarning(UserWarning):
 def _positive(name: str, value: object, allow_none: bool) -> None:
     if value is None and allow_none:
         return
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if not (ok and math.isfinite(value) and value > 0):  # type: ignore[arg-type]
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not (number and isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise PlannerError(f"{name} must be a finite number > 0, got {value!r}.")
 
 
@@ -324,15 +324,13 @@ class BeliefLayer:
         stat = float(z @ z)
         return stat > chi2.isf(s.misfit_level / 2, new) or stat < chi2.ppf(s.misfit_level / 2, new)
 
-    def fit_options(
-        self, belief: GPBelief
-    ) -> tuple[dict[str, Any], dict[str, tuple[float, float]]]:
+    def fit_options(self, belief: GPBelief) -> tuple[dict[str, Any], dict[str, float]]:
         """The keyword arguments of :meth:`GPBelief.fit_hyperparameters` for the readings so
         far, and the data-driven length-scale bounds (not warned about)."""
         s = self.settings
         X, y = np.asarray(belief.X), np.asarray(belief.y)
         lo, hi = (v * self.scale for v in s.length_scale_bounds)
-        narrowed = {}
+        narrowed: dict[str, float] = {}
         if s.spacing_bounds and len(X) >= 2:
             dist, _ = cKDTree(X).query(X, k=2)
             spacing = float(np.median(dist[:, 1]))
@@ -359,7 +357,7 @@ class BeliefLayer:
         learn_noise = s.learn_noise and bool(np.any(np.asarray(belief.noise_var) > 1e-6))
         if learn_noise and s.noise_prior is not None and self.sensor_noise > 1e-6:
             priors["noise_var"] = (math.log(self.sensor_noise), s.noise_prior)
-        options = {
+        options: dict[str, Any] = {
             "length_scale_bounds": (lo, hi),
             "variance_bounds": tuple(v * rel for v in s.variance_bounds),
             "learn_noise": learn_noise,
@@ -442,7 +440,7 @@ class BeliefLayer:
         return {
             "step": step,
             "n_obs": belief.n_obs,
-            "length_scale": belief.kernel.length_scale,
+            "length_scale": cast(Any, belief.kernel).length_scale,  # a stationary kernel
             "variance": belief.kernel.variance,
             "refit": bool(refit),
             "noise": noise,

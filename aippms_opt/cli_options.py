@@ -16,8 +16,12 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from aippms_opt.errors import PlannerError, UsageError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.belief import BeliefSettings
 
 __all__ = [
     "FIGURE_FORMATS",
@@ -36,13 +40,13 @@ _WORDS = {"true": True, "false": False, "none": None, "null": None}
 FIGURE_FORMATS = ("png", "svg", "pdf")
 
 
-def parse_options(items: Sequence[str] | None) -> dict[str, object]:
+def parse_options(items: Sequence[str] | None) -> dict[str, Any]:
     """Parse ``KEY=VALUE`` planner options.
 
     Values are Python literals when they parse as one (``20``, ``0.5``, ``(0.3, 0.6)``), the words
     true/false/none in any case, and plain strings otherwise (``solver=osqp``).
     """
-    out: dict[str, object] = {}
+    out: dict[str, Any] = {}
     for item in items or ():
         key, sep, raw = item.partition("=")
         if not sep or not key:
@@ -218,9 +222,9 @@ def _numbers(text: str | None, count: int, flag: str) -> list[float] | None:
     return values
 
 
-def field_world(args: argparse.Namespace) -> dict[str, object]:
+def field_world(args: argparse.Namespace) -> dict[str, Any]:
     """The RoverProblem settings of ``--field``, ``--bounds``, ``--start`` and ``--goal``."""
-    world: dict[str, object] = {}
+    world: dict[str, Any] = {}
     bounds = _numbers(args.bounds, 4, "--bounds")
     if args.field is not None:
         path = Path(args.field).resolve()
@@ -244,14 +248,14 @@ def field_world(args: argparse.Namespace) -> dict[str, object]:
     return world
 
 
-def belief_options(args: argparse.Namespace) -> dict[str, object]:
+def belief_options(args: argparse.Namespace) -> dict[str, Any]:
     """The belief flags (``--hyperparameters``, ``--belief-mean``, ...) as flat planner-settings
     keys (:meth:`~aippms_opt.belief.BeliefSettings.to_options`: the names sweeps store), validated
     once as a :class:`~aippms_opt.belief.BeliefSettings`."""
     return belief_flags(args).to_options()
 
 
-def belief_flags(args: argparse.Namespace, base: object = None):
+def belief_flags(args: argparse.Namespace, base: object = None) -> BeliefSettings:
     """The :class:`~aippms_opt.belief.BeliefSettings` of the belief flags on top of ``base``
     (default: the defaults); bad values are a one-line :class:`UsageError`."""
     from aippms_opt.belief import BeliefSettings  # lazy, like cli.py's: a fast `aippms --help`

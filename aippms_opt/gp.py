@@ -60,6 +60,7 @@ from aippms_opt.gp_objective import (
 from aippms_opt.hyper import (
     EXACT_NOISE,
     MEAN_MODELS,
+    HyperparameterFit,
     fit_hyperparameters,
     gls_coefficients,
     mean_basis,
@@ -169,7 +170,7 @@ class GPBelief:
 
     def __init__(
         self,
-        kernel: SquaredExponential = SquaredExponential(),  # noqa: B008 - frozen, immutable
+        kernel: Kernel = SquaredExponential(),  # noqa: B008 - frozen, immutable
         prior_mean: float = 0.0,
         jitter: float = 1e-10,
         *,
@@ -198,6 +199,14 @@ class GPBelief:
         self._allocate(16)
 
     # -- storage ------------------------------------------------------------------------------
+
+    _X: np.ndarray
+    _L: np.ndarray
+    _y: np.ndarray
+    _noise: np.ndarray
+    _jit: np.ndarray
+    _z: np.ndarray
+    _Hw: np.ndarray
 
     def _allocate(self, capacity: int, source: GPBelief | None = None) -> None:
         """New arrays of ``capacity`` rows holding the observations of ``source`` (or self)."""
@@ -368,7 +377,7 @@ class GPBelief:
         rng: np.random.Generator | int | None = 0,
         normalise: bool = False,
         warn_at_bounds: bool = False,
-    ):
+    ) -> HyperparameterFit:
         """Type-II maximum likelihood of the kernel on the readings; the belief is refitted.
 
         Maximises the log marginal likelihood over the log length scale(s) (one per axis for an ARD

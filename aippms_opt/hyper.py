@@ -137,7 +137,9 @@ def check_bounds(
     return lo, hi
 
 
-def _kernel_at(kernel: StationaryKernel, theta: np.ndarray, var_scale: float = 1.0):
+def _kernel_at(
+    kernel: StationaryKernel, theta: np.ndarray, var_scale: float = 1.0
+) -> StationaryKernel:
     p = kernel.n_length_scales
     ls = np.exp(theta[:p])
     length = float(ls[0]) if not isinstance(kernel.length_scale, tuple) else tuple(ls.tolist())
@@ -348,7 +350,17 @@ def fit_hyperparameters(
     )
 
 
-def _profiled_beta(theta, X, r, noise, jitter, noisy, kernel, H, p) -> tuple[float, ...]:
+def _profiled_beta(
+    theta: np.ndarray,
+    X: np.ndarray,
+    r: np.ndarray,
+    noise: np.ndarray,
+    jitter: float,
+    noisy: np.ndarray | None,
+    kernel: StationaryKernel,
+    H: np.ndarray,
+    p: int,
+) -> tuple[float, ...]:
     """The GLS coefficients at ``theta`` (in the units of ``r``)."""
     K = _kernel_at(kernel, theta).matrix(X, X)
     diag = noise.copy()
@@ -363,7 +375,9 @@ def _profiled_beta(theta, X, r, noise, jitter, noisy, kernel, H, p) -> tuple[flo
 _BOUND_NAMES = ("length_scale", "variance", "noise_var")
 
 
-def _at_bounds(theta, log_bounds, p, s2) -> tuple[tuple[str, str, float], ...]:
+def _at_bounds(
+    theta: np.ndarray, log_bounds: np.ndarray, p: int, s2: float
+) -> tuple[tuple[str, str, float], ...]:
     """The parameters within 1e-6 (in log) of a bound, with the bound in the readings' units."""
     out = []
     for i, t in enumerate(theta):

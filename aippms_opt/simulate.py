@@ -70,7 +70,9 @@ HYPERPARAMETER_KEYS = tuple(LEGACY_KEYS)
 HyperparameterSettings = BeliefSettings
 
 
-def make_belief(length_scale: float = 0.1, variance: float = 1.0, prior_mean: float = 0.0):
+def make_belief(
+    length_scale: float = 0.1, variance: float = 1.0, prior_mean: float = 0.0
+) -> GPBelief:
     """The planning belief of docs/method.md §2: SE kernel (0.1, 1), zero prior mean, no
     readings."""
     return GPBelief(SquaredExponential(length_scale, variance), prior_mean=prior_mean)
@@ -175,7 +177,7 @@ def run_episode(
     if max_steps is None:
         max_steps = int(np.ceil(facts.budget / min_cost)) + 1
 
-    case = {"budget": facts.budget, "sigma_s": facts.sigma_s, "seed": facts.seed}
+    case: dict[str, Any] = {"budget": facts.budget, "sigma_s": facts.sigma_s, "seed": facts.seed}
     case.update({k: v for k, v in problem.to_dict().items() if k not in case and k != "field"})
     case["goal"] = [float(v) for v in facts.goal]
     case["start"] = [float(v) for v in facts.start]
@@ -295,7 +297,7 @@ def run_episode(
     return record
 
 
-def _progress_bar(budget: float):
+def _progress_bar(budget: float) -> Any:
     """A tqdm bar over the energy budget (steps in the postfix; tqdm adds rate and ETA)."""
     from tqdm.auto import tqdm
 

@@ -191,7 +191,7 @@ class FamilyCase:
     world: tuple[tuple[str, object], ...] = ()
     description: str = ""
 
-    def problem(self, seed: int, **overrides: object) -> RoverProblem:
+    def problem(self, seed: int, **overrides: Any) -> RoverProblem:
         """The world of ``seed`` (overrides change other fields)."""
         return RoverProblem(
             budget=self.budget, sigma_s=self.sigma_s, seed=seed, **{**dict(self.world), **overrides}

@@ -23,6 +23,7 @@ import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -214,12 +215,12 @@ class Field:
     def resampled(self, shape: tuple[int, int]) -> Field:
         """The field sampled (nearest grid point) on a ``shape`` grid over the same bounds."""
         nx, ny = (check_int("shape", int(v), minimum=2) for v in shape)
-        values = self.value_at(domain_points((nx, ny), self.bounds)).reshape(nx, ny)
+        values = np.reshape(self.value_at(domain_points((nx, ny), self.bounds)), (nx, ny))
         return Field(values, self.bounds, self.source, self.units)
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary; :meth:`from_dict` inverts it."""
-        out: dict[str, object] = {
+        out: dict[str, Any] = {
             "values": self.values.tolist(),
             "bounds": [list(b) for b in self.bounds],
             "source": self.source,
@@ -229,7 +230,7 @@ class Field:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Field:
+    def from_dict(cls, data: dict[str, Any]) -> Field:
         try:
             return cls(
                 data["values"],
@@ -325,7 +326,7 @@ def _read_csv(path: Path) -> np.ndarray:
         ) from exc
 
 
-def _np_load(path: Path):  # noqa: ANN202 - an array or an NpzFile
+def _np_load(path: Path) -> Any:  # an array or an NpzFile
     """``np.load`` without pickles, its failures as one clear error."""
     try:
         return np.load(path, allow_pickle=False)
@@ -463,13 +464,15 @@ def jacksboro_field(vmax: float = 0.9, bounds: object = UNIT_BOUNDS) -> Field:
 def _jacksboro_elevation() -> np.ndarray:
     from matplotlib import cbook
 
-    with cbook.get_sample_data(_JACKSBORO) as data:  # an NpzFile
+    with cast(Any, cbook.get_sample_data(_JACKSBORO)) as data:  # an NpzFile
         elevation = np.asarray(data["elevation"], dtype=float)
     elevation.setflags(write=False)
     return elevation
 
 
-def jacksboro_window(n: int, rng: np.random.Generator, vmax: float = 0.9, fraction: float = 0.5):
+def jacksboro_window(
+    n: int, rng: np.random.Generator, vmax: float = 0.9, fraction: float = 0.5
+) -> np.ndarray:
     """One map of the "jacksboro" family: a random square window of the DEM on the ``n x n``
     lattice.
 

@@ -48,7 +48,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
 
@@ -70,7 +70,7 @@ from aippms_opt.problems.obstacles import path_length
 
 if TYPE_CHECKING:  # pragma: no cover
     from aippms_opt.gp import GPBelief
-    from aippms_opt.optim import Dynamics, Objective
+    from aippms_opt.optim import Dynamics, GPIntegratedVarianceTerm, GPVarianceTerm, Objective
     from aippms_opt.problems import WorldFacts
 
 __all__ = [
@@ -82,6 +82,7 @@ __all__ = [
     "scaled_pto",
     "obstacle_parts",
     "noise_variances",
+    "variance_term",
     "optimiser_step",
     "start_plan",
     "cold_start",
@@ -120,6 +121,12 @@ def optimiser_step(settings: GPPTOSettings) -> OptimiserStep:
     """The optimiser step of ``settings`` (extension point; today
     :func:`~aippms_opt.optim.optimize`, projection-based trajectory optimisation)."""
     return optimize
+
+
+def variance_term(objective: Objective) -> GPVarianceTerm | GPIntegratedVarianceTerm:
+    """The plan objective's ``"variance"`` term, the one the drill strategies move drills in
+    (the planner's ``build_objective`` names it so: the lattice or the integrated variance)."""
+    return cast("GPVarianceTerm | GPIntegratedVarianceTerm", objective["variance"])
 
 
 def scaled_pto(pto: PTOSettings, scale: float) -> PTOSettings:
