@@ -11,6 +11,8 @@ as its circumscribed 64-gon, so the length it gives around a disc is at most 0.1
 
 from __future__ import annotations
 
+import bisect
+import functools
 import heapq
 import math
 from collections.abc import Iterable
@@ -109,6 +111,26 @@ def _point_in_polygon(p: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (np.sum(straddle & (x < xint), axis=1) % 2) == 1
 
 
+def _edges_crossing(v: np.ndarray) -> tuple[int, int] | None:
+    """The first pair ``(i, j)`` of non-adjacent edges of the closed polyline ``v [m, 2]`` (edge
+    ``i`` runs ``v[i] -> v[i+1]``) that properly cross, or None."""
+    m = len(v)
+    a, b = v, np.roll(v, -1, axis=0)
+    i, j = np.triu_indices(m, k=2)
+    keep = (j - i) % m != m - 1  # the first and the last edge share a vertex
+    i, j = i[keep], j[keep]
+
+    def side(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+    scale = float(np.ptp(v, axis=0).max()) ** 2 * 1e-12
+    d1, d2 = side(a[i], b[i], a[j]), side(a[i], b[i], b[j])
+    d3, d4 = side(a[j], b[j], a[i]), side(a[j], b[j], b[i])
+    hit = (d1 * d2 < -(scale**2)) & (d3 * d4 < -(scale**2))
+    k = np.flatnonzero(hit)
+    return (int(i[k[0]]), int(j[k[0]])) if len(k) else None
+
+
 @dataclass(frozen=True, eq=False)
 class Polygon:
     """A keep-out simple polygon (vertices in order, either orientation, at least 3)."""
@@ -128,6 +150,14 @@ class Polygon:
             raise ProblemError(
                 "Polygon vertices must be at least 3 finite points [[x, y], ...], got shape "
                 f"{v.shape}."
+            )
+        crossing = _edges_crossing(v)
+        if crossing is not None:
+            i, j = crossing
+            raise ProblemError(
+                f"Polygon edges {i} and {j} cross each other (a self-intersecting polygon such as "
+                "a bowtie); give the vertices in order round a simple region, or split it into "
+                "several polygons."
             )
         area = 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
         if abs(area) <= 1e-12:
@@ -195,7 +225,13 @@ def obstacle_from_dict(data: object) -> Disc | Polygon:
     ``{"kind": "polygon", "vertices": [[x, y], ...]}`` (an obstacle is returned as is)."""
     if isinstance(data, (Disc, Polygon)):
         return data
-    if not isinstance(data, dict) or data.get("kind") not in ("disc", "polygon"):
+    if isinstance(data, dict) and data.get("kind") not in ("disc", "polygon"):
+        raise ProblemError(
+            f"obstacle kind {data.get('kind')!r} is not known: an obstacle is a Disc, a Polygon "
+            f"or a dict of kind 'disc' (with 'center' and 'radius') or 'polygon' (with "
+            f"'vertices'), got {data!r}."
+        )
+    if not isinstance(data, dict):
         raise ProblemError(
             "an obstacle is a Disc, a Polygon or a dict {'kind': 'disc', 'center': [x, y], "
             "'radius': r} / {'kind': 'polygon', 'vertices': [[x, y], ...]}, got " + f"{data!r}."
@@ -212,6 +248,11 @@ def check_obstacles(obstacles: object, bounds: Bounds) -> tuple[Disc | Polygon, 
     """The obstacles as a tuple of :class:`Disc` / :class:`Polygon`, each touching the domain."""
     if obstacles is None:
         return ()
+    if isinstance(obstacles, (str, bytes)):
+        raise ProblemError(
+            f"obstacles must be a list of obstacles (Disc, Polygon or dicts such as {{'kind': "
+            f"'disc', 'center': [x, y], 'radius': r}}), got the string {obstacles!r}."
+        )
     if isinstance(obstacles, (Disc, Polygon, dict)):
         obstacles = [obstacles]
     try:
@@ -234,31 +275,266 @@ def check_obstacles(obstacles: object, bounds: Bounds) -> tuple[Disc | Polygon, 
     return items
 
 
+class _Scene:
+    """The obstacles of a world as arrays, built once per obstacle tuple (:func:`_scene`).
+
+    Discs are tested all at once (the distance of a segment to every centre); polygons one by
+    one behind a bounding-box test. The vertices of the shortest-path graph (discs as their
+    circumscribed 64-gons, polygons pushed out a little: ``polygon()``) carry their neighbours
+    on their own obstacle, so that only tangent edges enter the search.
+    """
+
+    def __init__(self, obstacles: tuple[Disc | Polygon, ...]) -> None:
+        self.obstacles = obstacles
+        disc = [k for k, ob in enumerate(obstacles) if isinstance(ob, Disc)]
+        self.disc_index = np.array(disc, dtype=np.intp)
+        self.centers = np.array([obstacles[k].center for k in disc], dtype=float).reshape(-1, 2)
+        self.radii = np.array([obstacles[k].radius for k in disc], dtype=float)
+        self.poly_index = [k for k, ob in enumerate(obstacles) if not isinstance(ob, Disc)]
+        boxes = [(obstacles[k].vertices.min(axis=0), obstacles[k].vertices.max(axis=0))
+                 for k in self.poly_index]  # fmt: skip
+        self.poly_lo = np.array([b[0] for b in boxes], dtype=float).reshape(-1, 2)
+        self.poly_hi = np.array([b[1] for b in boxes], dtype=float).reshape(-1, 2)
+        self._x_order = np.argsort(self.centers[:, 0], kind="stable")
+        self._x_list = self.centers[self._x_order, 0].tolist()  # for bisect
+        self._y_by_x = self.centers[self._x_order, 1]
+        self._rmax = float(self.radii.max()) if len(self.radii) else 0.0
+        self._rc = self.radii / math.cos(math.pi / _DISC_SIDES) * (1 + 1e-7)  # the 64-gon's
+        self._build_cells()
+        self._graph: dict[Bounds, tuple[np.ndarray, ...]] = {}
+
+    def _build_cells(self) -> None:
+        """A square grid over the disc centres, about four discs a cell: each cell's discs and
+        the circle (cell centre, half diagonal plus the largest ``rc``) that holds their
+        circumscribed circles (:meth:`_in_wedge`)."""
+        n = len(self.radii)
+        if n == 0:
+            self._cell_centers, self._cell_radius, self._cell_discs = np.zeros((0, 2)), 0.0, []
+            return
+        lo, hi = self.centers.min(axis=0), self.centers.max(axis=0)
+        per_axis = max(1, math.isqrt(max(n // 4, 1)))
+        size = np.maximum((hi - lo) / per_axis, 1e-12)
+        ij = np.minimum(((self.centers - lo) / size).astype(np.intp), per_axis - 1)
+        key = ij[:, 0] * per_axis + ij[:, 1]
+        order = np.argsort(key, kind="stable")
+        used, first = np.unique(key[order], return_index=True)
+        self._cell_discs = np.split(order, first[1:])
+        cell_ij = np.column_stack([used // per_axis, used % per_axis])
+        self._cell_centers = lo + (cell_ij + 0.5) * size
+        self._cell_radius = 0.5 * math.hypot(size[0], size[1]) + float(self._rc.max())
+
+    # ------------------------------------------------------------------ crossing tests
+    def inside(self, x: np.ndarray) -> int | None:
+        """Index of the first obstacle whose interior holds ``x [2]`` (as :func:`inside_any`)."""
+        tol = _EPS * max(1.0, float(np.abs(x).max()))
+        hits = []
+        if len(self.radii):
+            sd = np.linalg.norm(self.centers - x, axis=1) - self.radii
+            k = np.flatnonzero(sd < -tol)
+            if len(k):
+                hits.append(int(self.disc_index[k[0]]))
+        for i, k in enumerate(self.poly_index):
+            if hits and k > hits[0]:
+                break
+            if np.all(x >= self.poly_lo[i]) and np.all(x <= self.poly_hi[i]):
+                sd, _ = self.obstacles[k].signed_distance(x[None])
+                if sd[0] < -tol:
+                    hits.append(k)
+                    break
+        return min(hits) if hits else None
+
+    def inside_mask(self, x: np.ndarray) -> np.ndarray:
+        """Whether each point of ``x [k, 2]`` lies inside some obstacle (as :meth:`inside`).
+
+        Discs through a k-d tree of the points (only pairs closer than the largest radius are
+        looked at), polygons each on the points in its bounding box."""
+        from scipy.spatial import cKDTree
+
+        tol = _EPS * np.maximum(1.0, np.abs(x).max(axis=1))
+        hit = np.zeros(len(x), dtype=bool)
+        if len(self.radii) and len(x):
+            pairs = cKDTree(x).sparse_distance_matrix(
+                cKDTree(self.centers), float(self.radii.max()), output_type="ndarray"
+            )
+            i, j = pairs["i"], pairs["j"]
+            dist = np.linalg.norm(x[i] - self.centers[j], axis=1)  # not the tree's rounding
+            hit[i[dist - self.radii[j] < -tol[i]]] = True
+        for n, k in enumerate(self.poly_index):
+            box = np.all(x >= self.poly_lo[n], axis=1) & np.all(x <= self.poly_hi[n], axis=1)
+            idx = np.flatnonzero(box & ~hit)
+            if len(idx):
+                sd, _ = self.obstacles[k].signed_distance(x[idx])
+                hit[idx[sd < -tol[idx]]] = True
+        return hit
+
+    def crossing(self, a: np.ndarray, b: np.ndarray) -> int | None:
+        """Index of the first obstacle the segment ``a -> b`` enters (as :func:`first_crossing`)."""
+        hits = []
+        if len(self.radii):
+            # only discs whose centre lies within the largest radius of the segment's box
+            ax, ay, bx, by = float(a[0]), float(a[1]), float(b[0]), float(b[1])
+            i0 = bisect.bisect_left(self._x_list, min(ax, bx) - self._rmax)
+            i1 = bisect.bisect_right(self._x_list, max(ax, bx) + self._rmax)
+            near = self._x_order[i0:i1]
+            if len(near):
+                cy = self._y_by_x[i0:i1]
+                near = near[(cy > min(ay, by) - self._rmax) & (cy < max(ay, by) + self._rmax)]
+            if len(near):
+                abx, aby = bx - ax, by - ay
+                denom = max(abx * abx + aby * aby, 1e-300)
+                cx, cy = self.centers[near, 0] - ax, self.centers[near, 1] - ay
+                t = np.minimum(np.maximum((cx * abx + cy * aby) / denom, 0.0), 1.0)
+                dist = np.hypot(cx - t * abx, cy - t * aby)
+                k = near[dist < self.radii[near] * (1 - 1e-9)]
+                if len(k):
+                    hits.append(int(self.disc_index[k.min()]))
+        if self.poly_index:
+            lo, hi = np.minimum(a, b), np.maximum(a, b)
+            near = np.flatnonzero(
+                np.all(self.poly_hi >= lo - _EPS, axis=1)
+                & np.all(self.poly_lo <= hi + _EPS, axis=1)
+            )
+            for i in near:
+                k = self.poly_index[i]
+                if hits and k > hits[0]:
+                    break
+                if self.obstacles[k].crosses(a, b):
+                    hits.append(k)
+                    break
+        return min(hits) if hits else None
+
+    # ------------------------------------------------------------------- the search graph
+    def graph(self, bounds: Bounds) -> tuple[np.ndarray, ...]:
+        """``(verts [V, 2], prev [V, 2], next [V, 2], owner [V], usable [V])`` of the vertices
+        inside ``bounds`` and outside every other obstacle."""
+        if bounds not in self._graph:
+            verts, prev, nxt, owner, convex = [], [], [], [], []
+            for k, ob in enumerate(self.obstacles):
+                v = ob.polygon()
+                a, c = np.roll(v, 1, axis=0), np.roll(v, -1, axis=0)
+                turn = (v[:, 0] - a[:, 0]) * (c[:, 1] - v[:, 1]) - (v[:, 1] - a[:, 1]) * (
+                    c[:, 0] - v[:, 0]
+                )
+                verts.append(v)
+                prev.append(a)
+                nxt.append(c)
+                owner.append(np.full(len(v), k))
+                convex.append(turn > 0)  # counter-clockwise: a shortest path bends only here
+            V = np.vstack(verts)
+            (x0, x1), (y0, y1) = bounds
+            usable = np.concatenate(convex) & (V[:, 0] >= x0) & (V[:, 0] <= x1)
+            usable &= (V[:, 1] >= y0) & (V[:, 1] <= y1)
+            usable[np.flatnonzero(usable)] &= ~self.inside_mask(V[usable])
+            self._graph[bounds] = (
+                V,
+                np.vstack(prev),
+                np.vstack(nxt),
+                np.concatenate(owner),
+                usable,
+            )
+            starts = np.cumsum([0] + [len(v) for v in verts])
+            self._disc_first = starts[self.disc_index] if len(self.disc_index) else starts[:0]
+            self._poly_verts = (
+                np.concatenate([np.arange(starts[k], starts[k + 1]) for k in self.poly_index])
+                if self.poly_index
+                else np.zeros(0, dtype=np.intp)
+            )
+        return self._graph[bounds]
+
+    def _in_wedge(self, p: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """Indices of the discs whose circumscribed circle meets the double wedge of the lines
+        through ``p`` that touch the obstacle whose boundary runs ``a -> p -> c`` (convex).
+
+        The line along the wedge's bisector ``m`` and the line to a centre at distance ``d``
+        make an angle ``off``; a circle of radius ``rc`` meets the wedge when ``off <=
+        asin(rc / d) + ext / 2``, tested on cosines: ``|u . m| / d >= cos(asin(s)) cos(ext / 2)
+        - s sin(ext / 2)``, ``s = rc / d``. The same test on the cells of a grid of the centres
+        (each cell a circle holding its discs' circles) first, so that only the discs of the
+        cells it keeps are looked at."""
+        e1, e2 = p - a, c - p
+        e1 = e1 / max(math.hypot(e1[0], e1[1]), 1e-300)
+        e2 = e2 / max(math.hypot(e2[0], e2[1]), 1e-300)
+        m = e1 + e2
+        m = m / max(math.hypot(m[0], m[1]), 1e-300)
+        ce = float(m @ e1)  # cos(ext / 2), ext the wedge's opening (below pi)
+        se = math.sqrt(max(1.0 - ce * ce, 0.0))
+
+        def meets(centers: np.ndarray, radii: np.ndarray | float) -> np.ndarray:
+            u = centers - p
+            d = np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-300)
+            sn = np.minimum(radii / d, 1.0)
+            return np.abs(u @ m) / d >= np.sqrt(1.0 - sn * sn) * ce - sn * se - 1e-7
+
+        cells = np.flatnonzero(meets(self._cell_centers, self._cell_radius))
+        idx = np.concatenate([self._cell_discs[k] for k in cells]) if len(cells) else cells
+        return np.sort(idx[meets(self.centers[idx], self._rc[idx])])
+
+    def tangent_vertices(
+        self, p: np.ndarray, bounds: Bounds, wedge: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> np.ndarray:
+        """Indices of the graph's vertices ``w`` at which the line ``p -> w`` touches the
+        obstacle (:func:`_tangent`), found without testing every vertex.
+
+        A disc's 64-gon is touched within two vertices of where its circumscribed circle's
+        tangents from ``p`` touch (all 64 are tested when ``p`` lies within that circle); a
+        polygon's vertices are all tested. With ``wedge = (a, c)``, the neighbours of ``p`` on its
+        own obstacle, only discs whose circle meets the double wedge of lines that touch that
+        obstacle at ``p`` are looked at (a superset of the vertices :func:`_tangent` keeps)."""
+        V, prev, nxt, _, _ = self.graph(bounds)
+        groups = [self._poly_verts]
+        if len(self.radii):
+            idx = np.arange(len(self.radii)) if wedge is None else self._in_wedge(p, *wedge)
+            diff = p - self.centers[idx]
+            d = np.hypot(diff[:, 0], diff[:, 1])
+            phi = np.arctan2(diff[:, 1], diff[:, 0])
+            far = d > self._rc[idx] * (1 + 1e-6)
+            alpha = np.arccos(np.minimum(self._rc[idx][far] / d[far], 1.0))
+            step = 2 * math.pi / _DISC_SIDES
+            at = np.concatenate([phi[far] + alpha, phi[far] - alpha]) / step
+            k = np.rint(at).astype(np.intp)[:, None] + np.arange(-2, 3)[None]
+            first = np.concatenate([self._disc_first[idx][far]] * 2)[:, None]
+            groups.append((first + k % _DISC_SIDES).ravel())
+            near = self._disc_first[idx][~far]
+            if len(near):
+                groups.append((near[:, None] + np.arange(_DISC_SIDES)[None]).ravel())
+        cand = np.concatenate(groups)
+        return cand[_tangent(p, V[cand], prev[cand], nxt[cand])]
+
+
+@functools.lru_cache(maxsize=64)
+def _scene(obstacles: tuple[Disc | Polygon, ...]) -> _Scene:
+    return _Scene(obstacles)
+
+
 def inside_any(x: np.ndarray, obstacles: tuple[Disc | Polygon, ...]) -> int | None:
     """Index of the first obstacle whose interior holds point ``x [2]``, or None."""
-    for k, ob in enumerate(obstacles):
-        sd, _ = ob.signed_distance(np.asarray(x, dtype=float)[None])
-        if sd[0] < -_EPS * max(1.0, float(np.abs(x).max())):
-            return k
-    return None
+    if not obstacles:
+        return None
+    return _scene(tuple(obstacles)).inside(np.asarray(x, dtype=float))
 
 
 def first_crossing(
     a: np.ndarray, b: np.ndarray, obstacles: tuple[Disc | Polygon, ...]
 ) -> int | None:
     """Index of the first obstacle the segment ``a -> b`` enters, or None."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    for k, ob in enumerate(obstacles):
-        if ob.crosses(a, b):
-            return k
-    return None
+    if not obstacles:
+        return None
+    return _scene(tuple(obstacles)).crossing(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
 
 
-def _visible(a: np.ndarray, b: np.ndarray, polys: list[np.ndarray]) -> bool:
-    for poly in polys:
-        if Polygon(poly).crosses(a, b):
-            return False
-    return True
+def _cross(d: np.ndarray, e: np.ndarray) -> np.ndarray:
+    return d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
+
+
+def _tangent(p: np.ndarray, w: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Whether the line ``p -> w`` touches, at ``w``, the obstacle whose boundary runs
+    ``a -> w -> c``: both neighbours on one side (or on the line)."""
+    d, da, dc = w - p, a - w, c - w
+    s1, s2 = _cross(d, da), _cross(d, dc)
+    scale = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-300) * np.maximum(
+        np.hypot(da[..., 0], da[..., 1]) + np.hypot(dc[..., 0], dc[..., 1]), 1e-300
+    )
+    return s1 * s2 >= -1e-12 * scale**2
 
 
 def shortest_path(
@@ -266,47 +542,57 @@ def shortest_path(
 ) -> np.ndarray | None:
     """The shortest path ``[m, 2]`` from ``start`` to ``goal`` around the obstacles, or None.
 
-    A visibility graph over the obstacles' vertices (discs as circumscribed 64-gons) inside the
-    domain, searched with Dijkstra. Without obstacles in the way it is the straight segment.
+    The visibility graph over the obstacles' vertices (discs as circumscribed 64-gons) inside the
+    domain, searched with A* (the straight-line distance to the goal as the heuristic). Only
+    tangent edges are generated (a shortest path leaves and meets each obstacle tangentially and
+    bends only at convex vertices), and an edge's visibility is tested only when the search
+    reaches it, so the cost grows with the obstacles near the path rather than with the square
+    of all vertices. Without obstacles in the way it is the straight segment.
     """
     s, g = _point("start", start), _point("goal", goal)
-    if not obstacles or first_crossing(s, g, obstacles) is None:
+    if not obstacles:
         return np.array([s, g])
-    polys = [ob.polygon() for ob in obstacles]
-    (x0, x1), (y0, y1) = bounds
-    verts = np.vstack(polys)
-    keep = (verts[:, 0] >= x0) & (verts[:, 0] <= x1) & (verts[:, 1] >= y0) & (verts[:, 1] <= y1)
-    verts = verts[keep]
-    # drop vertices inside another obstacle
-    verts = np.array([v for v in verts if inside_any(v, obstacles) is None], dtype=float).reshape(
-        -1, 2
-    )
-    nodes = np.vstack([s, g, verts])
-    m = len(nodes)
-    dist = np.full(m, math.inf)
-    prev = np.full(m, -1)
-    dist[0] = 0.0
-    done = np.zeros(m, dtype=bool)
-    heap = [(0.0, 0)]
+    scene = _scene(tuple(obstacles))
+    if scene.crossing(s, g) is None:
+        return np.array([s, g])
+    key = tuple(tuple(float(v) for v in b) for b in bounds)
+    V, prev, nxt, owner, usable = scene.graph(key)  # type: ignore[arg-type]
+    m = len(V)
+    nodes = np.vstack([V, s, g])
+    S, G = m, m + 1
+    dist = np.full(m + 2, math.inf)
+    parent = np.full(m + 2, -1)
+    done = np.zeros(m + 2, dtype=bool)
+    done[:m] = ~usable
+    dist[S] = 0.0
+    heap: list[tuple[float, float, int, int]] = [(float(np.linalg.norm(g - s)), 0.0, S, S)]
+    h = np.linalg.norm(V - g, axis=1)
     while heap:
-        d, i = heapq.heappop(heap)
-        if done[i]:
+        _, d, j, i = heapq.heappop(heap)
+        if done[j]:
             continue
-        done[i] = True
-        if i == 1:
+        if i != j and scene.crossing(nodes[i], nodes[j]) is not None:
+            continue  # the edge is blocked: this entry dies, another may reach j
+        done[j], dist[j], parent[j] = True, d, i
+        if j == G:
             break
-        for j in range(m):
-            if done[j]:
-                continue
-            nd = d + float(np.linalg.norm(nodes[j] - nodes[i]))
-            if nd < dist[j] and first_crossing(nodes[i], nodes[j], obstacles) is None:
-                dist[j], prev[j] = nd, i
-                heapq.heappush(heap, (nd, j))
-    if not math.isfinite(dist[1]):
+        p = nodes[j]
+        cand = scene.tangent_vertices(p, key, (prev[j], nxt[j]) if j < m else None)
+        cand = cand[~done[cand]]
+        if j < m:  # leave j's own obstacle tangentially too
+            cand = cand[_tangent(V[cand], p, prev[j], nxt[j]) & (cand != j)]
+        step = np.linalg.norm(V[cand] - p, axis=1)
+        for w, c, f in zip(
+            cand.tolist(), (d + step).tolist(), (d + step + h[cand]).tolist(), strict=True
+        ):
+            heapq.heappush(heap, (f, c, w, j))
+        to_goal = d + float(np.linalg.norm(g - p))
+        heapq.heappush(heap, (to_goal, to_goal, G, j))
+    if not done[G]:
         return None
-    path = [1]
-    while path[-1] != 0:
-        path.append(int(prev[path[-1]]))
+    path = [G]
+    while path[-1] != S:
+        path.append(int(parent[path[-1]]))
     return nodes[path[::-1]]
 
 
