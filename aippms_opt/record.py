@@ -101,7 +101,7 @@ class Observation:
     def __post_init__(self) -> None:
         raw = self.x
         if type(raw) in (list, tuple) and len(raw) == 2 and all(type(v) in _NUMBER for v in raw):
-            x = (float(raw[0]), float(raw[1]))  # the common case, without numpy (fast checks)
+            x: tuple[float, ...] = (float(raw[0]), float(raw[1]))  # the common case, no numpy
         else:
             x = tuple(float(v) for v in np.asarray(raw, dtype=float).reshape(-1))
         if len(x) != 2 or not all(math.isfinite(v) for v in x):

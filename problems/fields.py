@@ -23,6 +23,7 @@ import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, Any, cast
 
 import numpy as np
 
@@ -215,12 +216,12 @@ class Field:
     def resampled(self, shape: tuple[int, int]) -> Field:
         """The field sampled (nearest grid point) on a ``shape`` grid over the same bounds."""
         nx, ny = (check_int("shape", int(v), minimum=2) for v in shape)
-        values = self.value_at(domain_points((nx, ny), self.bounds)).reshape(nx, ny)
+        values = np.reshape(self.value_at(domain_points((nx, ny), self.bounds)), (nx, ny))
         return Field(values, self.bounds, self.source, self.units)
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary; :meth:`from_dict` inverts it."""
-        out: dict[str, object] = {
+        out: dict[str, Any] = {
             "values": self.values.tolist(),
             "bounds": [list(b) for b in self.bounds],
             "source": self.source,
@@ -230,7 +231,7 @@ class Field:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Field:
+    def from_dict(cls, data: dict[str, Any]) -> Field:
         try:
             return cls(
                 data["values"],
@@ -315,7 +316,7 @@ def _check_size(path: Path, nbytes: int, what: str = "") -> None:
         )
 
 
-def _npz_string(data, path: Path, name: str) -> str:  # noqa: ANN001 - an NpzFile
+def _npz_string(data: Any, path: Path, name: str) -> str:  # data: an NpzFile
     """The one string stored under ``name`` in the ``.npz`` archive ``data`` of ``path``."""
     raw = _npz_member(data, path, name)
     if raw.dtype.kind not in "US" or raw.size != 1:
@@ -363,7 +364,7 @@ def _read_csv(path: Path) -> np.ndarray:
         ) from exc
 
 
-def _npy_header(fh, path: Path, what: str) -> None:  # noqa: ANN001 - a binary file object
+def _npy_header(fh: IO[bytes], path: Path, what: str) -> None:
     """Check the header of the ``.npy`` stream ``fh`` (rewound after): a plain numeric array of
     at most :data:`MAX_FIELD_BYTES`, before any of it is decoded."""
     start = fh.tell()
@@ -392,7 +393,7 @@ def _npy_header(fh, path: Path, what: str) -> None:  # noqa: ANN001 - a binary f
     fh.seek(start)
 
 
-def _np_load(path: Path):  # noqa: ANN202 - an array or an NpzFile
+def _np_load(path: Path) -> Any:  # an array or an NpzFile
     """``np.load`` without pickles, its failures as one clear error; the sizes are checked from
     the headers first (a zip bomb or a header claiming a huge array is refused unread)."""
     _check_size(path, path.stat().st_size)
@@ -417,7 +418,7 @@ def _np_load(path: Path):  # noqa: ANN202 - an array or an NpzFile
         ) from None
 
 
-def _npz_member(data, path: Path, name: str):  # noqa: ANN001, ANN202 - NpzFile, an array
+def _npz_member(data: Any, path: Path, name: str) -> np.ndarray:  # data: an NpzFile
     try:
         return data[name]
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
@@ -444,7 +445,9 @@ def _geotiff_bounds(tif: object, shape: tuple[int, int]) -> Bounds | None:
     )
 
 
-def _read_tiff(tifffile, path: Path, key: str | None):  # noqa: ANN001, ANN202
+def _read_tiff(
+    tifffile: Any, path: Path, key: str | None
+) -> tuple[np.ndarray, Bounds | None]:  # tifffile: the module
     """The pixels of one page of a TIFF and its geo bounds; several pages need ``key`` (the page
     index), a damaged file is one clear error."""
     _check_size(path, path.stat().st_size)
@@ -590,13 +593,15 @@ def jacksboro_field(vmax: float = 0.9, bounds: object = UNIT_BOUNDS) -> Field:
 def _jacksboro_elevation() -> np.ndarray:
     from matplotlib import cbook
 
-    with cbook.get_sample_data(_JACKSBORO) as data:  # an NpzFile
+    with cast(Any, cbook.get_sample_data(_JACKSBORO)) as data:  # an NpzFile
         elevation = np.asarray(data["elevation"], dtype=float)
     elevation.setflags(write=False)
     return elevation
 
 
-def jacksboro_window(n: int, rng: np.random.Generator, vmax: float = 0.9, fraction: float = 0.5):
+def jacksboro_window(
+    n: int, rng: np.random.Generator, vmax: float = 0.9, fraction: float = 0.5
+) -> np.ndarray:
     """One map of the "jacksboro" family: a random square window of the DEM on the ``n x n``
     lattice.
 

@@ -288,11 +288,12 @@ class _Scene:
         self.obstacles = obstacles
         disc = [k for k, ob in enumerate(obstacles) if isinstance(ob, Disc)]
         self.disc_index = np.array(disc, dtype=np.intp)
-        self.centers = np.array([obstacles[k].center for k in disc], dtype=float).reshape(-1, 2)
-        self.radii = np.array([obstacles[k].radius for k in disc], dtype=float)
+        discs = [cast(Disc, obstacles[k]) for k in disc]
+        self.centers = np.array([d.center for d in discs], dtype=float).reshape(-1, 2)
+        self.radii = np.array([d.radius for d in discs], dtype=float)
         self.poly_index = [k for k, ob in enumerate(obstacles) if not isinstance(ob, Disc)]
-        boxes = [(obstacles[k].vertices.min(axis=0), obstacles[k].vertices.max(axis=0))
-                 for k in self.poly_index]  # fmt: skip
+        polys = [cast(Polygon, obstacles[k]) for k in self.poly_index]
+        boxes = [(p.vertices.min(axis=0), p.vertices.max(axis=0)) for p in polys]
         self.poly_lo = np.array([b[0] for b in boxes], dtype=float).reshape(-1, 2)
         self.poly_hi = np.array([b[1] for b in boxes], dtype=float).reshape(-1, 2)
         self._x_order = np.argsort(self.centers[:, 0], kind="stable")
@@ -330,9 +331,9 @@ class _Scene:
         hits = []
         if len(self.radii):
             sd = np.linalg.norm(self.centers - x, axis=1) - self.radii
-            k = np.flatnonzero(sd < -tol)
-            if len(k):
-                hits.append(int(self.disc_index[k[0]]))
+            inner = np.flatnonzero(sd < -tol)
+            if len(inner):
+                hits.append(int(self.disc_index[inner[0]]))
         for i, k in enumerate(self.poly_index):
             if hits and k > hits[0]:
                 break
@@ -385,9 +386,9 @@ class _Scene:
                 cx, cy = self.centers[near, 0] - ax, self.centers[near, 1] - ay
                 t = np.minimum(np.maximum((cx * abx + cy * aby) / denom, 0.0), 1.0)
                 dist = np.hypot(cx - t * abx, cy - t * aby)
-                k = near[dist < self.radii[near] * (1 - 1e-9)]
-                if len(k):
-                    hits.append(int(self.disc_index[k.min()]))
+                crossed = near[dist < self.radii[near] * (1 - 1e-9)]
+                if len(crossed):
+                    hits.append(int(self.disc_index[crossed.min()]))
         if self.poly_index:
             lo, hi = np.minimum(a, b), np.maximum(a, b)
             near = np.flatnonzero(
@@ -555,8 +556,8 @@ def shortest_path(
     scene = _scene(tuple(obstacles))
     if scene.crossing(s, g) is None:
         return np.array([s, g])
-    key = tuple(tuple(float(v) for v in b) for b in bounds)
-    V, prev, nxt, owner, usable = scene.graph(key)  # type: ignore[arg-type]
+    key = cast(Bounds, tuple(tuple(float(v) for v in b) for b in bounds))
+    V, prev, nxt, owner, usable = scene.graph(key)
     m = len(V)
     nodes = np.vstack([V, s, g])
     S, G = m, m + 1

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aippms_opt.cli_options import (
     add_field_args,
@@ -27,6 +27,9 @@ from aippms_opt.cli_options import (
     register_planners,
 )
 from aippms_opt.errors import AippmsError, PlannerError, ProblemError, UsageError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.experiments.table import FolderAudit, SweepTables
 
 __all__ = [
     "add_parsers",
@@ -292,7 +295,7 @@ def _world(args: argparse.Namespace) -> dict[str, Any]:
     return world
 
 
-def _with_belief_options(options: dict, methods: tuple[str, ...], args) -> dict:
+def _with_belief_options(options: dict, methods: tuple[str, ...], args: argparse.Namespace) -> dict:
     """Every method gets the belief-layer settings of ``--hyperparameters`` and friends."""
     extra = belief_options(args)
     if extra:
@@ -483,7 +486,9 @@ def _inside(path: Path, folder: Path) -> bool:
     return True
 
 
-def _audited_tables(folder: Path, allow_partial: bool, outputs: list[Path]):
+def _audited_tables(
+    folder: Path, allow_partial: bool, outputs: list[Path]
+) -> tuple[SweepTables, FolderAudit]:
     """The checked tables of ``folder`` (refusing a partial folder unless ``allow_partial``);
     ``table.csv`` and the Parquet tables are rewritten only when every output goes into the
     folder anyway (so a read-only folder works with outputs elsewhere)."""
