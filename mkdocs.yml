@@ -93,6 +93,7 @@ nav:
       - Benchmarks: benchmarks.md
       - Fields and hyperparameters: fields.md
   - Architecture: architecture.md
+  - Development: development.md
   - API reference:
       - reference/index.md
       - Worlds (aippms_opt.problems): reference/problems.md
