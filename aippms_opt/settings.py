@@ -27,7 +27,7 @@ import math
 import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from aippms_opt.errors import SettingsError
 
@@ -269,8 +269,8 @@ class Options(Rule):
         return FrozenOptions(value)
 
 
-def setting(default: Any, rule: Rule) -> Any:
-    """A settings field with its default and the rule its value must satisfy."""
+def setting(default: Any, rule: Rule | None) -> Any:
+    """A settings field with its default and the rule its value must satisfy (None: no rule)."""
     if isinstance(default, (dict, list)):
         frozen = dict(default) if isinstance(default, dict) else list(default)
         return dataclasses.field(
@@ -395,7 +395,7 @@ def compose(obj: Any, values: Mapping[str, Any]) -> None:
         if base is None:
             base = sub(**own)
         elif own:
-            base = dataclasses.replace(base, **own)
+            base = dataclasses.replace(cast(Any, base), **own)
         object.__setattr__(obj, name, base)
     post = getattr(obj, "__post_init__", None)
     if post is not None:

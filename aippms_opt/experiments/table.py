@@ -286,13 +286,13 @@ def _split_mixed_settings(audit: FolderAudit) -> None:
             continue
         keep = max(by_settings, key=lambda k: len(by_settings[k]))  # ties: the first in path order
         common = json.loads(keep)
-        for key, rows in by_settings.items():
+        for key, indices in by_settings.items():
             if key == keep:
                 continue
             other = json.loads(key)
             diff = sorted(k for k in set(common) | set(other) if common.get(k) != other.get(k))
             text = ", ".join(f"{k} = {other.get(k)!r} (others: {common.get(k)!r})" for k in diff)
-            for i in rows:
+            for i in indices:
                 drop[i] = f"planner settings differ from the other runs of {method}: {text}"
     if drop:
         for i, (path, _) in enumerate(audit.records):

@@ -33,7 +33,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
@@ -506,7 +506,7 @@ def _direction(
         if np.isfinite(z).all() and np.isfinite(v).all():
             return z, v, gains.K
     sol = descent_direction(dynamics, x, u, gx, gu, s)
-    return sol.z, sol.v, sol.K
+    return sol.z, sol.v, cast(np.ndarray, sol.K)  # descent_direction fills in the gains
 
 
 def project(
@@ -676,7 +676,7 @@ class _Constraints:
         """The objective without its boundary penalty when the domain is a constraint."""
         return objective if self.domain is None else cons_mod.domain_box(objective)[1]
 
-    def linearise(self, dynamics: Dynamics, x: np.ndarray, u: np.ndarray):
+    def linearise(self, dynamics: Dynamics, x: np.ndarray, u: np.ndarray) -> cons_mod.Linearisation:
         return cons_mod.linearise(
             dynamics, x, u, limits=self.limits, domain=self.domain, terms=self.terms,
             sides=self.sides, polygon=self.polygon,
@@ -711,7 +711,9 @@ class _ViolationPenalty(ObjectiveTerm):
     def value(self, x: np.ndarray, u: np.ndarray) -> float:
         return self.cons.rho * self.cons.violation(x, u)
 
-    def gradient(self, x, u):  # pragma: no cover - never linearised
+    def gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - never linearised
         raise NotImplementedError("the merit penalty is valued, never differentiated")
 
 
@@ -846,7 +848,7 @@ def _optimize(
                 infeasible |= sol.status == "infeasible"
             if sol.ok:
                 sol = dataclasses.replace(sol, z=sol.z / ref, v=sol.v / ref, k=None)
-            z, v, K = sol.z, sol.v, sol.K
+            z, v, K = sol.z, sol.v, cast(np.ndarray, sol.K)  # filled in as above
         dd = float(np.vdot(gx, z) + np.vdot(gu, v))
         stat = math.sqrt(s.Qn * float(np.vdot(z, z)) + s.Rn * float(np.vdot(v, v)))
         t_desc = clock() - t0
@@ -904,9 +906,11 @@ def _optimize(
         n_evals, t_ls, t_proj, timed_out = ls.n_evals, ls.t_value, ls.t_projection, ls.timed_out
         perturbed = False
         if accepted:
-            last_k, x, u, terms = ls.k, ls.x, ls.u, ls.terms
+            # an accepted step has its trajectory and terms
+            last_k, x, u = ls.k, cast(np.ndarray, ls.x), cast(np.ndarray, ls.u)
+            terms = cast(dict[str, float], ls.terms)
             if merit:
-                pen = terms.pop(_ViolationPenalty.name)  # type: ignore[union-attr]
+                pen = terms.pop(_ViolationPenalty.name)
                 viol = pen / cons.rho  # type: ignore[union-attr]
             J = float(sum(terms.values()))
             have_grad = False

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -113,7 +114,9 @@ class CoverageSettings:
 # valuing candidates
 
 
-def variance_score(facts: WorldFacts, belief: GPBelief, objective: str = "integrated"):
+def variance_score(
+    facts: WorldFacts, belief: GPBelief, objective: str = "integrated"
+) -> Callable[[np.ndarray, np.ndarray], float]:
     """A function ``score(points [T, 2], noise [T]) -> float``: the posterior variance after the
     readings, integrated over the domain (``"integrated"``, squared-exponential kernels; other
     kernels fall back to the lattice) or summed at the lattice points (``"lattice"``)."""
@@ -350,7 +353,9 @@ class CoveragePlanner(Planner):
             info=info,
         )
 
-    def _choose(self, belief: GPBelief, x0: np.ndarray, T: int):
+    def _choose(
+        self, belief: GPBelief, x0: np.ndarray, T: int
+    ) -> tuple[ScoredPath | None, list[ScoredPath]]:
         assert self._facts is not None
         return best_coverage(self.pattern, self._facts, belief, x0, T, self.settings)
 
