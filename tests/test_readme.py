@@ -1,26 +1,39 @@
-"""The README's Python examples run as written (the docs stay true)."""
+"""The Python examples of the README and of the site's guide pages run as written (the docs stay
+true). The blocks of one page run in order in one namespace: a later block may use the names an
+earlier one made, as a reader following the page would."""
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
-BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+GUIDE = [ROOT / "docs" / "getting-started.md", *sorted((ROOT / "docs" / "guide").glob("*.md"))]
 
 
-def test_readme_has_examples():
-    assert len(BLOCKS) >= 2
+def python_blocks(page: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
 
 
-@pytest.mark.parametrize("index", range(len(BLOCKS)))
-def test_readme_example_runs(index, tmp_path, monkeypatch):
+#: the pages whose examples a reader copies: the landing page, getting started, the user guide
+PAGES = [p for p in (README, *GUIDE) if python_blocks(p)]
+
+
+def test_readme_and_the_guide_have_examples():
+    assert README in PAGES
+    assert len(PAGES) >= 5, [p.name for p in PAGES]  # the README and four guide pages at least
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[p.relative_to(ROOT).as_posix() for p in PAGES])
+def test_page_examples_run(page, tmp_path, monkeypatch):
+    blocks = python_blocks(page)
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MPLBACKEND", "Agg")
     namespace: dict[str, object] = {"__name__": "readme"}
-    exec(compile(BLOCKS[index], f"README block {index}", "exec"), namespace)
-    if "record" in namespace:  # the episode example: a picture was written
-        assert os.path.exists("episode.png")
+    for index, block in enumerate(blocks):
+        exec(compile(block, f"{page.name} block {index}", "exec"), namespace)
+    if "record" in namespace and "plot_episode" in namespace:  # an episode example: its picture
+        assert any(p.suffix == ".png" for p in tmp_path.iterdir())
