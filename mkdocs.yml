@@ -77,10 +77,13 @@ nav:
   - Getting started: getting-started.md
   - User guide:
       - Choosing a method: guide/choosing-a-method.md
+      - The command line: guide/command-line.md
+      - The library at a glance: guide/library.md
       - Your own map: guide/your-own-map.md
       - Custom objectives and constraints: guide/objectives-and-constraints.md
       - Solvers: guide/solvers.md
       - Sweeps, on one machine and on a cluster: guide/sweeps.md
+      - Reliability: guide/reliability.md
   - Notebooks:
       - Solver comparison: notebooks/solver_comparison.ipynb
       - Sensor selection: notebooks/sensor_selection.ipynb

@@ -37,3 +37,16 @@ def test_page_examples_run(page, tmp_path, monkeypatch):
         exec(compile(block, f"{page.name} block {index}", "exec"), namespace)
     if "record" in namespace and "plot_episode" in namespace:  # an episode example: its picture
         assert any(p.suffix == ".png" for p in tmp_path.iterdir())
+
+
+def test_readme_gives_the_two_commands_ci_runs():
+    """The set-up commands of the README are the ones CI runs: the install (and the main job after
+    it) and the test command, each a block of its own."""
+    text = README.read_text()
+    bash = [b.strip() for b in re.findall(r"```bash\n(.*?)```", text, flags=re.S)]
+    install = 'python3 -m venv .venv && .venv/bin/pip install -e ".[dev]" && .venv/bin/aippms run '
+    assert any(b.startswith(install) and "\n" not in b for b in bash), bash
+    assert ".venv/bin/python -m pytest" in bash
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert '.venv/bin/pip install --quiet -e ".[dev]"' in ci
+    assert "\n.venv/bin/python -m pytest\n" in ci
