@@ -16,10 +16,13 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aippms_opt.errors import PlannerError
 from aippms_opt.optim.pto import PTOResult, PTOStatus
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
 
 __all__ = [
     "PlanDiagnostics",
@@ -261,6 +264,6 @@ class PlanDiagnostics:
             ) from None
 
 
-def points(x: Sequence[Sequence[float]]) -> tuple[tuple[float, float], ...]:
+def points(x: Sequence[Sequence[float]] | np.ndarray) -> tuple[tuple[float, float], ...]:
     """States ``[k, 2]`` (an array or nested lists) as a tuple of ``(x, y)`` float pairs."""
     return tuple((float(p[0]), float(p[1])) for p in x)
