@@ -286,13 +286,13 @@ def _split_mixed_settings(audit: FolderAudit) -> None:
             continue
         keep = max(by_settings, key=lambda k: len(by_settings[k]))  # ties: the first in path order
         common = json.loads(keep)
-        for key, rows in by_settings.items():
+        for key, indices in by_settings.items():
             if key == keep:
                 continue
             other = json.loads(key)
             diff = sorted(k for k in set(common) | set(other) if common.get(k) != other.get(k))
             text = ", ".join(f"{k} = {other.get(k)!r} (others: {common.get(k)!r})" for k in diff)
-            for i in rows:
+            for i in indices:
                 drop[i] = f"planner settings differ from the other runs of {method}: {text}"
     if drop:
         for i, (path, _) in enumerate(audit.records):
@@ -414,6 +414,11 @@ def _sort(df: pd.DataFrame, order: list[str], extra: list[str]) -> pd.DataFrame:
     return df.drop(columns="_rank").reset_index(drop=True)
 
 
+def _parquet_writer(frame: pd.DataFrame) -> Callable[[str], None]:
+    """What writes ``frame`` to a path (for :func:`_atomic`)."""
+    return lambda p: frame.to_parquet(p, index=False, engine="pyarrow")
+
+
 def _atomic(path: Path, write: Callable[[str], None]) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -436,7 +441,7 @@ def write_tables(out: str | Path, tables: SweepTables | None = None) -> SweepTab
     for name in ("runs", "histories", "plan_times", "drills"):
         target = out / ("table.parquet" if name == "runs" else f"{name}.parquet")
         frame = getattr(tables, name)
-        _atomic(target, lambda p, f=frame: f.to_parquet(p, index=False, engine="pyarrow"))
+        _atomic(target, _parquet_writer(frame))
     return tables
 
 
