@@ -16,6 +16,7 @@ import math
 import os
 from dataclasses import dataclass, fields
 from dataclasses import field as dc_field
+from typing import Any, cast
 
 import numpy as np
 
@@ -200,7 +201,7 @@ class WorldFacts:
             return self.drill
         raise ProblemError(f"unknown sensor {name!r}; known sensors are {SENSOR_NAMES}.")
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary (the lattice is left out: it is ``lattice_points(n)``)."""
         return {
             "start": self.start.tolist(),
@@ -221,7 +222,7 @@ class WorldFacts:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> WorldFacts:
+    def from_dict(cls, data: dict[str, Any]) -> WorldFacts:
         """Rebuild facts from :meth:`to_dict` output."""
         data = dict(data)
         try:
@@ -352,7 +353,8 @@ class RoverProblem:
         if self.field is not None and self.field.bounds != bounds:
             put(self, "field", self.field.with_bounds(bounds))
         goal = self.goal if self.goal is not None else (bounds[0][1], bounds[1][1])
-        put(self, "goal", check_point("goal", goal, bounds))
+        goal = check_point("goal", goal, bounds)
+        put(self, "goal", goal)
         if self.start is not None:
             put(self, "start", check_point("start", self.start, bounds))
             put(self, "_start_point", self.start)
@@ -360,7 +362,7 @@ class RoverProblem:
             put(self, "_start_point", tuple(float(v) for v in jittered_start(self.seed, bounds)))
         obstacles = check_obstacles(self.obstacles, bounds)
         put(self, "obstacles", obstacles)
-        put(self, "_path_length", math.dist(self._start_point, self.goal))
+        put(self, "_path_length", math.dist(self._start_point, goal))
         if obstacles:
             self._check_obstacle_path(obstacles, bounds)
         if self.budget < self.min_budget - 1e-9:
@@ -379,7 +381,8 @@ class RoverProblem:
             )
 
     def _check_obstacle_path(self, obstacles: tuple, bounds: Bounds) -> None:
-        for name, point in (("start", self._start_point), ("goal", self.goal)):
+        goal = cast(tuple[float, float], self.goal)  # set by __post_init__
+        for name, point in (("start", self._start_point), ("goal", goal)):
             k = inside_any(np.asarray(point), obstacles)
             if k is not None:
                 raise ProblemError(
@@ -483,14 +486,14 @@ class RoverProblem:
         """A fresh generator of the seed's "planner" stream (independent of map, start, noise)."""
         return stream_rng(self.seed, "planner")
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary of the settings; :meth:`from_dict` inverts it.
 
         ``field``, ``bounds``, ``obstacles``, ``map_offset`` and ``map_scale`` appear only when
         set (so the dictionary of a unit-square world is what it always was).
         """
         data = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
-        data["goal"] = list(self.goal)
+        data["goal"] = list(cast(tuple[float, float], self.goal))  # set by __post_init__
         data["start"] = None if self.start is None else list(self.start)
         for key in ("field", "bounds", "obstacles"):
             del data[key]
@@ -506,7 +509,7 @@ class RoverProblem:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> RoverProblem:
+    def from_dict(cls, data: dict[str, Any]) -> RoverProblem:
         """Rebuild settings from :meth:`to_dict` output; unknown keys are rejected."""
         known = {f.name for f in fields(cls) if f.init}
         unknown = sorted(set(data) - known)
