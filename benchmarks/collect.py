@@ -25,6 +25,7 @@ ORDER = [
     "optim",
     "gp_pto",
     "baselines",
+    "belief",
     "problems",
     "experiments",
     "reliability",
