@@ -169,6 +169,13 @@ class EpisodeRecord:
         the plan made after ``k`` executed steps as positions from the rover's position then
         (row 0) and the indices of its drilled positions. Saved under the ``planned`` key only
         when kept.
+    goal_guard
+        Where the goal guard (:class:`aippms_opt.planners.goal.GoalGuard`) changed a plan: one
+        ``{"step": k, "action": a}`` per planning call it changed, ``a`` being ``"replaced"`` (a
+        step that would have put the goal region out of reach), ``"stopped"`` (the planner
+        stopped outside the goal region: walked into it) or ``"extended"`` (an open-loop plan
+        ending outside it: walk appended). Saved under the ``goal_guard`` key only when not
+        empty.
     """
 
     method: str
@@ -186,6 +193,7 @@ class EpisodeRecord:
     error: str | None = None
     hyperparameters: list[dict[str, Any]] = field(default_factory=list)
     planned: list[dict[str, Any]] | None = None
+    goal_guard: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.true_map = np.asarray(self.true_map, dtype=float)
@@ -208,6 +216,16 @@ class EpisodeRecord:
         ]
         if self.planned is not None:
             self.planned = [_planned_entry(p) for p in self.planned]
+        if not isinstance(self.goal_guard, list) or not all(
+            isinstance(g, dict)
+            and isinstance(g.get("step"), int)
+            and g.get("action") in ("replaced", "stopped", "extended")
+            for g in self.goal_guard
+        ):
+            raise RecordError(
+                "goal_guard must be a list of {'step': k, 'action': 'replaced' | 'stopped' | "
+                f"'extended'}}, got {self.goal_guard!r}."
+            )
 
     @property
     def budget(self) -> float:
@@ -233,23 +251,27 @@ class EpisodeRecord:
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "version": RECORD_VERSION,
-            "method": self.method,
-            "case": _plain(self.case),
-            "true_map": self.true_map.tolist(),
-            "observations": [o.to_dict() for o in self.observations],
-            "trajectory": self.trajectory.tolist(),
-            "drills": list(self.drills),
-            "plan_times": [float(t) for t in self.plan_times],
-            "metrics": _plain(self.metrics),
-            "goal_reached": self.goal_reached,
-            "status": self.status,
-            "settings": _plain(self.settings),
-            "wall_time": self.wall_time,
-            "error": self.error,
-            "hyperparameters": _plain(self.hyperparameters),
-        } | ({} if self.planned is None else {"planned": _plain(self.planned)})
+        return (
+            {
+                "version": RECORD_VERSION,
+                "method": self.method,
+                "case": _plain(self.case),
+                "true_map": self.true_map.tolist(),
+                "observations": [o.to_dict() for o in self.observations],
+                "trajectory": self.trajectory.tolist(),
+                "drills": list(self.drills),
+                "plan_times": [float(t) for t in self.plan_times],
+                "metrics": _plain(self.metrics),
+                "goal_reached": self.goal_reached,
+                "status": self.status,
+                "settings": _plain(self.settings),
+                "wall_time": self.wall_time,
+                "error": self.error,
+                "hyperparameters": _plain(self.hyperparameters),
+            }
+            | ({} if self.planned is None else {"planned": _plain(self.planned)})
+            | ({"goal_guard": _plain(self.goal_guard)} if self.goal_guard else {})
+        )
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EpisodeRecord:
@@ -275,6 +297,7 @@ class EpisodeRecord:
             error=d.get("error"),
             hyperparameters=list(d.get("hyperparameters", [])),
             planned=d.get("planned"),
+            goal_guard=d.get("goal_guard", []),
         )
 
     def to_json(self) -> str:

@@ -18,6 +18,12 @@ Guarantees, whatever the planner does:
   a drill's 3 units buy no motion); a planner that tries raises :class:`PlannerError`;
 * the readings come from a stream seeded by the world's seed alone, so every method sees the same
   world and the same command gives the same numbers;
+* the rover ends inside the goal region (within ``goal_tolerance`` times the domain's longer side
+  of the goal) whenever the budget allows it: every plan passes through the goal guard
+  (:class:`~aippms_opt.planners.goal.GoalGuard`), which replaces a step that would put the goal
+  region out of reach, and finishes a plan that stops outside it, by the walk to the goal
+  (``record.goal_guard`` says where); a world whose goal region even that walk cannot reach from
+  the start is refused with the reason (``goal_guard=False`` turns both off);
 * the status says how the episode ended: ``completed`` (the planner stopped at the goal),
   ``goal_missed`` (it stopped outside the goal region), ``budget_stop``, ``obstacle_stop``,
   ``max_steps``, or ``interrupted`` (Ctrl-C: :class:`EpisodeInterrupted` carries the partial
@@ -40,6 +46,7 @@ from aippms_opt.errors import PlannerError
 from aippms_opt.gp import GPBelief, SquaredExponential
 from aippms_opt.metrics import DEFAULT_EVALUATION, EvaluationSettings, episode_metrics
 from aippms_opt.planners import Planner, RoverState, make_planner
+from aippms_opt.planners.goal import GoalGuard
 from aippms_opt.problems import UNIT_BOUNDS, RoverProblem, RoverWorld, first_crossing, stream_rng
 from aippms_opt.record import EpisodeRecord, Observation
 
@@ -92,6 +99,7 @@ def run_episode(
     hyperparameters: str | BeliefSettings | None = None,
     refit_every: int | None = None,
     belief_settings: BeliefSettings | None = None,
+    goal_guard: bool = True,
 ) -> EpisodeRecord:
     """Run one episode of ``planner`` on the world of ``problem`` and return its record.
 
@@ -131,9 +139,17 @@ def run_episode(
     hyperparameters, refit_every
         Shortcuts for those two fields (``hyperparameters`` may also be a whole
         :class:`BeliefSettings`).
+    goal_guard
+        Pass every plan through the goal guard (:class:`~aippms_opt.planners.goal.GoalGuard`,
+        with the evaluation's goal tolerance), so that the episode ends inside the goal region
+        whenever the budget allows it, and refuse a world where it cannot (default). ``False``
+        executes the planner's plans as they are (to measure what a planner does by itself).
 
     Raises
     ------
+    ProblemError
+        With ``goal_guard``, when the walk from the start round the obstacles cannot reach the
+        goal region on the budget.
     EpisodeInterrupted
         On Ctrl-C (a ``KeyboardInterrupt``), carrying the partial record marked
         ``status = "interrupted"``.
@@ -168,6 +184,9 @@ def run_episode(
     else:
         world = problem.make_world()
     facts = world.facts
+    guard = GoalGuard(facts, evaluation.goal_tolerance) if goal_guard else None
+    if guard is not None:
+        guard.check_world()
     layer = BeliefLayer(hyper, facts, stream_rng(problem.seed, "hyper") if hyper.learn else None)
     belief = layer.make_belief() if belief is None else belief.copy()
     noise_rng = world.noise_rng()
@@ -213,6 +232,12 @@ def run_episode(
                 t0 = time.perf_counter()
                 plan = planner.plan(state, belief)
                 record.plan_times.append(time.perf_counter() - t0 + fit_time)
+                if guard is not None:
+                    plan = guard.guard(state, plan)
+                    if "goal_guard" in plan.info:
+                        record.goal_guard.append(
+                            {"step": state.step, "action": plan.info["goal_guard"]}
+                        )
                 if len(plan.steps) == 0:
                     break
                 if keep_plans:

@@ -13,13 +13,17 @@ Run::
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 from machine import describe_machine
 
 import aippms_opt.planners.gp_pto as gp_pto
-from aippms_opt.problems import RoverProblem
+from aippms_opt.problems import Disc, RoverProblem
 from aippms_opt.simulate import run_episode
 
 
@@ -45,7 +49,16 @@ def episode(n: int, budget: float, seed: int, scaled: bool) -> tuple[float, str,
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--goal", action="store_true", help="goal misses of every method")
+    parser.add_argument("--seeds", default="101-150")
+    parser.add_argument("--methods", default="all")
+    parser.add_argument("--worlds", default="all", help=f"of {', '.join(WORLDS)}")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--save", default="goal_runs.jsonl", help="episodes (JSON lines)")
     args = parser.parse_args()
+    if args.goal:
+        goal_sweep(args)
+        return
     sizes, budgets = ((21,), (30,)) if args.quick else ((21, 31, 51), (30, 60))
     print(describe_machine() + "\n")
     print(
@@ -66,6 +79,92 @@ def main() -> None:
                 cells += [f"{hit}/3", f"{min(dist):.3f}-{max(dist):.3f}"]
             secs = np.mean([s for _, _, s in rows[True]])
             print(f"| {n} | {b} | {' | '.join(cells)} | {secs:.1f} |", flush=True)
+
+
+# ---------------------------------------------------------------------------------- the goal
+METHODS = (
+    "gp-pto",
+    "gp-pto-offline",
+    "gp-pto-joint",
+    "mcts-dpw",
+    "ergodic",
+    "ergodic-gp",
+    "random",
+    "lawnmower",
+    "spiral",
+)
+WORLDS = {
+    "unit square": {},
+    "one disc": {"obstacles": [Disc((0.5, 0.5), 0.1)]},
+    "5000 x 4000 m": {"bounds": ((0.0, 5000.0), (0.0, 4000.0)), "max_speed": 500.0},
+}
+
+
+def goal_episode(job: tuple[str, str, float, float, int]) -> dict:
+    """One guarded episode; how it ended and where the goal guard stepped in."""
+    method, world, budget, sigma, seed = job
+    problem = RoverProblem(budget=budget, sigma_s=sigma, seed=seed, **WORLDS[world])
+    t0 = time.perf_counter()
+    rec = run_episode(problem, method, evaluate=False)
+    scale = problem.make_facts().scale
+    return {
+        "method": method,
+        "world": world,
+        "budget": budget,
+        "sigma_s": sigma,
+        "seed": seed,
+        "status": rec.status,
+        "goal_reached": bool(rec.goal_reached),
+        "distance": float(np.linalg.norm(rec.trajectory[-1] - problem.goal)) / scale,
+        "guard": [g["action"] for g in rec.goal_guard],
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``101-150`` or ``1,2,5`` (ranges inclusive)."""
+    out: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        out += list(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
+def goal_sweep(args: argparse.Namespace) -> None:
+    """Every method on every world, case and seed; rows appended to ``--save`` (a JSON line each,
+    so an interrupted run resumes), then the table."""
+    methods = METHODS if args.methods == "all" else tuple(args.methods.split(","))
+    worlds = tuple(WORLDS) if args.worlds == "all" else tuple(args.worlds.split(","))
+    save = Path(args.save)
+    done = [json.loads(line) for line in save.read_text().splitlines()] if save.exists() else []
+    have = {(r["method"], r["world"], r["budget"], r["sigma_s"], r["seed"]) for r in done}
+    jobs = [
+        (m, w, b, s, seed)
+        for w in worlds
+        for b in (30.0, 60.0)
+        for s in (0.1, 0.5)
+        for seed in parse_seeds(args.seeds)
+        for m in methods
+        if (m, w, b, s, seed) not in have
+    ]
+    print(f"{len(done)} episodes saved, {len(jobs)} to run", file=sys.stderr, flush=True)
+    with ProcessPoolExecutor(args.workers) as pool, save.open("a") as fh:
+        for row in pool.map(goal_episode, jobs, chunksize=1):
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            done.append(row)
+    print(describe_machine() + "\n")
+    print("| world | method | episodes | goal misses | guard stepped in | largest distance |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for w in worlds:
+        for m in methods:
+            rows = [r for r in done if r["world"] == w and r["method"] == m]
+            if not rows:
+                continue
+            misses = sum(not r["goal_reached"] for r in rows)
+            acted = sum(bool(r["guard"]) for r in rows)
+            far = max(r["distance"] for r in rows)
+            print(f"| {w} | {m} | {len(rows)} | {misses} | {acted} | {far:.3f} |")
 
 
 if __name__ == "__main__":
