@@ -20,27 +20,16 @@ Run::
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from machine import describe_machine
 
 from aippms_opt.gp import GPBelief
 from aippms_opt.planners import make_planner
 from aippms_opt.planners.base import RoverState
 from aippms_opt.problems import Disc, RoverProblem
-
-
-def machine() -> str:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    try:
-        from machine import describe_machine  # type: ignore[import-not-found]
-    except ImportError:
-        return f"{platform.processor() or platform.machine()}, Python {platform.python_version()}"
-    return describe_machine()
 
 
 def random_discs(n: int, seed: int, rmin: float, rmax: float, start, goal) -> list[tuple]:
@@ -77,7 +66,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--counts", default="10,100,1000")
     args = parser.parse_args()
-    print(f"machine: {machine()}")
+    print(describe_machine())
     for n in (int(v) for v in args.counts.split(",")):
         times = []
         for r in range(args.repeats):

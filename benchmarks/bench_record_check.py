@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import describe_machine
+
 from aippms_opt.problems import Disc, RoverProblem
 from aippms_opt.record import check_record
 from aippms_opt.simulate import run_episode
@@ -85,6 +87,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--number", type=int, default=200)
     args = parser.parse_args()
+    print(describe_machine() + "\n")
     records = []
     for wname, problem in worlds().items():
         for m in METHODS:

@@ -1,8 +1,8 @@
 """Reliability of sweeps and commands: what a sweep ran on, runs that crash their process, files a
 command did not write, and every misuse a one-line error.
 
-Each test reproduces a failure of the code before these fixes (two maps mixed in one table, a
-sweep killed by one run, a project file overwritten, a traceback) and checks the fix.
+Each test reproduces a failure a sweep could once meet (two maps mixed in one table, a sweep
+killed by one run, a project file overwritten, a traceback) and checks what happens now.
 """
 
 from __future__ import annotations
