@@ -107,6 +107,10 @@ def goal_episode(job: tuple[str, str, float, float, int]) -> dict:
     t0 = time.perf_counter()
     rec = run_episode(problem, method, evaluate=False)
     scale = problem.make_facts().scale
+    # where the guard stepped in, the planner by itself: elsewhere the two episodes are the same
+    alone = rec
+    if rec.goal_guard:
+        alone = run_episode(problem, method, evaluate=False, goal_guard=False)
     return {
         "method": method,
         "world": world,
@@ -117,6 +121,7 @@ def goal_episode(job: tuple[str, str, float, float, int]) -> dict:
         "goal_reached": bool(rec.goal_reached),
         "distance": float(np.linalg.norm(rec.trajectory[-1] - problem.goal)) / scale,
         "guard": [g["action"] for g in rec.goal_guard],
+        "alone_reached": bool(alone.goal_reached),
         "seconds": time.perf_counter() - t0,
     }
 
@@ -154,8 +159,11 @@ def goal_sweep(args: argparse.Namespace) -> None:
             fh.flush()
             done.append(row)
     print(describe_machine() + "\n")
-    print("| world | method | episodes | goal misses | guard stepped in | largest distance |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print(
+        "| world | method | episodes | goal misses | guard stepped in | misses without the guard "
+        "| largest distance |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for w in worlds:
         for m in methods:
             rows = [r for r in done if r["world"] == w and r["method"] == m]
@@ -163,8 +171,11 @@ def goal_sweep(args: argparse.Namespace) -> None:
                 continue
             misses = sum(not r["goal_reached"] for r in rows)
             acted = sum(bool(r["guard"]) for r in rows)
+            # rows saved before the column: without obstacles the guard steps in only where the
+            # planner by itself misses
+            alone = sum(bool(r["guard"]) and not r.get("alone_reached", False) for r in rows)
             far = max(r["distance"] for r in rows)
-            print(f"| {w} | {m} | {len(rows)} | {misses} | {acted} | {far:.3f} |")
+            print(f"| {w} | {m} | {len(rows)} | {misses} | {acted} | {alone} | {far:.3f} |")
 
 
 if __name__ == "__main__":

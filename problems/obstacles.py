@@ -431,6 +431,7 @@ class _Scene:
                 usable,
             )
             starts = np.cumsum([0] + [len(v) for v in verts])
+            self._starts = starts
             self._disc_first = starts[self.disc_index] if len(self.disc_index) else starts[:0]
             self._poly_verts = (
                 np.concatenate([np.arange(starts[k], starts[k + 1]) for k in self.poly_index])
@@ -466,6 +467,24 @@ class _Scene:
         cells = np.flatnonzero(meets(self._cell_centers, self._cell_radius))
         idx = np.concatenate([self._cell_discs[k] for k in cells]) if len(cells) else cells
         return np.sort(idx[meets(self.centers[idx], self._rc[idx])])
+
+    def outline_vertices(self, p: np.ndarray, bounds: Bounds) -> np.ndarray:
+        """The vertices of every outline (a disc's circumscribed 64-gon, a polygon's
+        ``polygon()``) whose bounding circle or box holds ``p``: a point between an obstacle
+        and its outline (the rover may stand there) sees no tangent vertex of that outline, so
+        the search from it tries them all."""
+        V = self.graph(bounds)[0]
+        groups = [np.zeros(0, dtype=np.intp)]
+        if len(self.radii):
+            d = np.hypot(*(p - self.centers).T)
+            for k in np.flatnonzero(d <= self._rc * (1 + 1e-6)):
+                groups.append(self._disc_first[k] + np.arange(_DISC_SIDES))
+        for k in self.poly_index:
+            idx = np.arange(self._starts[k], self._starts[k + 1])
+            lo, hi = V[idx].min(axis=0), V[idx].max(axis=0)
+            if np.all(p >= lo) and np.all(p <= hi):
+                groups.append(idx)
+        return np.concatenate(groups)
 
     def tangent_vertices(
         self, p: np.ndarray, bounds: Bounds, wedge: tuple[np.ndarray, np.ndarray] | None = None
@@ -576,6 +595,8 @@ def shortest_path(
             break
         p = nodes[j]
         cand = scene.tangent_vertices(p, key, (prev[j], nxt[j]) if j < m else None)
+        if j == S:  # a start inside an outline but outside its obstacle sees no tangent there
+            cand = np.union1d(cand, scene.outline_vertices(p, key))
         cand = cand[~done[cand]]
         if j < m:  # leave j's own obstacle tangentially too
             cand = cand[_tangent(V[cand], p, prev[j], nxt[j]) & (cand != j)]

@@ -4,6 +4,7 @@ obstacle input named clearly, and a record with a point off the map refused by `
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -140,3 +141,17 @@ def test_tangent_candidates_hold_every_tangent_vertex_of_a_crowded_scene(seed):
         q = rng.uniform(0.0, 1.0, 2)
         every = set(np.flatnonzero(_tangent(q, V, prev, nxt)).tolist())
         assert every <= set(scene.tangent_vertices(q, UNIT).tolist())
+
+
+@pytest.mark.parametrize("start", [(0.4, 0.5), (0.5, 0.4), (0.45, 0.5 - math.sqrt(0.0075))])
+def test_a_start_on_a_disc_between_it_and_its_outline_finds_the_path(start):
+    """A lattice point on a disc's edge lies inside the disc's 64-gon: the search from it sees
+    no tangent vertex of that outline and must try them all (the brute force does)."""
+    obstacles = (Disc((0.5, 0.5), 0.1),)
+    s, g = np.array(start), np.array([1.0, 1.0])
+    assert inside_any(s, obstacles) is None
+    path = shortest_path(s, g, obstacles, UNIT)
+    assert path is not None
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        assert first_crossing(a, b, obstacles) is None
+    assert path_length(path) == pytest.approx(_brute_force_length(s, g, obstacles, UNIT), rel=1e-9)

@@ -15,6 +15,9 @@ requirement, whatever the planner: the simulator passes every plan through :meth
 * finishes a plan that stops outside the goal region (an empty plan, or an open-loop plan whose
   last step ends outside it) with the walk into it, executed open-loop.
 
+A step into an obstacle is left alone: the simulator refuses it and ends the episode with
+``status = "obstacle_stop"`` naming the planner (a planner's fault is not hidden).
+
 The walk moves with the spectrometer in steps of ``max_speed`` (the last one shorter) and pays
 what the speed rule asks for the distance, ``step_cost`` per ``max_speed`` moved: the least
 energy any planner spends on that distance (a grid planner's diagonal move too). It follows the
@@ -204,6 +207,8 @@ class GoalGuard:
             if after < -_ETOL:
                 return plan  # overspending: the simulator ends the episode there
             nxt = np.clip(step.position, f.lower, f.upper)
+            if f.obstacles and first_crossing(pos, nxt, f.obstacles) is not None:
+                return plan  # a step into an obstacle: the simulator refuses it and says so
             if not self.reachable(nxt, after):
                 if not plan.open_loop:
                     return self._replace(pos, left, plan)
