@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aippms_opt.cli_options import (
     add_field_args,
@@ -27,6 +27,9 @@ from aippms_opt.cli_options import (
     register_planners,
 )
 from aippms_opt.errors import AippmsError, PlannerError, ProblemError, UsageError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from aippms_opt.experiments.table import FolderAudit, SweepTables
 
 __all__ = [
     "add_parsers",
@@ -55,7 +58,7 @@ def parse_list(text: str, label: str, kind: type = float) -> tuple:
 
 def parse_method_options(items: list[str] | None, methods: tuple[str, ...]) -> dict[str, dict]:
     """``["mcts-dpw:n_iterations=20", ...]`` -> ``{"mcts-dpw": {"n_iterations": 20}}``."""
-    out: dict[str, dict[str, Any]] = {}
+    raw: dict[str, list[str]] = {}
     for item in items or ():
         method, sep, rest = item.partition(":")
         if not sep or "=" not in rest or "=" in method:
@@ -68,8 +71,9 @@ def parse_method_options(items: list[str] | None, methods: tuple[str, ...]) -> d
                 f"--option {item!r} names method {method!r}, which is not in --methods "
                 f"{','.join(methods)}."
             )
-        out.setdefault(method, {}).update(parse_options([rest]))
-    return out
+        raw.setdefault(method, []).append(rest)
+    # one parse per method, so that dotted keys (solver_options.eps_abs=...) merge
+    return {method: parse_options(rest) for method, rest in raw.items()}
 
 
 def parse_example(text: str | None) -> tuple[float, float, int] | None:
@@ -292,7 +296,7 @@ def _world(args: argparse.Namespace) -> dict[str, Any]:
     return world
 
 
-def _with_belief_options(options: dict, methods: tuple[str, ...], args) -> dict:
+def _with_belief_options(options: dict, methods: tuple[str, ...], args: argparse.Namespace) -> dict:
     """Every method gets the belief-layer settings of ``--hyperparameters`` and friends."""
     extra = belief_options(args)
     if extra:
@@ -483,7 +487,9 @@ def _inside(path: Path, folder: Path) -> bool:
     return True
 
 
-def _audited_tables(folder: Path, allow_partial: bool, outputs: list[Path]):
+def _audited_tables(
+    folder: Path, allow_partial: bool, outputs: list[Path]
+) -> tuple[SweepTables, FolderAudit]:
     """The checked tables of ``folder`` (refusing a partial folder unless ``allow_partial``);
     ``table.csv`` and the Parquet tables are rewritten only when every output goes into the
     folder anyway (so a read-only folder works with outputs elsewhere)."""

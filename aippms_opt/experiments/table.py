@@ -266,25 +266,33 @@ def audit_folder(out: str | Path) -> FolderAudit:
 
 def _split_mixed_settings(audit: FolderAudit) -> None:
     """Records of one method whose planner settings differ from the method's other runs are
-    foreign (a run copied in from another experiment); the most common settings stay."""
-    groups: dict[str, dict[str, list[int]]] = {}
+    foreign (a run copied in from another experiment); the most common settings stay.
+
+    Only the settings every record of the method has are compared: one that some records lack
+    was added by a later version (a record written before it cannot hold it)."""
+    runs: dict[str, list[tuple[int, dict[str, Any]]]] = {}
     for i, (_, data) in enumerate(audit.records):
         if data.get("status") != "error":
-            key = json.dumps(_plain(data.get("settings") or {}), sort_keys=True)
-            groups.setdefault(data["method"], {}).setdefault(key, []).append(i)
+            runs.setdefault(data["method"], []).append((i, _plain(data.get("settings") or {})))
+    groups: dict[str, dict[str, list[int]]] = {}
+    for method, rows in runs.items():
+        shared = set.intersection(*(set(settings) for _, settings in rows))
+        for i, settings in rows:
+            key = json.dumps({k: settings[k] for k in shared}, sort_keys=True)
+            groups.setdefault(method, {}).setdefault(key, []).append(i)
     drop: dict[int, str] = {}
     for method, by_settings in groups.items():
         if len(by_settings) < 2:
             continue
         keep = max(by_settings, key=lambda k: len(by_settings[k]))  # ties: the first in path order
         common = json.loads(keep)
-        for key, rows in by_settings.items():
+        for key, indices in by_settings.items():
             if key == keep:
                 continue
             other = json.loads(key)
             diff = sorted(k for k in set(common) | set(other) if common.get(k) != other.get(k))
             text = ", ".join(f"{k} = {other.get(k)!r} (others: {common.get(k)!r})" for k in diff)
-            for i in rows:
+            for i in indices:
                 drop[i] = f"planner settings differ from the other runs of {method}: {text}"
     if drop:
         for i, (path, _) in enumerate(audit.records):
@@ -406,6 +414,11 @@ def _sort(df: pd.DataFrame, order: list[str], extra: list[str]) -> pd.DataFrame:
     return df.drop(columns="_rank").reset_index(drop=True)
 
 
+def _parquet_writer(frame: pd.DataFrame) -> Callable[[str], None]:
+    """What writes ``frame`` to a path (for :func:`_atomic`)."""
+    return lambda p: frame.to_parquet(p, index=False, engine="pyarrow")
+
+
 def _atomic(path: Path, write: Callable[[str], None]) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -428,7 +441,7 @@ def write_tables(out: str | Path, tables: SweepTables | None = None) -> SweepTab
     for name in ("runs", "histories", "plan_times", "drills"):
         target = out / ("table.parquet" if name == "runs" else f"{name}.parquet")
         frame = getattr(tables, name)
-        _atomic(target, lambda p, f=frame: f.to_parquet(p, index=False, engine="pyarrow"))
+        _atomic(target, _parquet_writer(frame))
     return tables
 
 

@@ -28,8 +28,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from aippms_opt.optim.pto import PTOStatus
 from aippms_opt.planners.budget import pay_steps
-from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld
+from aippms_opt.planners.gp_pto_diagnostics import PlanDiagnostics, SelectionDiagnostics
+from aippms_opt.planners.gp_pto_pipeline import PlanOutcome, PlanWorld, variance_term
 from aippms_opt.planners.gp_pto_selection import SelectionContext, select_in_loop
 from aippms_opt.sensing import propose_drill, refine_drills, snap_drills
 
@@ -116,10 +118,12 @@ class PerturbationDrills(DrillStrategy):
         s, f, rng, dyn, x0 = world.settings, world.facts, world.rng, world.dynamics, world.x0
         counts = {"proposed": 0, "accepted": 0}
 
-        def perturb(it, x, u, obj):
+        def perturb(
+            it: int, x: np.ndarray, u: np.ndarray, obj: Objective
+        ) -> tuple[np.ndarray, np.ndarray, Objective] | None:
             if s.drill_probability == 0.0 or rng.random() >= s.drill_probability:
                 return None
-            d = obj["variance"].drills
+            d = variance_term(obj).drills
             T_new = world.horizon(len(d) + 1)
             if T_new < 1:
                 return None
@@ -137,7 +141,7 @@ class PerturbationDrills(DrillStrategy):
             if len(trial) != len(d) + 1:
                 return None  # merged into an existing drill: nothing changes
             x_new = dyn.rollout(x0, u_new)
-            obj_new = obj.replace("variance", obj["variance"].with_drills(trial))
+            obj_new = obj.replace("variance", variance_term(obj).with_drills(trial))
             if self.accept(self.score(obj_new, x_new, u_new), self.score(obj, x, u)):
                 counts["accepted"] += 1
                 return x_new, u_new, obj_new
@@ -160,7 +164,7 @@ class PerturbationDrills(DrillStrategy):
         s = world.settings
         if not s.refine_evals or not drills:
             return drills, 0
-        term = objective["variance"]
+        term = variance_term(objective)
         drills, _, evals = refine_drills(
             drills,
             value,
@@ -182,23 +186,18 @@ class PerturbationDrills(DrillStrategy):
             obj,
             x,
             u,
-            obj["variance"].drills,
+            variance_term(obj).drills,
             res.terms.get("variance", math.nan),  # the term's value at the returned (x, u)
             range(1, len(u) + 1),
         )
-        info = {
-            "history": [r.value for r in res.history],
-            "variance": [r.terms.get("variance", math.nan) for r in res.history],
-            "status": res.status,
-            "iterations": res.iterations,
-            "best_iteration": res.best_iteration,
-            "terms": dict(res.terms),
-            "start": start,
-            "drill_proposals": counts["proposed"],
-            "drills_accepted": counts["accepted"],
-            "refine_evaluations": refined,
-        }
-        return PlanOutcome(x, u, drills, info)
+        diagnostics = PlanDiagnostics.from_result(
+            res,
+            start=start,
+            drill_proposals=counts["proposed"],
+            drills_accepted=counts["accepted"],
+            refine_evaluations=refined,
+        )
+        return PlanOutcome(x, u, drills, diagnostics)
 
 
 class SelectionDrills(DrillStrategy):
@@ -267,8 +266,10 @@ class SelectionDrills(DrillStrategy):
             evaluations += sel.info.get("evaluations", 0)
             selection_info = sel.info
             changed = False
-            if sel.drills != objective["variance"].drills:
-                trial = objective.replace("variance", objective["variance"].with_drills(sel.drills))
+            if sel.drills != variance_term(objective).drills:
+                trial = objective.replace(
+                    "variance", variance_term(objective).with_drills(sel.drills)
+                )
                 n = min(s.selection_iters, s.max_iters - used)
                 if n >= 1:
                     res2 = world.optimize(trial, sel.u, max_iters=n)
@@ -283,23 +284,24 @@ class SelectionDrills(DrillStrategy):
                     history.append(J)
             if not improved and not changed:
                 break  # neither the trajectory nor the drills improve
-        info = {
-            "history": history,
-            "status": statuses[-1] if statuses else "max_iters",
-            "iterations": used,
-            "terms": objective.term_values(x, u),
-            "start": start,
-            "sensor_selection": method,
-            "selection_rounds": rounds,
-            "selection_changes": changes,
-            "selection_evaluations": evaluations,
-            "drill_proposals": rounds,
-            "drills_accepted": changes,
-        }
-        for key in ("relaxed_bound", "relaxed_trace", "relaxed_drills", "relaxed_points", "exact"):
-            if key in selection_info:
-                info[key] = selection_info[key]
-        return PlanOutcome(x, u, objective["variance"].drills, info)
+        selection = SelectionDiagnostics(
+            method,
+            rounds,
+            changes,
+            evaluations,
+            {k: selection_info[k] for k in SelectionDiagnostics.EXTRAS if k in selection_info},
+        )
+        diagnostics = PlanDiagnostics(
+            start=start,
+            status=statuses[-1] if statuses else PTOStatus.MAX_ITERATIONS,
+            iterations=used,
+            history=tuple(history),
+            terms=objective.term_values(x, u),
+            drill_proposals=rounds,
+            drills_accepted=changes,
+            selection=selection,
+        )
+        return PlanOutcome(x, u, variance_term(objective).drills, diagnostics)
 
 
 def drill_strategy(name: str, drill_test: str = "variance") -> DrillStrategy:
