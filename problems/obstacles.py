@@ -480,8 +480,8 @@ class _Scene:
         groups = [np.zeros(0, dtype=np.intp)]
         if len(self.radii):
             d = np.hypot(*(p - self.centers).T)
-            for k in np.flatnonzero(d <= self._rc * (1 + 1e-6)):
-                groups.append(self._disc_first[k] + np.arange(_DISC_SIDES))
+            for i in np.flatnonzero(d <= self._rc * (1 + 1e-6)):
+                groups.append(self._disc_first[i] + np.arange(_DISC_SIDES))
         for k in self.poly_index:
             idx = np.arange(self._starts[k], self._starts[k + 1])
             lo, hi = V[idx].min(axis=0), V[idx].max(axis=0)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from aippms_opt.errors import ProblemError, RecordError
-from aippms_opt.planners import Plan, RoverState, Step
+from aippms_opt.planners import Plan, Planner, RoverState, Step
 from aippms_opt.planners.goal import GoalGuard
 from aippms_opt.problems import Disc, RoverProblem, path_length
 from aippms_opt.record import EpisodeRecord
@@ -211,3 +211,19 @@ def test_the_record_keeps_where_the_guard_stepped_in():
     data["goal_guard"] = [{"step": 0, "action": "teleported"}]
     with pytest.raises(RecordError, match="goal_guard must be a list"):
         EpisodeRecord.from_dict(data)
+
+
+def test_drilling_in_place_until_the_goal_is_lost_is_cut_by_the_guard():
+    class Driller(Planner):
+        name = "driller"
+
+        def reset(self, facts, rng):
+            pass
+
+        def plan(self, state, belief):
+            return Plan((Step(state.position, "drill", 4.0),) * 50, open_loop=True)
+
+    record = run_episode(RoverProblem(budget=22, seed=0), Driller())
+    # 22 units: two drills (8) leave 14, enough for the walk (about 13.4); a third would not
+    assert record.goal_guard == [{"step": 0, "action": "replaced"}]
+    assert record.n_drills == 2 and record.status == "completed" and record.goal_reached

@@ -90,7 +90,8 @@ def test_overspending_plan_stops_before_the_budget():
         def plan(self, state, belief):
             return Plan((Step(state.position, "drill", 4.0),) * 50, open_loop=True)
 
-    rec = run_episode(RoverProblem(budget=22, seed=0), Greedy())
+    # without the goal guard, which would replace the drill that leaves the goal out of reach
+    rec = run_episode(RoverProblem(budget=22, seed=0), Greedy(), goal_guard=False)
     assert rec.status == "budget_stop"
     assert rec.budget_spent == pytest.approx(20.0)
     assert rec.n_drills == 5
