@@ -170,8 +170,8 @@ def test_a_point_far_outside_the_domain_is_a_one_line_error(tmp_path, capsys):
     folder.mkdir()
     record.save(folder / "episode.json")
     assert main(["animate", str(folder)]) == 2
-    err = capsys.readouterr().err
-    assert "far outside its domain" in err and "Traceback" not in err
+    err = capsys.readouterr().err  # the record's check names the row before animate draws it
+    assert "trajectory row 4" in err and "outside the domain" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
     assert not (folder / "episode.gif").exists()
 
