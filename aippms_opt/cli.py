@@ -97,7 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
         "-O",
         action="append",
         metavar="KEY=VALUE",
-        help="planner setting, repeatable (e.g. -O max_iters=20; see 'aippms methods NAME')",
+        help="planner setting, repeatable (e.g. -O max_iters=20, nested: -O "
+        "solver_options.eps_abs=1e-6; see 'aippms methods NAME')",
     )
     _add_register_arg(run)
     _add_format_arg(run)

@@ -214,7 +214,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "-O",
         action="append",
         metavar="METHOD:KEY=VALUE",
-        help="planner setting, repeatable (e.g. -O mcts-dpw:n_iterations=20)",
+        help="planner setting, repeatable (e.g. -O mcts-dpw:n_iterations=20, nested: -O "
+        "gp-pto:solver_options.eps_abs=1e-6)",
     )
     bench.add_argument(
         "--family",
