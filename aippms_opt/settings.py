@@ -23,6 +23,7 @@ Like :mod:`aippms_opt.checks` this module imports only the errors, so every laye
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 from collections.abc import Mapping, Sequence
@@ -99,9 +100,10 @@ class Integer(Rule):
         object.__setattr__(self, "maximum", maximum)
 
     def normalise(self, value: Any) -> int:
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise _Bad
-        value = int(value)
+        if type(value) is not int:  # fast path for the usual case; numpy integers too
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                raise _Bad
+            value = int(value)
         if (self.minimum is not None and value < self.minimum) or (
             self.maximum is not None and value > self.maximum
         ):
@@ -134,9 +136,10 @@ class Number(Rule):
         object.__setattr__(self, "strict_max", strict_max)
 
     def normalise(self, value: Any) -> float:
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise _Bad
-        value = float(value)
+        if type(value) is not float:  # fast path for the usual case; ints and numpy reals too
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise _Bad
+            value = float(value)
         if not math.isfinite(value):
             raise _Bad
         lo, hi = self.minimum, self.maximum
@@ -309,11 +312,9 @@ def validate(obj: Any) -> None:
         ``"<Class>.<name> must be <rule>, got <value> (leave it out for the default, <d>)."``
     """
     owner = type(obj).__name__
-    for f in dataclasses.fields(obj):
-        rule = f.metadata.get(_RULE)
-        if rule is None:
-            continue
-        value = getattr(obj, f.name)
+    state = vars(obj)
+    for f, rule in _rules(type(obj)):
+        value = state[f.name]
         try:
             normal = rule.normalise(value)
         except (_Bad, TypeError, ValueError):
@@ -322,7 +323,14 @@ def validate(obj: Any) -> None:
                 f"{owner}.{f.name} must be {rule.text}, got {value!r} (leave it out for the "
                 f"default, {_plain(default)!r})."
             ) from None
-        object.__setattr__(obj, f.name, normal)
+        if normal is not value:
+            object.__setattr__(obj, f.name, normal)
+
+
+@functools.cache
+def _rules(cls: type) -> tuple[tuple[dataclasses.Field, Rule], ...]:
+    """The fields of ``cls`` that declare a rule, with it (once per class)."""
+    return tuple((f, f.metadata[_RULE]) for f in dataclasses.fields(cls) if _RULE in f.metadata)
 
 
 def require(ok: bool, message: str) -> None:
