@@ -15,6 +15,7 @@ import pytest
 from aippms_opt.cli import main
 from aippms_opt.cli_options import parse_options
 from aippms_opt.errors import PlannerError, ProblemError, SettingsError, UsageError
+from aippms_opt.experiments import SweepSpec, build_tables, run_sweep
 from aippms_opt.experiments.cli import parse_method_options
 from aippms_opt.optim import PTOSettings
 from aippms_opt.planners import make_planner
@@ -375,3 +376,36 @@ def test_the_ergodic_baselines_check_the_optimisers_settings_by_its_rules():
         assert rule_of(cls, "max_iters") is rule_of(PTOSettings, "max_iters")
         assert rule_of(cls, "solver") is rule_of(PTOSettings, "solver")
     assert rule_of(ErgodicGPSettings, "descent") is rule_of(PTOSettings, "descent")
+
+
+# ------------------------------------------------------------------ sweeps: sweep.json and records
+def test_a_sweep_json_of_flat_options_still_checks(tmp_path):
+    # what an older version stored: the optimiser settings flat beside GP-PTO's own
+    spec = SweepSpec.from_dict(
+        {
+            "methods": ["gp-pto"],
+            "budgets": [15.0],
+            "sigmas": [0.5],
+            "trials": 1,
+            "options": {"gp-pto": {"min_move": 1e-6, "max_iters": 2, "q": 2.0}},
+        }
+    )
+    spec.check_planners()
+    (task,) = spec.tasks()
+    assert dict(task.options) == {"min_move": 1e-6, "max_iters": 2, "q": 2.0}
+
+
+@pytest.mark.skipif("osqp" not in available_solvers(), reason="needs osqp")
+def test_nested_options_run_in_a_sweep_and_reach_the_record(tmp_path):
+    options = parse_method_options(
+        ["gp-pto:solver=osqp", "gp-pto:solver_options.eps_abs=1e-7", "gp-pto:max_iters=2"],
+        ("gp-pto",),
+    )
+    spec = SweepSpec(methods=("gp-pto",), budgets=(15.0,), sigmas=(0.5,), trials=1, options=options)
+    run_sweep(spec, tmp_path, progress=False)
+    stored = json.loads((tmp_path / "sweep.json").read_text())
+    assert stored["spec"]["options"]["gp-pto"]["solver_options"] == {"eps_abs": 1e-7}
+    (record,) = (tmp_path / "records" / "gp-pto").rglob("seed*.json")
+    settings = json.loads(record.read_text())["settings"]
+    assert settings["solver"] == "osqp" and settings["solver_options"] == {"eps_abs": 1e-7}
+    assert len(build_tables(tmp_path).runs) == 1  # the record is the sweep's
