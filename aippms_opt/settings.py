@@ -23,7 +23,6 @@ Like :mod:`aippms_opt.checks` this module imports only the errors, so every laye
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import numbers
 from collections.abc import Mapping, Sequence
@@ -327,10 +326,16 @@ def validate(obj: Any) -> None:
             object.__setattr__(obj, f.name, normal)
 
 
-@functools.cache
+_RULES: dict[type, tuple[tuple[dataclasses.Field, Rule], ...]] = {}
+
+
 def _rules(cls: type) -> tuple[tuple[dataclasses.Field, Rule], ...]:
-    """The fields of ``cls`` that declare a rule, with it (once per class)."""
-    return tuple((f, f.metadata[_RULE]) for f in dataclasses.fields(cls) if _RULE in f.metadata)
+    """The fields of ``cls`` that declare a rule, with it (looked up once per class)."""
+    rules = _RULES.get(cls)
+    if rules is None:
+        fields = dataclasses.fields(cls)
+        rules = _RULES[cls] = tuple((f, f.metadata[_RULE]) for f in fields if _RULE in f.metadata)
+    return rules
 
 
 def require(ok: bool, message: str) -> None:
