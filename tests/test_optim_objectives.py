@@ -279,3 +279,18 @@ def test_evaluation_errors_name_the_problem():
         CasadiTerm(lambda x, u: x @ np.ones((5, 5)), name="bad").value(x, u)
     with pytest.raises(ProblemError, match="T\\+1"):
         (GoalTerm((1, 1)) + ControlTerm()).value(x, u[:-1])
+
+
+def test_fused_value_and_gradient_of_the_cheap_terms_equal_value_and_gradient_to_the_bit():
+    """One pass (GoalTerm, ControlTerm, BoundaryTerm) gives exactly what value() and gradient()
+    give, so the paper's runs keep their numbers."""
+    rng = np.random.default_rng(8)
+    x = rng.uniform(-0.2, 1.2, (12, 2))  # some states outside the box
+    u = rng.normal(size=(11, 2))
+    for term in (GoalTerm((0.9, 0.8), Q_f=[[1000.0, 3.0], [3.0, 500.0]]), ControlTerm(0.1),
+                 BoundaryTerm(c=1e5), BoundaryTerm(lo=(0.1, 0.0), hi=(0.9, 1.1))):  # fmt: skip
+        v, gx, gu = term.value_and_gradient(x, u)
+        ref_gx, ref_gu = term.gradient(x, u)
+        assert v == term.value(x, u)
+        np.testing.assert_array_equal(gx, ref_gx)
+        np.testing.assert_array_equal(gu, ref_gu)

@@ -390,6 +390,17 @@ class GoalTerm(ObjectiveTerm):
         gx[-1, self._idx] = 2.0 * self.Q_f @ (x[-1, self._idx] - self.goal)
         return gx, np.zeros_like(u)
 
+    def value_and_gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """Value and gradient from one residual ``e = x_T - x_f`` (the arithmetic of
+        :meth:`value` and :meth:`gradient`: the same numbers to the bit)."""
+        _check_state_dims(x, self.dims, "GoalTerm")
+        e = x[-1, self._idx] - self.goal
+        gx = np.zeros_like(x)
+        gx[-1, self._idx] = 2.0 * self.Q_f @ e
+        return float(e @ self.Q_f @ e), gx, np.zeros_like(u)
+
     def stage_hessian(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, None] | None:
         if self.lower_bound < 0.0:  # an indefinite Q_f has no Gauss-Newton part
             return None
@@ -433,6 +444,15 @@ class ControlTerm(ObjectiveTerm):
 
     def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros_like(x), self.h * u @ self.R(u.shape[1])
+
+    def value_and_gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """Value and gradient with one look-up of ``R`` (the numbers of :meth:`value` and
+        :meth:`gradient` to the bit)."""
+        R = self.R(u.shape[1])
+        value = float(0.5 * self.h * np.einsum("ti,ij,tj->", u, R, u))
+        return value, np.zeros_like(x), self.h * u @ R
 
     def stage_hessian(self, x: np.ndarray, u: np.ndarray) -> tuple[None, np.ndarray] | None:
         if self.lower_bound < 0.0:
@@ -484,6 +504,16 @@ class BoundaryTerm(ObjectiveTerm):
         gx = np.zeros_like(x)
         gx[:, self._idx] = 2.0 * self.c * self._excess(x)
         return gx, np.zeros_like(u)
+
+    def value_and_gradient(
+        self, x: np.ndarray, u: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """Value and gradient from one excess (distance outside the box; the numbers of
+        :meth:`value` and :meth:`gradient` to the bit)."""
+        ex = self._excess(x)
+        gx = np.zeros_like(x)
+        gx[:, self._idx] = 2.0 * self.c * ex
+        return float(self.c * np.sum(ex**2)), gx, np.zeros_like(u)
 
     def stage_hessian(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, None]:
         """``2 c`` on the diagonal of each coordinate outside the box (the one-sided quadratic's
