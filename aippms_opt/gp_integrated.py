@@ -42,6 +42,7 @@ derivative of ``w`` in its first argument,
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import TYPE_CHECKING
 
@@ -324,6 +325,16 @@ GL_NODES = 40
 GL_NODES_PER_LENGTH_SCALE = 4.0
 
 
+@functools.lru_cache(maxsize=32)
+def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights of the ``n``-point Gauss-Legendre rule on [-1, 1] (read-only, cached:
+    ``leggauss`` costs about 2 ms at n = 40, and a planner builds an objective every plan)."""
+    g, w = np.polynomial.legendre.leggauss(n)
+    g.flags.writeable = False
+    w.flags.writeable = False
+    return g, w
+
+
 class GaussLegendreVarianceObjective(IntegratedVarianceObjective):
     """:class:`IntegratedVarianceObjective` with the box integrals by Gauss-Legendre quadrature.
 
@@ -348,7 +359,7 @@ class GaussLegendreVarianceObjective(IntegratedVarianceObjective):
         self._rules = []
         for t in range(self.dim):
             n_t = max(int(nodes), math.ceil(GL_NODES_PER_LENGTH_SCALE * (hi[t] - lo[t]) / ls))
-            g, w = np.polynomial.legendre.leggauss(n_t)
+            g, w = _gauss_legendre(n_t)
             xi = lo[t] + (hi[t] - lo[t]) * (g + 1.0) / 2.0
             self._rules.append((xi, w * (hi[t] - lo[t]) / 2.0))
         self.nodes_per_axis = tuple(len(r[0]) for r in self._rules)

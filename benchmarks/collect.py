@@ -30,6 +30,7 @@ ORDER = [
     "reliability",
     "blas_spread",
     "performance",
+    "realtime",
     "performance_horizon",
 ]
 

@@ -238,8 +238,23 @@ def test_joint_and_offline_planners_take_the_receding_horizon():
         problem, "gp-pto-offline", planner_settings={"horizon": 8, "max_iters": 30}
     )
     assert offline.goal_reached
-    with pytest.raises(PlannerError, match="sensor_selection=perturbation"):
-        run_episode(problem, "gp-pto-joint", planner_settings={"horizon": 8})
+
+
+@pytest.mark.parametrize("descent", ["unconstrained", "lbfgs"])
+def test_joint_planner_with_its_selection_rounds_on_the_receding_horizon(descent):
+    """The selection rounds on the coarse view: every plan affordable (the checks of _Checked),
+    the goal reached, coarse plans made; with the horizon at least the steps left the episode is
+    the full planner's."""
+    fast = {"max_iters": 10, "max_evals": 15, "first_evals": 60, "descent": descent}
+    problem = RoverProblem(budget=40.0, sigma_s=0.5, seed=2)
+    joint = _CheckedJoint(horizon=8, tail_points=3, **fast)
+    record = run_episode(problem, joint)
+    assert record.status == "completed" and record.goal_reached
+    assert joint.coarse_plans >= 5, record.drills
+    full = run_episode(problem, "gp-pto-joint", planner_settings=fast)
+    long = run_episode(problem, "gp-pto-joint", planner_settings={**fast, "horizon": 40})
+    assert long.drills == full.drills
+    np.testing.assert_array_equal(long.trajectory, full.trajectory)
 
 
 def test_options_from_the_command_line_and_bad_settings():
@@ -254,8 +269,8 @@ def test_options_from_the_command_line_and_bad_settings():
     for bad in (0, 1.5, False):
         with pytest.raises(PlannerError, match="tail_points must be"):
             GPPTOSettings(tail_points=bad)
-    with pytest.raises(PlannerError, match="sensor_selection='perturbation'"):
-        GPPTOSettings(horizon=20, sensor_selection="greedy")
+    with pytest.raises(PlannerError, match="descent='unconstrained' or 'lbfgs'"):
+        GPPTOSettings(horizon=20, descent="sqp")
     with pytest.raises(PlannerError, match="drill_payment='end'"):
         GPPTOSettings(horizon=20, drill_payment="slack")
     with pytest.raises(PlannerError, match="trace_update must be one of"):
@@ -343,3 +358,35 @@ def test_incremental_trace_update_gives_the_same_episode():
     assert b.metrics["variance_reduction"] == pytest.approx(
         a.metrics["variance_reduction"], rel=1e-8
     )
+
+
+# -- the quasi-Newton descent on the receding horizon's macro-steps --------------------------
+
+
+def test_lbfgs_on_macro_steps_reaches_the_socp_optimum_inside_each_steps_ball():
+    """``StepwiseIntegrator.ball_radii`` are the bounds: |w_t| <= sqrt(h_t) max_speed, against
+    cvxpy's second-order cone solve of the same LQ problem."""
+    import cvxpy as cp
+
+    from aippms_opt.optim import GoalTerm, PTOSettings, PTOStatus, optimize
+
+    h = np.array([1.0, 1.0, 1.0, 4.0, 3.0, 5.0])
+    cap, goal, Qf, R = 0.1, np.array([1.6, 0.6]), 30.0, 0.2
+    dyn = StepwiseIntegrator(h, cap)
+    obj = GoalTerm(goal, Q_f=Qf) + ControlTerm(R)
+    settings = PTOSettings(descent="lbfgs", max_iters=5000, max_evals=5000, kkt_tol=1e-9)
+    res = optimize(dyn, obj, np.zeros(2), np.zeros((len(h), 2)), settings)
+    W = cp.Variable((len(h), 2))
+    end = cp.sum(cp.multiply(np.sqrt(h)[:, None], W), axis=0)
+    prob = cp.Problem(
+        cp.Minimize(Qf * cp.sum_squares(end - goal) + 0.5 * R * cp.sum_squares(W)),
+        [cp.norm(W, 2, axis=1) <= np.sqrt(h) * cap],
+    )
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    radius = np.linalg.norm(res.u, axis=1)
+    assert (radius <= np.sqrt(h) * cap * (1 + 1e-12)).all()
+    assert (radius >= np.sqrt(h) * cap * (1 - 1e-6)).all()  # every ball binds: goal out of reach
+    assert res.status in (PTOStatus.CONVERGED, PTOStatus.STALLED)
+    assert abs(res.value - prob.value) <= 1e-6 * abs(prob.value)
+    np.testing.assert_allclose(res.u, W.value, atol=1e-5)
+    np.testing.assert_array_equal(dyn.ball_radii(len(h)), np.sqrt(h) * cap)

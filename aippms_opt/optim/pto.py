@@ -162,6 +162,7 @@ class PTOSettings:
         Passed to ``solve_lq`` as keyword options.
     Qn, Rn : float
         Weights of the identity Hessians of the descent problem (> 0; paper: 1).
+        ``descent="lbfgs"`` takes ``sqrt(Rn) u`` as its variables.
     step0 : float
         Initial Armijo step (> 0; 100).
     armijo_c : float
@@ -352,6 +353,8 @@ class PTOResult:
     descent, ``active_constraints`` counts, per constraint name ("speed", "accel", "turn_rate",
     "domain", a ``ConstraintTerm``'s name), the time steps where it is active at the returned
     trajectory, and ``violation`` is the largest ``g`` there (<= 0 when every constraint holds).
+    ``evaluations`` counts the value-and-gradient evaluations of ``descent="lbfgs"`` (its budget,
+    ``max_evals``); the other descents leave it 0 (their budget is iterations).
     """
 
     x: np.ndarray
@@ -366,6 +369,7 @@ class PTOResult:
     stationarity: float = math.nan
     active_constraints: Mapping[str, int] = field(default_factory=dict)
     violation: float = 0.0
+    evaluations: int = 0
 
     def history_array(self, key: str) -> np.ndarray:
         """One history field (or a term name) as an array over iterations, for plots."""

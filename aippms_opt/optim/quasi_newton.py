@@ -18,6 +18,10 @@ would look stationary):
 * a ball on one control is the box ``[-cap, cap]``; the unicycle's speed and turn-rate box is
   its box.
 
+The variables are the controls in the descent metric's units, ``sqrt(Rn) u`` (``Rn = 1``: the
+controls; on a domain ``L`` times the unit square the planners pass ``Rn = 1 / L^2``, so the
+iterates are the unit square's, scaled).
+
 The minimiser is scipy's L-BFGS-B (limited-memory BFGS, ``memory`` pairs), stopped by
 
 * the projected gradient's largest entry below ``kkt_tol`` times that of the first gradient
@@ -76,8 +80,9 @@ FTOL = 1e-15
 class ControlLimits:
     """The dynamics' control limits as the quasi-Newton descent takes them.
 
-    ``kind`` is ``"polar"`` (a speed ball on two controls, ``cap`` its radius), ``"box"``
-    (``|u_t[i]| <= cap[i]``, ``inf`` for no bound) or ``"none"``.
+    ``kind`` is ``"polar"`` (a speed ball on two controls, ``cap`` its radius, or ``"per step"``
+    for a model with a radius per step, its ``ball_radii(T)``), ``"box"`` (``|u_t[i]| <=
+    cap[i]``, ``inf`` for no bound) or ``"none"``.
     """
 
     kind: str
@@ -86,6 +91,9 @@ class ControlLimits:
 
 def control_limits(dynamics: Dynamics) -> ControlLimits:
     """The control limits of a built-in model (or none for a model without a clamp).
+
+    A planar model whose clamp is a ball of its own radius per step (e.g. the receding horizon's
+    macro-steps) declares it by a method ``ball_radii(T) -> array [T]``.
 
     Raises
     ------
@@ -105,6 +113,9 @@ def control_limits(dynamics: Dynamics) -> ControlLimits:
             f'PTOSettings(descent="lbfgs") takes a ball limit on 1 or 2 controls; {dynamics!r} '
             'has one on more: use descent="unconstrained" or "constrained".'
         )
+    radii = getattr(dynamics, "ball_radii", None)
+    if callable(radii) and dynamics.m == 2:
+        return ControlLimits("polar", "per step")
     if isinstance(dynamics, Unicycle):
         hi = np.array(dynamics._hi, dtype=float)
         return ControlLimits("box", hi) if np.isfinite(hi).any() else ControlLimits("none")
@@ -131,37 +142,48 @@ class _Stop(Exception):
 class _Problem:
     """The function and gradient of one stage (coarse or full) over a fixed objective."""
 
-    def __init__(self, dynamics, objective, x0, T, block, limits, run) -> None:
+    def __init__(self, dynamics, objective, x0, T, block, limits, run, scale) -> None:
         self.dynamics, self.objective, self.x0, self.T = dynamics, objective, x0, T
         self.block, self.limits, self.run = block, limits, run
         self.m = dynamics.m
         self.starts = np.arange(0, T, block)
         self.last: tuple | None = None  # (w, x, u, terms, J, gradient) of the last evaluation
+        self.scale = scale  # variables are scale * controls (sqrt(Rn), module docstring)
+        # the limits in the variables' units; the ball's radius per variable block (a block of
+        # steps takes its smallest radius)
+        self.cap: Any = limits.cap
+        if isinstance(limits.cap, str):  # "per step"
+            self.cap = np.minimum.reduceat(np.asarray(dynamics.ball_radii(T), float), self.starts)
+        if self.cap is not None:
+            self.cap = self.cap * scale
 
     def variables(self, u: np.ndarray) -> np.ndarray:
         """``w`` of controls ``u [T, m]`` (block means first in a coarse stage)."""
+        u = u * self.scale
         if self.block > 1:
             counts = np.diff(np.append(self.starts, self.T))[:, None]
             u = np.add.reduceat(u, self.starts, axis=0) / counts
         if self.limits.kind == "polar":
-            cap = self.limits.cap
+            cap = self.cap
             speed = np.minimum(np.sqrt(np.einsum("ti,ti->t", u, u)), cap)
             return np.column_stack((speed, cap * np.arctan2(u[:, 1], u[:, 0]))).ravel()
         if self.limits.kind == "box":
-            u = np.clip(u, -self.limits.cap, self.limits.cap)
+            u = np.clip(u, -self.cap, self.cap)
         return np.array(u, dtype=float).ravel()
 
     def controls(self, w: np.ndarray) -> np.ndarray:
         W = w.reshape(-1, self.m)
         if self.limits.kind == "polar":
-            theta = W[:, 1] / self.limits.cap
+            theta = W[:, 1] / self.cap
             W = W[:, :1] * np.column_stack((np.cos(theta), np.sin(theta)))
+        W = W / self.scale
         return W if self.block == 1 else np.repeat(W, self.block, axis=0)[: self.T]
 
     def bounds(self) -> list[tuple[float | None, float | None]] | None:
-        kind, cap = self.limits.kind, self.limits.cap
+        kind, cap = self.limits.kind, self.cap
         if kind == "polar":
-            return [(-cap, cap), (None, None)] * len(self.starts)
+            caps = np.broadcast_to(self.cap, len(self.starts)).tolist()
+            return [b for c in caps for b in ((-c, c), (None, None))]
         if kind == "box":
             per = [(-c, c) if math.isfinite(c) else (None, None) for c in cap]
             return per * len(self.starts)
@@ -183,15 +205,15 @@ class _Problem:
         x = self.dynamics.rollout(self.x0, u)
         terms, gx, gu = self.objective.term_values_and_gradient(x, u)
         J = float(sum(terms.values()))
-        g = adjoint_gradient(self.dynamics, x, u, gx, gu)
+        g = adjoint_gradient(self.dynamics, x, u, gx, gu) / self.scale
         if self.block > 1:
             g = np.add.reduceat(g, self.starts, axis=0)
         if self.limits.kind == "polar":
             W = w.reshape(-1, 2)
-            theta = W[:, 1] / self.limits.cap
+            theta = W[:, 1] / self.cap
             c, s_ = np.cos(theta), np.sin(theta)
             ds = g[:, 0] * c + g[:, 1] * s_
-            dphi = (W[:, 0] / self.limits.cap) * (g[:, 1] * c - g[:, 0] * s_)
+            dphi = (W[:, 0] / self.cap) * (g[:, 1] * c - g[:, 0] * s_)
             g = np.column_stack((ds, dphi))
         run.n_evals += 1
         run.t_eval += time.perf_counter() - t0
@@ -262,14 +284,24 @@ def lbfgs_descent(
     """
     s = settings
     limits = control_limits(dynamics)
+    scale = math.sqrt(s.Rn)
     clock = time.perf_counter
     t_start = clock()
     deadline = math.inf if s.time_limit is None else t_start + s.time_limit
     run = _Run(int(s.max_evals), deadline)
-    x = dynamics.rollout(x0, u)
+    stage_block = int(s.coarse_steps) if s.coarse_steps > 1 and u.shape[0] > s.coarse_steps else 1
+    coarse_left = int(s.coarse_evals) if stage_block > 1 else 0
     t0 = clock()
-    terms = objective.term_values(x, u)
-    J = float(sum(terms.values()))
+    first: _Problem | None = None
+    if stage_block == 1 and s.max_iters > 0 and s.time_limit is None:
+        # the start's value and gradient are the first stage's first evaluation (one, not two)
+        first = _Problem(dynamics, objective, x0, u.shape[0], 1, limits, run, scale)
+        first(first.variables(u))
+        _, x, u, terms, J, _ = first.last  # type: ignore[misc]
+    else:
+        x = dynamics.rollout(x0, u)
+        terms = objective.term_values(x, u)
+        J = float(sum(terms.values()))
     if not math.isfinite(J):
         raise ProblemError(f"optimize: the initial plan has a non-finite objective {terms}.")
     run.offer(J, x, u, terms, objective)
@@ -279,12 +311,14 @@ def lbfgs_descent(
              t_linesearch=0.0, t_projection=0.0)
     ]  # fmt: skip
     status, stat = "max_iterations", math.nan
-    stage_block = int(s.coarse_steps) if s.coarse_steps > 1 and u.shape[0] > s.coarse_steps else 1
-    coarse_left = int(s.coarse_evals) if stage_block > 1 else 0
     while True:
         coarse = stage_block > 1
-        prob = _Problem(dynamics, objective, x0, u.shape[0], stage_block, limits, run)
-        w = prob.variables(u)
+        if first is not None:
+            prob, first = first, None
+            w = prob.last[0]  # type: ignore[index]
+        else:
+            prob = _Problem(dynamics, objective, x0, u.shape[0], stage_block, limits, run, scale)
+            w = prob.variables(u)
         bounds = prob.bounds()
         stage_budget = run.n_evals + coarse_left if coarse else int(s.max_evals)
         run.budget = min(int(s.max_evals), stage_budget)
@@ -410,7 +444,7 @@ def lbfgs_descent(
     return PTOResult(
         x=bx, u=bu, value=float(sum(bterms.values())), terms=dict(bterms), history=history,
         status=PTOStatus(status), iterations=len(history) - 1, best_iteration=bit,
-        objective=bobj, stationarity=stat,
+        objective=bobj, stationarity=stat, evaluations=run.n_evals,
     )  # fmt: skip
 
 

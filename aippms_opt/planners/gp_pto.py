@@ -260,6 +260,8 @@ class GPPTOPlanner(Planner):
         if len(u) == 0:
             memory.u = None
             return Plan((), open_loop=self.open_loop, info={"reason": "no affordable step"})
+        if start == "initial":
+            world = world.cold()
         outcome = horizon_part(s).plan(world, strategy, u, drills, start)
         outcome = after_optimisation(world, outcome)
         plan = finish_plan(world, outcome, open_loop=self.open_loop)
@@ -300,19 +302,30 @@ class GPPTOJointPlanner(GPPTOPlanner):
     sensing, optimised"): ``sensor_selection="greedy"`` (lazy greedy from zero drills plus swaps,
     inside the loop, changes judged after re-optimisation), ``variance_objective="integrated"``
     (the closed-form integral of the posterior variance, the quantity the evaluation grid
-    approximates) and ``line_search="expand"`` (each Armijo search starts near the last accepted
-    step: fewer evaluations of the costlier integrated objective) and ``min_move=1e-6`` (a search
-    does not try steps that move no planned state or control by 1e-6: a failing search otherwise
-    values all its tiny steps, and a fifth of the accepted steps moved the plan by less than
-    1e-9; same variance reduction, 1.2-1.5x less plan time, BENCHMARKS.md "Performance"). Drills
-    are paid by resampling the route (``drill_payment`` is not used). Every setting can be
-    overridden (``-O``).
+    approximates), and the quasi-Newton descent (``descent="lbfgs"``: L-BFGS-B on the controls,
+    the speed limit as bounds, docs/method.md §3) with a budget in evaluations: ``first_evals =
+    400`` for the first plan, its first ``coarse_evals = 150`` on controls held for
+    ``coarse_steps = 3`` steps, and ``max_evals = 8`` for every later plan, which starts from
+    the rest of the last one; ``selection_every = 200`` evaluations between selection rounds, so
+    the first plan chooses the drills once its route has spread, and the later plans keep them
+    (shifted). The boundary penalty weighs ``boundary_c = 1000`` (the paper's 1e5 is too stiff
+    for the curvature pairs; the plans still stay in the domain). BENCHMARKS.md ("Performance")
+    measures it against the paper's descent (``-O descent=unconstrained``). Drills are paid by
+    resampling the route (``drill_payment`` is not used). Every setting can be overridden
+    (``-O``).
     """
 
     name = "gp-pto-joint"
     default_settings = GPPTOSettings(
         sensor_selection="greedy",
         variance_objective="integrated",
+        descent="lbfgs",
+        max_evals=8,
+        first_evals=400,
+        coarse_steps=3,
+        coarse_evals=150,
+        selection_every=200,
+        boundary_c=1000.0,
         line_search="expand",
         min_move=1e-6,
     )

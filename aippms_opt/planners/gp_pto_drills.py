@@ -225,6 +225,7 @@ class SelectionDrills(DrillStrategy):
                 lattice=np.asarray(f.lattice),
                 spec_var=world.noise[0],
                 drill_var=world.noise[1],
+                evaluate=world.value,
             )
 
         rounds = changes = evaluations = 0
@@ -233,16 +234,17 @@ class SelectionDrills(DrillStrategy):
         # The initial plan starts without drills on the longest horizon; its drill count comes
         # from the same selection rounds, after a first optimisation has spread the route (on the
         # straight line every reading is redundant with its neighbours and drills look too good).
-        J = objective.value(x, u)
+        J = world.value(objective, x, u)
         used, history, statuses = 0, [J], []
-        while used < s.max_iters:
-            res = world.optimize(objective, u, max_iters=min(s.selection_every, s.max_iters - used))
-            used += max(res.iterations, 1)
+        budget = world.budget  # iterations (evaluations under descent="lbfgs")
+        while used < budget:
+            res = world.optimize(objective, u, budget=min(s.selection_every, budget - used))
+            used += world.spent(res)
             history.extend(r.value for r in res.history[1:])
             statuses.append(res.status)
             improved = res.value < J - _TOL
             x, u, objective, J = res.x, res.u, res.objective, min(res.value, J)
-            if used >= s.max_iters:
+            if used >= budget:
                 break
             sel = select_in_loop(context(x, objective), method, belief)
             rounds += 1
@@ -251,10 +253,10 @@ class SelectionDrills(DrillStrategy):
             changed = False
             if sel.drills != objective["variance"].drills:
                 trial = objective.replace("variance", objective["variance"].with_drills(sel.drills))
-                n = min(s.selection_iters, s.max_iters - used)
+                n = min(s.selection_iters, budget - used)
                 if n >= 1:
-                    res2 = world.optimize(trial, sel.u, max_iters=n)
-                    used += max(res2.iterations, 1)
+                    res2 = world.optimize(trial, sel.u, budget=n)
+                    used += world.spent(res2)
                     cand = (res2.value, res2.x, res2.u, res2.objective)
                 else:
                     cand = (sel.value, sel.x, sel.u, trial)
@@ -269,7 +271,7 @@ class SelectionDrills(DrillStrategy):
             "history": history,
             "status": statuses[-1] if statuses else "max_iters",
             "iterations": used,
-            "terms": objective.term_values(x, u),
+            "terms": world.term_values(objective, x, u),
             "start": start,
             "sensor_selection": method,
             "selection_rounds": rounds,

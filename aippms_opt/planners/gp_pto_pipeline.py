@@ -193,18 +193,54 @@ class PlanWorld:
         """Steps affordable with ``n_drills`` drills from the energy left."""
         return gp_pto_horizon(self.left, n_drills, self.facts.step_cost, self.facts.drill_cost)
 
+    def cold(self) -> PlanWorld:
+        """This world for a plan from a cold start: the optimiser settings of
+        ``GPPTOSettings.pto(cold=True)`` (``first_evals`` and the coarse stage of
+        ``descent="lbfgs"``; the same settings otherwise)."""
+        return dataclasses.replace(
+            self, pto=scaled_pto(self.settings.pto(cold=True), self.facts.scale)
+        )
+
+    @property
+    def budget(self) -> int:
+        """The plan's optimiser budget: evaluations under ``descent="lbfgs"``, else
+        iterations."""
+        return self.pto.max_evals if self.pto.descent == "lbfgs" else self.pto.max_iters
+
+    def spent(self, result: PTOResult) -> int:
+        """What an optimiser run took of :attr:`budget` (at least 1)."""
+        used = result.evaluations if self.pto.descent == "lbfgs" else result.iterations
+        return max(used, 1)
+
+    def term_values(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> dict[str, float]:
+        """The terms of ``objective`` at the unit-step plan ``(x, u)`` as the plan's optimiser
+        sees them (here the objective's own; the receding horizon's coarse view overrides it)."""
+        return objective.term_values(x, u)
+
+    def value(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> float:
+        """The sum of :meth:`term_values` (what the drill strategies compare)."""
+        return objective.value(x, u)
+
     def optimize(
         self,
         objective: Objective,
         u: np.ndarray,
         *,
         max_iters: int | None = None,
+        budget: int | None = None,
         perturb: Any = None,
         dynamics: Dynamics | None = None,
     ) -> PTOResult:
         """Run the optimiser step from ``u`` with the plan's scaled settings and constraints
-        (``max_iters`` overrides the plan's iteration budget, ``dynamics`` the unit-step model)."""
-        pto = self.pto if max_iters is None else dataclasses.replace(self.pto, max_iters=max_iters)
+        (``max_iters`` overrides the plan's iteration cap, ``budget`` its :attr:`budget`,
+        ``dynamics`` the unit-step model)."""
+        pto = self.pto
+        if budget is not None and pto.descent == "lbfgs":
+            pto = dataclasses.replace(pto, max_iters=budget, max_evals=budget)
+        elif budget is not None:
+            max_iters = budget
+        if max_iters is not None:
+            pto = dataclasses.replace(pto, max_iters=max_iters)
         return self.step(
             self.dynamics if dynamics is None else dynamics,
             objective,
@@ -275,13 +311,34 @@ class PlanOutcome:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+#: Heading change (radians) of the cold start's controls under ``descent="lbfgs"``
+#: (:func:`bend`).
+BEND = 0.02
+
+
+def bend(u: np.ndarray, angle: float = BEND) -> np.ndarray:
+    """Planar controls ``u [T, 2]`` turned by ``+angle`` in the first half and ``-angle`` in the
+    second: the same speeds (limits kept), the end moved by ``O(angle^2)``.
+
+    The straight line to the goal is often a symmetric saddle of the variance (the line from a
+    corner to the opposite one is the unit square's axis of symmetry): its gradient has no
+    component across the line, and a quasi-Newton descent from it stays on it. A small bend
+    breaks the symmetry.
+    """
+    T = len(u)
+    a = np.where(np.arange(T) < T // 2, angle, -angle)
+    c, s = np.cos(a), np.sin(a)
+    return np.column_stack((c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1]))
+
+
 def cold_start(
     world: PlanWorld, fractions: tuple[float, ...], *, route_obstacles: bool = True
 ) -> tuple[np.ndarray, tuple[int, ...]]:
     """The initial plan without a last plan (extension point): the constant-speed line to the
     goal with drills at ``fractions`` of it (:func:`~aippms_opt.planners.budget.initial_plan`);
     with obstacles (and ``route_obstacles``) fewer drills until the detour round them fits, and
-    the line bent round them."""
+    the line bent round them. Under ``descent="lbfgs"`` the line is slightly bent
+    (:func:`bend`)."""
     f, x0, goal = world.facts, world.x0, world.goal
     while True:
         u, drills = initial_plan(
@@ -294,7 +351,7 @@ def cold_start(
             max_speed=f.max_speed,
         )
         if not route_obstacles or not f.obstacles or len(u) == 0:
-            return u, drills
+            return (bend(u) if world.settings.descent == "lbfgs" else u), drills
         # round the obstacles: fewer drills until the detour fits, then bend the line
         detour = path_length(route(x0, goal, f))
         if not fractions or len(u) * f.max_speed >= detour - _TOL:

@@ -44,12 +44,14 @@ steps of the tail (``drill_payment="end"``); the refinement moves window drills 
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from aippms_opt.errors import PlannerError, ProblemError
+from aippms_opt.errors import ProblemError
 from aippms_opt.optim.dynamics import Dynamics, displacement_rollout, norm_clamp
 from aippms_opt.optim.linesearch import PlanarTrial
 from aippms_opt.planners.gp_pto_drills import DrillStrategy, PerturbationDrills
@@ -67,6 +69,7 @@ __all__ = [
     "coarsen",
     "expand",
     "tail_sizes",
+    "CoarseWorld",
     "FullHorizon",
     "RecedingHorizon",
     "horizon_part",
@@ -137,6 +140,12 @@ class StepwiseIntegrator(Dynamics):
         x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
         self._check_length(u.shape[0] if u.ndim == 2 else -1)
         return x + self._S * u
+
+    def ball_radii(self, T: int) -> np.ndarray:
+        """The clamp's radius per step, ``sqrt(h_t) max_speed`` (``[T]``; the quasi-Newton
+        descent's bounds, :func:`~aippms_opt.optim.quasi_newton.control_limits`)."""
+        self._check_length(T)
+        return self.scale * self.max_speed
 
     def clamp_control(self, u: np.ndarray) -> np.ndarray:
         """Row ``t`` onto the ball of radius ``sqrt(h_t) max_speed`` (``[T, 2]``)."""
@@ -319,6 +328,41 @@ def _objective(base: Objective, c: Coarse, spec_var: float) -> Objective:
     return base.replace("variance", base["variance"].with_noise(c.noise(spec_var), c.drills))
 
 
+@dataclass(frozen=True)
+class CoarseWorld(PlanWorld):
+    """The plan's world seen through the receding horizon, for the selection strategies: they
+    keep planning unit steps (routes, drill counts, payments), while every optimisation runs on
+    the plan coarsened to ``window`` unit steps and ``tail_points`` macro-steps (and expanded
+    back), and every value is the coarse plan's objective (:func:`_objective`)."""
+
+    window: int = 1
+    tail_points: int = 8
+
+    def _coarse(self, objective: Objective, u: np.ndarray):
+        c = coarsen(u, objective["variance"].drills, self.window, self.tail_points)
+        dyn = StepwiseIntegrator(c.h, self.facts.max_speed)
+        return c, _objective(objective, c, float(self.noise[0])), dyn
+
+    def term_values(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> dict[str, float]:
+        c, coarse, dyn = self._coarse(objective, u)
+        w = dyn.controls(c.u)
+        return coarse.term_values(dyn.rollout(self.x0, w), w)
+
+    def value(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> float:
+        return float(sum(self.term_values(objective, x, u).values()))
+
+    def optimize(self, objective, u, *, max_iters=None, budget=None, perturb=None, dynamics=None):
+        """The coarse plan's optimisation (no ``perturb``), returned on unit steps: ``x``, ``u``
+        expanded, ``objective`` the unit one; values and history are the coarse objective's."""
+        c, coarse, dyn = self._coarse(objective, u)
+        res = PlanWorld.optimize(
+            self, coarse, dyn.controls(c.u), max_iters=max_iters, budget=budget, dynamics=dyn
+        )
+        u_out, _ = expand(Coarse(dyn.velocities(res.u), c.h, c.drills, c.window))
+        x_out = self.dynamics.rollout(self.x0, u_out)
+        return dataclasses.replace(res, x=x_out, u=u_out, objective=objective)
+
+
 class FullHorizon:
     """Every affordable step optimised: the drill strategy's own full-horizon plan."""
 
@@ -363,10 +407,12 @@ class RecedingHorizon:
         if len(u) <= self.window:
             return strategy.optimise(world, u, drills, start)
         if not isinstance(strategy, PerturbationDrills):
-            raise PlannerError(
-                "the receding horizon needs the perturbation drill strategy, got "
-                f"{strategy.name!r}."
-            )
+            fields = {f.name: getattr(world, f.name) for f in dataclasses.fields(PlanWorld)}
+            view = CoarseWorld(**fields, window=self.window, tail_points=self.tail_points)
+            out = strategy.optimise(view, u, drills, start)
+            c = coarsen(out.u, out.drills, self.window, self.tail_points)
+            out.info.update(horizon=self.window, tail=c.h[c.window :].astype(int).tolist())
+            return out
         f, s, rng, x0 = world.facts, world.settings, world.rng, world.x0
         spec_var = float(world.noise[0])
         c = coarsen(u, drills, self.window, self.tail_points)

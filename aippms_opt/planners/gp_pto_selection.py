@@ -112,6 +112,9 @@ class SelectionContext:
     lattice: np.ndarray | None = None
     spec_var: float = 0.25
     drill_var: float = 1e-9
+    #: ``evaluate(objective, x, u)``: how a plan is valued (None: ``objective.value(x, u)``; the
+    #: receding horizon values its coarse view)
+    evaluate: Callable[[Objective, np.ndarray, np.ndarray], float] | None = None
     evaluations: int = 0
     _paths: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     _cache: dict[tuple[int, ...], float] = field(default_factory=dict)
@@ -134,7 +137,11 @@ class SelectionContext:
         if drills not in self._cache:
             x, u = self.path(len(drills))
             term = self.objective["variance"].with_drills(drills)
-            self._cache[drills] = self.objective.replace("variance", term).value(x, u)
+            objective = self.objective.replace("variance", term)
+            if self.evaluate is None:
+                self._cache[drills] = objective.value(x, u)
+            else:
+                self._cache[drills] = self.evaluate(objective, x, u)
             self.evaluations += 1
         return self._cache[drills]
 

@@ -56,6 +56,16 @@ class GPPTOSettings:
         ``"unconstrained"`` (docs/method.md §3, the default) or ``"constrained"``: the speed limit
         (and, with ``domain="constraint"``, the unit box) inside the descent QP
         (``PTOSettings.descent``); needs a ``solver`` that takes them, e.g. "osqp", "piqp".
+        ``"sqp"``: the constrained descent with the terms' Gauss-Newton curvature in its QP.
+        ``"lbfgs"``: L-BFGS-B on the controls, the speed limit as bounds
+        (:mod:`aippms_opt.optim.quasi_newton`); its budget per plan is ``max_evals``
+        evaluations (``first_evals`` for a plan from a cold start), not ``max_iters``.
+    max_evals, first_evals : int, int or None
+        ``descent="lbfgs"``: evaluations of value and gradient per plan (200) and per plan from a
+        cold start (None: ``max_evals``). A warm start from the last plan needs few.
+    coarse_steps, coarse_evals : int
+        ``descent="lbfgs"``, a plan from a cold start: the first ``coarse_evals`` evaluations
+        optimise controls held for ``coarse_steps`` steps each (``PTOSettings``; 1 and 0: none).
     domain : str
         ``"penalty"`` (the boundary term, the default) or ``"constraint"`` (constrained descent).
     line_search : str
@@ -103,8 +113,9 @@ class GPPTOSettings:
         in detail and the rest of the affordable steps as ``tail_points`` macro-steps to the goal
         (:mod:`aippms_opt.planners.gp_pto_receding`); the budget rule is unchanged and with at most
         ``horizon`` steps left the planner is the full-horizon one. None (the default): always the
-        full horizon. Needs ``sensor_selection="perturbation"``, ``descent="unconstrained"`` and
-        ``drill_payment="end"``.
+        full horizon. Needs ``descent="unconstrained"`` or ``"lbfgs"`` (and, with
+        ``sensor_selection="perturbation"``, ``drill_payment="end"``); the selection rounds of
+        the other drill strategies value the coarse plan.
     tail_points : int
         Macro-steps of the tail with ``horizon`` (8).
     trace_update : str
@@ -126,6 +137,10 @@ class GPPTOSettings:
     warm_start: bool = True
     solver: str = "riccati"
     descent: str = "unconstrained"
+    max_evals: int = 200
+    first_evals: int | None = None
+    coarse_steps: int = 1
+    coarse_evals: int = 0
     domain: str = "penalty"
     line_search: str = "halving"
     step0: float = 100.0
@@ -165,8 +180,12 @@ class GPPTOSettings:
             raise PlannerError(
                 f"drill_payment must be one of {DRILL_PAYMENTS}, got {self.drill_payment!r}."
             )
-        for name in ("max_iters", "refine_evals", "max_halvings", "stall_iters"):
+        for name in ("max_iters", "refine_evals", "max_halvings", "stall_iters", "coarse_evals"):
             put(self, name, check_int_range(name, getattr(self, name), 0))
+        for name in ("max_evals", "coarse_steps"):
+            put(self, name, check_int_range(name, getattr(self, name), 1))
+        if self.first_evals is not None:
+            put(self, "first_evals", check_int_range("first_evals", self.first_evals, 1))
         for name in ("q", "Q_f", "R", "step0"):
             put(self, name, check_positive(name, getattr(self, name)))
         for name in ("boundary_c", "dd_tol", "stall_tol", "armijo_c", "min_move"):
@@ -209,10 +228,25 @@ class GPPTOSettings:
                 "trace_update='rebuild'."
             )
 
-    def pto(self, max_iters: int | None = None) -> PTOSettings:
-        """The optimiser settings these imply (``max_iters`` overrides the plan's)."""
+    def pto(self, max_iters: int | None = None, *, cold: bool = False) -> PTOSettings:
+        """The optimiser settings these imply (``max_iters`` overrides the plan's; ``cold``: of
+        a plan from a cold start, with ``first_evals`` and the coarse stage).
+
+        Under ``descent="lbfgs"`` the budget is the evaluations (``max_iters`` overrides them):
+        the iteration cap is the evaluation count (an iteration takes at least one evaluation,
+        so it never binds first).
+        """
+        iters, evals = self.max_iters, PTOSettings.max_evals
+        if self.descent == "lbfgs":
+            evals = self.first_evals if cold and self.first_evals is not None else self.max_evals
+            iters = evals = evals if max_iters is None else max_iters
+        elif max_iters is not None:
+            iters = max_iters
         return PTOSettings(
-            max_iters=self.max_iters if max_iters is None else max_iters,
+            max_iters=iters,
+            max_evals=evals,
+            coarse_steps=self.coarse_steps if cold else 1,
+            coarse_evals=self.coarse_evals if cold else 0,
             solver=self.solver,
             step0=self.step0,
             armijo_c=self.armijo_c,
@@ -240,19 +274,12 @@ def check_horizon(settings: Any) -> None:
         raise PlannerError(f"tail_points must be a whole number >= 1, got {P!r}.")
     if H is None:
         return
-    if settings.sensor_selection != "perturbation":
+    if settings.descent not in ("unconstrained", "lbfgs"):
         raise PlannerError(
-            f"horizon={H} needs sensor_selection='perturbation' (got "
-            f"{settings.sensor_selection!r}): the selection rounds plan the full horizon only. "
-            "Set sensor_selection='perturbation' (gp-pto-joint: -O sensor_selection=perturbation) "
-            "or leave horizon unset."
+            f"horizon={H} needs descent='unconstrained' or 'lbfgs' (got {settings.descent!r}); "
+            "the constrained descents know the unit-step integrator only."
         )
-    if settings.descent != "unconstrained":
-        raise PlannerError(
-            f"horizon={H} needs descent='unconstrained' (got {settings.descent!r}); the "
-            "constrained descent knows the unit-step integrator only."
-        )
-    if settings.drill_payment != "end":
+    if settings.sensor_selection == "perturbation" and settings.drill_payment != "end":
         raise PlannerError(
             f"horizon={H} pays drills from the tail's end: use drill_payment='end' (got "
             f"{settings.drill_payment!r})."
