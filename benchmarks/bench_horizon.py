@@ -11,7 +11,7 @@ Usage::
 
     nice -n 10 .venv/bin/python benchmarks/bench_horizon.py --out runs.jsonl \\
         --budgets 60 100 --seeds 1 2 3 [--horizon 20 --tail-points 8] \\
-        [--trace-update incremental] [--max-steps 15]
+        [--trace-update incremental] [--max-steps 15] [--method gp-pto-joint]
     .venv/bin/python benchmarks/bench_horizon.py --report runs.jsonl [more.jsonl ...]
 """
 
@@ -41,16 +41,17 @@ def run(args: argparse.Namespace) -> None:
     for budget in args.budgets:
         for seed in args.seeds:
             problem = RoverProblem(budget=float(budget), sigma_s=args.sigma, seed=seed)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             record = run_episode(
                 problem,
-                "gp-pto",
+                args.method,
                 planner_settings=dict(settings),
                 max_steps=args.max_steps,
                 evaluate=args.max_steps is None,
             )
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             row = {
+                "method": args.method,
                 "budget": budget,
                 "seed": seed,
                 "sigma_s": args.sigma,
@@ -60,6 +61,7 @@ def run(args: argparse.Namespace) -> None:
                 "trace_update": args.trace_update,
                 "plan_times": [float(t) for t in record.plan_times],
                 "episode_time": wall,
+                "episode_cpu": cpu,
                 "machine": describe_machine(),
                 "status": record.status,
                 "goal_reached": bool(record.goal_reached),
@@ -72,7 +74,7 @@ def run(args: argparse.Namespace) -> None:
             vr = row["variance_reduction"]
             print(
                 f"b={budget} seed={seed} H={args.horizon} steps={len(row['plan_times'])} "
-                f"time={wall:.1f}s vr={vr} status={record.status}",
+                f"time={wall:.1f}s cpu={cpu:.1f}s vr={vr} status={record.status}",
                 flush=True,
             )
 
@@ -125,9 +127,10 @@ def micro(ks: list[int], m: int, repeats: int = 20) -> str:
 
 def _label(r: dict) -> str:
     upd = ", incremental trace" if r.get("trace_update", "rebuild") == "incremental" else ""
+    method = "" if r.get("method", "gp-pto") == "gp-pto" else f"{r['method']}, "
     if r["horizon"] is None:
-        return "full horizon" + upd
-    return f"H = {r['horizon']}, {r['tail_points']} tail points{upd}"
+        return method + "full horizon" + upd
+    return f"{method}H = {r['horizon']}, {r['tail_points']} tail points{upd}"
 
 
 def report(paths: list[str]) -> str:
@@ -139,8 +142,8 @@ def report(paths: list[str]) -> str:
     lines = [*(f"Measured on: {m}" for m in machines), ""]
     lines += [
         "| budget | planner | seeds | steps timed | per-step median | per-step mean | "
-        "episode time | variance reduction | goal reached |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+        "episode time | episode CPU | variance reduction | goal reached |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for key in sorted(groups, key=lambda k: (k[0], k[1], k[3] or 0)):
         rs = groups[key]
@@ -153,10 +156,13 @@ def report(paths: list[str]) -> str:
             else f"{np.mean([r['episode_time'] for r in rs]):.1f} s"
         )
         vr_s = f"{np.mean(vr):.4f}" if vr else "-"
+        cpus = [r["episode_cpu"] for r in rs if "episode_cpu" in r]
+        cpu = f"{np.mean(cpus):.1f} s" if cpus and not partial else "-"
         goal = "-" if partial else f"{sum(r['goal_reached'] for r in rs)}/{len(rs)}"
         lines.append(
             f"| {key[0]} | {key[2]} | {len(rs)} | {len(times)} | "
-            f"{1e3 * np.median(times):.0f} ms | {1e3 * np.mean(times):.0f} ms | {ep} | {vr_s} | "
+            f"{1e3 * np.median(times):.0f} ms | {1e3 * np.mean(times):.0f} ms | {ep} | {cpu} | "
+            f"{vr_s} | "
             f"{goal} |"
         )
     # paired comparison at equal (budget, seed): full horizon against each receding horizon
@@ -194,6 +200,7 @@ def main() -> None:
     ap.add_argument("--budgets", type=int, nargs="+", default=[60, 100])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--sigma", type=float, default=0.5)
+    ap.add_argument("--method", default="gp-pto", help="gp-pto, gp-pto-joint or gp-pto-offline")
     ap.add_argument("--horizon", type=int, default=None)
     ap.add_argument("--tail-points", type=int, default=8)
     ap.add_argument("--max-steps", type=int, default=None)

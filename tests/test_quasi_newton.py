@@ -188,3 +188,35 @@ def test_a_user_clamp_is_refused_with_advice():
     dyn = CasadiDynamics(lambda x, u: x + u, n=2, m=2, clamp=lambda u: np.clip(u, -0.1, 0.1))
     with pytest.raises(ProblemError, match="clamp_control"):
         optimize(dyn, GoalTerm((1, 1)), np.zeros(2), np.zeros((5, 2)), _settings())
+
+
+def test_projected_lbfgs_on_a_box_qp_and_rosenbrock():
+    """The minimiser itself: a convex quadratic on a box against cvxpy (several bounds bind),
+    and the Rosenbrock valley without bounds."""
+    from aippms_opt.optim.quasi_newton import projected_lbfgs
+
+    rng = np.random.default_rng(5)
+    n = 25
+    M = rng.normal(size=(n, n))
+    H, c = M @ M.T + 0.5 * np.eye(n), 3.0 * rng.normal(size=n)
+    box = [(-0.5, 0.5)] * 20 + [(None, None)] * 5
+    res = projected_lbfgs(
+        lambda x: (0.5 * x @ H @ x + c @ x, H @ x + c), np.zeros(n), box, gtol=1e-10,
+        ftol=0.0, max_iters=5000,
+    )  # fmt: skip
+    X = cp.Variable(n)
+    cp.Problem(cp.Minimize(0.5 * cp.quad_form(X, H) + c @ X), [cp.abs(X[:20]) <= 0.5]).solve(
+        solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12
+    )
+    assert "PROJECTED GRADIENT" in res.message or "REDUCTION" in res.message  # no decrease left
+    assert (np.abs(res.x[:20]) <= 0.5).all() and (np.abs(res.x[:20]) == 0.5).sum() >= 3
+    np.testing.assert_allclose(res.x, X.value, atol=1e-6)
+
+    def rosen(x):
+        a, b = x
+        return (1 - a) ** 2 + 100 * (b - a * a) ** 2, np.array(
+            [-2 * (1 - a) - 400 * a * (b - a * a), 200 * (b - a * a)]
+        )
+
+    res = projected_lbfgs(rosen, np.array([-1.2, 1.0]), None, gtol=1e-10, ftol=0.0, max_iters=500)
+    np.testing.assert_allclose(res.x, [1.0, 1.0], atol=1e-6)

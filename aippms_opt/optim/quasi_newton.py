@@ -22,7 +22,10 @@ The variables are the controls in the descent metric's units, ``sqrt(Rn) u`` (``
 controls; on a domain ``L`` times the unit square the planners pass ``Rn = 1 / L^2``, so the
 iterates are the unit square's, scaled).
 
-The minimiser is scipy's L-BFGS-B (limited-memory BFGS, ``memory`` pairs), stopped by
+The minimiser is a projected L-BFGS on the box of the bounds (:func:`projected_lbfgs`;
+limited-memory BFGS, ``memory`` pairs, on the variables not held at a bound; it replaced
+scipy's L-BFGS-B, whose fixed cost per call, about 20 ms on a loaded 2-core machine, exceeded
+the few evaluations of an online plan), stopped by
 
 * the projected gradient's largest entry below ``kkt_tol`` times that of the first gradient
   (at least 1) ("converged", a KKT point),
@@ -49,7 +52,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 
 from aippms_opt.errors import ProblemError
 from aippms_opt.optim.dynamics import (
@@ -70,7 +72,14 @@ from aippms_opt.optim.pto import (
     _adopt,
 )
 
-__all__ = ["ControlLimits", "control_limits", "lbfgs_descent", "adjoint_gradient"]
+__all__ = [
+    "ControlLimits",
+    "LBFGSResult",
+    "control_limits",
+    "lbfgs_descent",
+    "projected_lbfgs",
+    "adjoint_gradient",
+]
 
 #: Relative decrease of the objective per iteration below which L-BFGS-B stops ("stalled").
 FTOL = 1e-15
@@ -241,6 +250,106 @@ class _Run:
             self.best = (J, x, u, terms, objective, it)
 
 
+@dataclass(frozen=True)
+class LBFGSResult:
+    """The end of a :func:`projected_lbfgs` run: the last iterate ``x``, its gradient ``jac``
+    and why it stopped (``message``: "PROJECTED GRADIENT", "REDUCTION", "LINE SEARCH",
+    "ITERATIONS" or "CALLBACK")."""
+
+    x: np.ndarray
+    jac: np.ndarray
+    message: str
+
+
+def _limits(bounds, n: int) -> tuple[np.ndarray, np.ndarray]:
+    if bounds is None:
+        return np.full(n, -np.inf), np.full(n, np.inf)
+    lo = np.array([-np.inf if b[0] is None else b[0] for b in bounds], dtype=float)
+    hi = np.array([np.inf if b[1] is None else b[1] for b in bounds], dtype=float)
+    return lo, hi
+
+
+def projected_lbfgs(
+    fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    x0: np.ndarray,
+    bounds,
+    *,
+    memory: int = 10,
+    gtol: float = 1e-6,
+    ftol: float = FTOL,
+    max_iters: int = 1000,
+    max_backtracks: int = 20,
+    callback: Callable[[np.ndarray], Any] | None = None,
+) -> LBFGSResult:
+    """Minimise ``fun(x) -> (value, gradient)`` over the box ``bounds`` (pairs, None for no
+    bound) by projected L-BFGS (Bertsekas' projected quasi-Newton step on the free variables).
+
+    Each iteration: the variables at a bound whose gradient points outwards are held; the
+    two-loop recursion over the last ``memory`` curvature pairs gives the direction on the
+    others (a steepest-descent step when it is not a descent direction, memory dropped); a
+    backtracking Armijo search along the projected path ``clip(x + t d)`` from ``t = 1`` (the
+    first iteration: a step of unit length, as scipy's L-BFGS-B) with quadratic interpolation.
+    Stops when the projected gradient's largest entry is at most ``gtol``, when an iteration
+    lowers the value by at most ``ftol`` relative, after ``max_iters`` iterations, when the
+    search fails, or when ``callback(x)`` raises ``StopIteration``. Exceptions of ``fun`` pass
+    through. Written for the budgets of online planning (a few evaluations a call), where
+    scipy's L-BFGS-B cost more outside the evaluations than the evaluations themselves.
+    """
+    lo, hi = _limits(bounds, len(x0))
+    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    f, g = fun(x)
+    pairs: list[tuple[np.ndarray, np.ndarray, float]] = []
+    for _ in range(max_iters):
+        if float(np.abs(np.clip(x - g, lo, hi) - x).max(initial=0.0)) <= gtol:
+            return LBFGSResult(x, g, "CONVERGENCE: NORM OF PROJECTED GRADIENT <= PGTOL")
+        held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+        q = np.where(held, 0.0, g)
+        alphas = []
+        for s_i, y_i, r_i in reversed(pairs):
+            a = r_i * float(s_i @ q)
+            alphas.append(a)
+            q = q - a * y_i
+        if pairs:
+            s_i, y_i, _ = pairs[-1]
+            q = q * (float(s_i @ y_i) / float(y_i @ y_i))
+        for (s_i, y_i, r_i), a in zip(pairs, reversed(alphas), strict=True):
+            q = q + (a - r_i * float(y_i @ q)) * s_i
+        d = -np.where(held, 0.0, q)
+        slope = float(g @ d)
+        if not pairs or slope >= 0.0:
+            pairs.clear()
+            d = -np.where(held, 0.0, g)
+            slope = float(g @ d)
+        t = 1.0 if pairs else 1.0 / max(float(np.linalg.norm(d)), 1e-300)
+        for _ in range(max_backtracks):
+            x_new = np.clip(x + t * d, lo, hi)
+            f_new, g_new = fun(x_new)
+            decrease = float(g @ (x_new - x))
+            if math.isfinite(f_new) and f_new <= f + 1e-4 * decrease:
+                break
+            # the minimiser of the quadratic through f, the slope and f_new, within [0.1, 0.5] t
+            curve = f_new - f - t * slope
+            step = -slope * t * t / (2.0 * curve) if math.isfinite(curve) and curve > 0 else 0.0
+            t = min(max(step, 0.1 * t), 0.5 * t)
+        else:
+            return LBFGSResult(x, g, "ABNORMAL: LINE SEARCH FAILED")
+        s_k, y_k = x_new - x, g_new - g
+        sy = float(s_k @ y_k)
+        if sy > 1e-10 * float(y_k @ y_k):
+            pairs.append((s_k, y_k, 1.0 / sy))
+            del pairs[:-memory]
+        f_old = f
+        x, f, g = x_new, f_new, g_new
+        if callback is not None:
+            try:
+                callback(x)
+            except StopIteration:
+                return LBFGSResult(x, g, "STOP: CALLBACK")
+        if f_old - f <= ftol * max(abs(f_old), abs(f), 1.0):
+            return LBFGSResult(x, g, "CONVERGENCE: REL_REDUCTION_OF_F <= FACTR*EPSMCH")
+    return LBFGSResult(x, g, "STOP: TOTAL NO. OF ITERATIONS REACHED LIMIT")
+
+
 def _projected_gradient(g: np.ndarray, w: np.ndarray, bounds) -> float:
     """Largest entry of the projected gradient (L-BFGS-B's stationarity measure)."""
     if bounds is None:
@@ -380,19 +489,16 @@ def lbfgs_descent(
         stop_status = None
         res = None
         try:
-            res = minimize(
+            res = projected_lbfgs(
                 prob,
                 w.ravel(),
-                jac=True,
-                method="L-BFGS-B",
-                bounds=bounds,
+                bounds,
+                memory=int(s.memory),
+                gtol=gtol,
+                ftol=FTOL,
+                max_iters=max(int(s.max_iters), 1),
                 callback=on_iteration if s.max_iters > 0 else None,
-                options=dict(
-                    maxcor=int(s.memory), ftol=FTOL, gtol=gtol,
-                    maxfun=max(run.budget - run.n_evals, 1) + 20, maxiter=max(int(s.max_iters), 1),
-                    maxls=20,
-                ),
-            )  # fmt: skip
+            )
         except _Stop as stop:
             stop_status = stop.status
         if s.max_iters == 0:

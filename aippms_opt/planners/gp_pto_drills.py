@@ -252,16 +252,20 @@ class SelectionDrills(DrillStrategy):
         # The initial plan starts without drills on the longest horizon; its drill count comes
         # from the same selection rounds, after a first optimisation has spread the route (on the
         # straight line every reading is redundant with its neighbours and drills look too good).
-        J = world.value(objective, x, u)
-        used, history, statuses = 0, [J], []
+        # the start's value is the first optimisation's first record (no evaluation of its own)
+        J, terms = math.inf, None
+        used, history, statuses = 0, [], []
         budget = world.budget  # iterations (evaluations under descent="lbfgs")
         while used < budget:
             res = world.optimize(objective, u, budget=min(s.selection_every, budget - used))
             used += world.spent(res)
+            if not history:
+                J = res.history[0].value
+                history.append(J)
             history.extend(r.value for r in res.history[1:])
             statuses.append(res.status)
             improved = res.value < J - _TOL
-            x, u, objective, J = res.x, res.u, res.objective, min(res.value, J)
+            x, u, objective, terms, J = res.x, res.u, res.objective, res.terms, min(res.value, J)
             if used >= budget:
                 break
             sel = select_in_loop(context(x, objective), method, belief)
@@ -275,11 +279,11 @@ class SelectionDrills(DrillStrategy):
                 if n >= 1:
                     res2 = world.optimize(trial, sel.u, budget=n)
                     used += world.spent(res2)
-                    cand = (res2.value, res2.x, res2.u, res2.objective)
+                    cand = (res2.value, res2.x, res2.u, res2.objective, res2.terms)
                 else:
-                    cand = (sel.value, sel.x, sel.u, trial)
+                    cand = (sel.value, sel.x, sel.u, trial, None)
                 if cand[0] < J - _TOL:
-                    J, x, u, objective = cand
+                    J, x, u, objective, terms = cand
                     changed = True
                     changes += 1
                     history.append(J)
@@ -289,7 +293,7 @@ class SelectionDrills(DrillStrategy):
             "history": history,
             "status": statuses[-1] if statuses else "max_iters",
             "iterations": used,
-            "terms": world.term_values(objective, x, u),
+            "terms": dict(terms) if terms is not None else world.term_values(objective, x, u),
             "start": start,
             "sensor_selection": method,
             "selection_rounds": rounds,
