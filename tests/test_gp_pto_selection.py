@@ -13,7 +13,12 @@ from aippms_opt.gp import GPBelief
 from aippms_opt.optim import CallableTerm, SingleIntegrator
 from aippms_opt.planners import make_planner
 from aippms_opt.planners.base import RoverState
-from aippms_opt.planners.gp_pto import GPPTOPlanner, gp_pto_horizon, straight_controls
+from aippms_opt.planners.gp_pto import (
+    GPPTOPlanner,
+    GPPTOSettings,
+    gp_pto_horizon,
+    straight_controls,
+)
 from aippms_opt.planners.gp_pto_selection import (
     SelectionContext,
     resample_controls,
@@ -210,3 +215,68 @@ def test_rover_state_helper_is_consistent():
     pos = np.asarray(facts.start, dtype=float)
     plan = planner.plan(RoverState(pos, 0.0, facts.budget, 0, pos[None]), GPBelief())
     np.testing.assert_allclose(plan.info["trajectory"][0], pos)
+
+
+def test_quasi_newton_budgets_of_the_settings_and_the_bent_cold_start():
+    from aippms_opt.planners.gp_pto_pipeline import bend
+
+    s = GPPTOSettings(descent="lbfgs", max_evals=8, first_evals=400, coarse_steps=3,
+                      coarse_evals=150)  # fmt: skip
+    warm, cold = s.pto(), s.pto(cold=True)
+    assert (warm.max_evals, warm.max_iters, warm.coarse_steps, warm.coarse_evals) == (8, 8, 1, 0)
+    assert (cold.max_evals, cold.max_iters, cold.coarse_steps, cold.coarse_evals) == (
+        400, 400, 3, 150,
+    )  # fmt: skip
+    assert GPPTOSettings(descent="lbfgs", max_evals=7).pto(cold=True).max_evals == 7
+    assert GPPTOSettings(max_iters=30).pto(cold=True).max_iters == 30  # paper's descent: iterations
+    for bad in ({"max_evals": 0}, {"first_evals": 0}, {"coarse_steps": 0}, {"coarse_evals": -1}):
+        with pytest.raises(PlannerError, match=next(iter(bad))):
+            GPPTOSettings(**bad)
+    # the bend keeps every speed and moves the end by O(angle^2): closed form for a straight line
+    u = np.tile([0.06, 0.08], (10, 1))
+    b = bend(u, 0.02)
+    np.testing.assert_allclose(np.linalg.norm(b, axis=1), 0.1, rtol=1e-15)
+    np.testing.assert_allclose(b.sum(axis=0), np.cos(0.02) * u.sum(axis=0), rtol=1e-14)
+    mid = b[:5].sum(axis=0)  # the first half leaves the line by 5 steps of 0.1 sin(0.02)
+    lateral = abs(mid[0] * u[0, 1] - mid[1] * u[0, 0]) / 0.1
+    assert lateral == pytest.approx(5 * 0.1 * np.sin(0.02), rel=1e-12)
+
+
+def test_a_joint_plan_keeps_its_evaluation_budget():
+    """Under descent="lbfgs" a plan's optimisations (selection rounds' re-optimisations
+    included) take at most ``first_evals`` evaluations from a cold start, ``max_evals`` after."""
+    from aippms_opt.planners import gp_pto_pipeline
+
+    spent: list[int] = []
+    step = gp_pto_pipeline.optimiser_step
+
+    def counting(settings):
+        run = step(settings)
+
+        def wrapped(*args, **kwargs):
+            res = run(*args, **kwargs)
+            spent.append(res.evaluations)
+            return res
+
+        return wrapped
+
+    gp_pto_pipeline.optimiser_step = counting
+    try:
+        planner = make_planner("gp-pto-joint", init="line", first_evals=60, max_evals=5,
+                               selection_every=25)  # fmt: skip
+        per_plan = []
+        orig = planner._plan
+
+        def plan(state, belief):
+            spent.clear()
+            out = orig(state, belief)
+            per_plan.append(sum(spent))
+            return out
+
+        planner._plan = plan
+        record = run_episode(RoverProblem(budget=25.0, sigma_s=0.5, seed=3), planner)
+    finally:
+        gp_pto_pipeline.optimiser_step = step
+    assert record.goal_reached
+    assert 0 < per_plan[0] <= 60 and per_plan[0] > 5
+    assert all(0 < n <= 5 for n in per_plan[1:-1] if n)

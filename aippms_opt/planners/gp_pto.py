@@ -269,7 +269,7 @@ class GPPTOPlanner(Planner):
 
         if uses_global_start(world, start):
             family = start_family(world, u, drills, start, fractions, route_obstacles=routes)
-            outcome = plan_from_candidates(world, family, run)
+            outcome = plan_from_candidates(horizon.view(world, len(u)), family, run)
         else:
             outcome = run(u, drills, start)
         outcome = after_optimisation(world, outcome)

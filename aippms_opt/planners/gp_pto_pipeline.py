@@ -428,7 +428,8 @@ def plan_from_candidates(
     world: PlanWorld, candidates: Sequence[StartCandidate], run: RunPlan
 ) -> PlanOutcome:
     """The global start (:func:`~aippms_opt.planners.global_start.choose_start`): every
-    candidate valued on the plan's objective with its drills, ``run`` from the best
+    candidate valued on the plan's objective with its drills (``world.value``: the horizon's
+    view of the world, :meth:`PlanWorld.value`), ``run`` from the best
     ``init_keep``, the plan of lowest objective kept (the best candidate itself when no run
     improves on it). ``info["global_start"]`` says what was chosen."""
     objectives: dict[tuple[int, ...], Objective] = {}
@@ -439,11 +440,11 @@ def plan_from_candidates(
         return objectives[drills]
 
     def value(c: StartCandidate) -> float:
-        return objective(c.drills).value(world.dynamics.rollout(world.x0, c.u), c.u)
+        return world.value(objective(c.drills), world.dynamics.rollout(world.x0, c.u), c.u)
 
     def descend(c: StartCandidate) -> tuple[float, np.ndarray, PlanOutcome]:
         outcome = run(c.u, c.drills, c.label)
-        return objective(outcome.drills).value(outcome.x, outcome.u), outcome.u, outcome
+        return world.value(objective(outcome.drills), outcome.x, outcome.u), outcome.u, outcome
 
     choice = choose_start(candidates, value, descend, keep=world.settings.init_keep)
     if choice.descended:
@@ -451,7 +452,7 @@ def plan_from_candidates(
     else:
         c = choice.start
         x = world.dynamics.rollout(world.x0, c.u)
-        terms = objective(c.drills).term_values(x, c.u)
+        terms = world.term_values(objective(c.drills), x, c.u)
         info = {"history": [choice.value], "status": "start_kept", "iterations": 0}
         info.update({"terms": dict(terms), "start": c.label, "drill_proposals": 0})
         outcome = PlanOutcome(x, c.u, c.drills, {**info, "drills_accepted": 0})

@@ -379,6 +379,10 @@ class FullHorizon:
         """The optimised plan from the unit-step start ``(u, drills)``."""
         return strategy.optimise(world, u, drills, start)
 
+    def view(self, world: PlanWorld, T: int) -> PlanWorld:
+        """The world as plans of ``T`` steps are valued: the world itself."""
+        return world
+
 
 class RecedingHorizon:
     """The next ``window`` steps in detail, the rest as ``tail_points`` macro-steps (module
@@ -395,6 +399,14 @@ class RecedingHorizon:
     def __init__(self, window: int, tail_points: int) -> None:
         self.window, self.tail_points = int(window), int(tail_points)
 
+    def view(self, world: PlanWorld, T: int) -> PlanWorld:
+        """The world as plans of ``T`` steps are valued: its coarse view (:class:`CoarseWorld`)
+        when ``T`` exceeds the window, else the world itself."""
+        if T <= self.window:
+            return world
+        fields = {f.name: getattr(world, f.name) for f in dataclasses.fields(PlanWorld)}
+        return CoarseWorld(**fields, window=self.window, tail_points=self.tail_points)
+
     def plan(
         self,
         world: PlanWorld,
@@ -407,9 +419,7 @@ class RecedingHorizon:
         if len(u) <= self.window:
             return strategy.optimise(world, u, drills, start)
         if not isinstance(strategy, PerturbationDrills):
-            fields = {f.name: getattr(world, f.name) for f in dataclasses.fields(PlanWorld)}
-            view = CoarseWorld(**fields, window=self.window, tail_points=self.tail_points)
-            out = strategy.optimise(view, u, drills, start)
+            out = strategy.optimise(self.view(world, len(u)), u, drills, start)
             c = coarsen(out.u, out.drills, self.window, self.tail_points)
             out.info.update(horizon=self.window, tail=c.h[c.window :].astype(int).tolist())
             return out

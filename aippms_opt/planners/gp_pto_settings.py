@@ -123,7 +123,7 @@ class GPPTOSettings:
         ``q * 121 / |domain|``: the lattice trace's weight at the paper's n = 11).
     selection_every : int
         Optimiser iterations between selection rounds, at most (25; a round also follows
-        convergence).
+        convergence). Under ``descent="lbfgs"`` evaluations, as are ``selection_iters``.
     selection_iters : int
         Re-optimisation iterations of a proposed drill set before it is judged (5).
     max_subsets : int
