@@ -270,7 +270,7 @@ def test_options_from_the_command_line_and_bad_settings():
         with pytest.raises(PlannerError, match="tail_points must be"):
             GPPTOSettings(tail_points=bad)
     with pytest.raises(PlannerError, match="descent='unconstrained' or 'lbfgs'"):
-        GPPTOSettings(horizon=20, descent="sqp")
+        GPPTOSettings(horizon=20, descent="sqp", solver="clarabel")
     with pytest.raises(PlannerError, match="drill_payment='end'"):
         GPPTOSettings(horizon=20, drill_payment="slack")
     with pytest.raises(PlannerError, match="trace_update must be one of"):
