@@ -311,17 +311,18 @@ class GPPTOJointPlanner(GPPTOPlanner):
     sensing, optimised"): ``sensor_selection="greedy"`` (lazy greedy from zero drills plus swaps,
     inside the loop, changes judged after re-optimisation), ``variance_objective="integrated"``
     (the closed-form integral of the posterior variance, the quantity the evaluation grid
-    approximates), and the quasi-Newton descent (``descent="lbfgs"``: L-BFGS-B on the controls,
-    the speed limit as bounds, docs/method.md §3) with a budget in evaluations: ``first_evals =
-    400`` for the first plan, its first ``coarse_evals = 150`` on controls held for
-    ``coarse_steps = 3`` steps, and ``max_evals = 8`` for every later plan, which starts from
-    the rest of the last one; ``selection_every = 200`` evaluations between selection rounds, so
-    the first plan chooses the drills once its route has spread, and the later plans keep them
-    (shifted). The boundary penalty weighs ``boundary_c = 1000`` (the paper's 1e5 is too stiff
-    for the curvature pairs; the plans still stay in the domain). BENCHMARKS.md ("Performance")
-    measures it against the paper's descent (``-O descent=unconstrained``). Drills are paid by
-    resampling the route (``drill_payment`` is not used). Every setting can be overridden
-    (``-O``).
+    approximates), the quasi-Newton descent (``descent="lbfgs"``: L-BFGS-B on the controls, the
+    speed limit as bounds, docs/method.md §3) with a budget in evaluations, ``first_evals = 50``
+    for a plan from a cold start (each descent of the global start) and ``max_evals = 3`` for
+    every later plan, which starts from the rest of the last one, ``selection_every = 30``
+    evaluations between selection rounds (so the first plan chooses the drills once its route
+    has spread, and the later plans keep them, shifted), and the global start (``init =
+    "coverage"``). The boundary penalty weighs ``boundary_c = 1000`` (the paper's 1e5 is too
+    stiff for the curvature pairs; the plans still stay in the domain). Chosen on the
+    development worlds 1-8; BENCHMARKS.md ("Real-time GP-PTO") measures it against the paper's
+    descent (``-O descent=unconstrained -O selection_every=25 -O boundary_c=1e5``) on others.
+    Drills are paid by resampling the route (``drill_payment`` is not used). Every setting can
+    be overridden (``-O``).
     """
 
     name = "gp-pto-joint"
@@ -329,11 +330,9 @@ class GPPTOJointPlanner(GPPTOPlanner):
         sensor_selection="greedy",
         variance_objective="integrated",
         descent="lbfgs",
-        max_evals=8,
-        first_evals=400,
-        coarse_steps=3,
-        coarse_evals=150,
-        selection_every=200,
+        max_evals=3,
+        first_evals=50,
+        selection_every=30,
         boundary_c=1000.0,
         line_search="expand",
         min_move=1e-6,
