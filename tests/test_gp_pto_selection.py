@@ -218,7 +218,7 @@ def test_rover_state_helper_is_consistent():
 
 
 def test_quasi_newton_budgets_of_the_settings_and_the_bent_cold_start():
-    from aippms_opt.planners.gp_pto_pipeline import bend
+    from aippms_opt.planners.budget import bend
 
     s = GPPTOSettings(descent="lbfgs", max_evals=8, first_evals=400, coarse_steps=3,
                       coarse_evals=150)  # fmt: skip

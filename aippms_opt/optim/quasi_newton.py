@@ -151,7 +151,17 @@ class _Stop(Exception):
 class _Problem:
     """The function and gradient of one stage (coarse or full) over a fixed objective."""
 
-    def __init__(self, dynamics, objective, x0, T, block, limits, run, scale) -> None:
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        objective: Objective,
+        x0: np.ndarray,
+        T: int,
+        block: int,
+        limits: Any,
+        run: _Run,
+        scale: float,
+    ) -> None:
         self.dynamics, self.objective, self.x0, self.T = dynamics, objective, x0, T
         self.block, self.limits, self.run = block, limits, run
         self.m = dynamics.m
@@ -162,7 +172,8 @@ class _Problem:
         # steps takes its smallest radius)
         self.cap: Any = limits.cap
         if isinstance(limits.cap, str):  # "per step"
-            self.cap = np.minimum.reduceat(np.asarray(dynamics.ball_radii(T), float), self.starts)
+            radii = np.asarray(getattr(dynamics, "ball_radii")(T), float)  # noqa: B009
+            self.cap = np.minimum.reduceat(radii, self.starts)
         if self.cap is not None:
             self.cap = self.cap * scale
 
@@ -242,7 +253,15 @@ class _Run:
         self.best: tuple | None = None
         self.iteration = 0
 
-    def offer(self, J, x, u, terms, objective, it: int | None = None) -> None:
+    def offer(
+        self,
+        J: float,
+        x: np.ndarray,
+        u: np.ndarray,
+        terms: dict[str, float],
+        objective: Objective,
+        it: int | None = None,
+    ) -> None:
         if self.best is None or J < self.best[0]:
             # a point evaluated during iteration i + 1 (its line search) or adopted at its end
             if it is None:
@@ -261,7 +280,7 @@ class LBFGSResult:
     message: str
 
 
-def _limits(bounds, n: int) -> tuple[np.ndarray, np.ndarray]:
+def _limits(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     if bounds is None:
         return np.full(n, -np.inf), np.full(n, np.inf)
     lo = np.array([-np.inf if b[0] is None else b[0] for b in bounds], dtype=float)
@@ -272,7 +291,7 @@ def _limits(bounds, n: int) -> tuple[np.ndarray, np.ndarray]:
 def projected_lbfgs(
     fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
     x0: np.ndarray,
-    bounds,
+    bounds: Any,
     *,
     memory: int = 10,
     gtol: float = 1e-6,
@@ -350,7 +369,7 @@ def projected_lbfgs(
     return LBFGSResult(x, g, "STOP: TOTAL NO. OF ITERATIONS REACHED LIMIT")
 
 
-def _projected_gradient(g: np.ndarray, w: np.ndarray, bounds) -> float:
+def _projected_gradient(g: np.ndarray, w: np.ndarray, bounds: Any) -> float:
     """Largest entry of the projected gradient (L-BFGS-B's stationarity measure)."""
     if bounds is None:
         return float(np.abs(g).max(initial=0.0))
@@ -527,11 +546,13 @@ def lbfgs_descent(
                 status = "stalled"
                 # L-BFGS-B can stall with a poor memory next to a bound; a restart from the
                 # best point with no memory goes on, until a restart itself makes no progress
-                gain = stage_best - run.best[0]  # type: ignore[index]
-                progressed = gain > 10.0 * FTOL * max(1.0, abs(run.best[0]))  # type: ignore[index]
+                best = run.best
+                assert best is not None  # the stage evaluated its start
+                gain = stage_best - best[0]
+                progressed = gain > 10.0 * FTOL * max(1.0, abs(best[0]))
                 if progressed and run.n_evals < s.max_evals and run.iteration < s.max_iters:
-                    if run.best[4] is objective:
-                        u = run.best[2]
+                    if best[4] is objective:
+                        u = best[2]
                     coarse_left = max(coarse_left - (run.n_evals - stage_start), 0)
                     continue
             elif "ABNORMAL" in msg or "LINE SEARCH" in msg:

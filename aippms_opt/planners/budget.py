@@ -29,6 +29,8 @@ __all__ = [
     "reachable",
     "initial_plan",
     "warm_start_plan",
+    "bend",
+    "BEND",
 ]
 
 _TOL = 1e-9
@@ -167,3 +169,23 @@ def warm_start_plan(
     if T2 > T:
         u = np.vstack([u, np.zeros((T2 - T, 2))])
     return u, drills
+
+
+#: Heading change (radians) of the cold start's controls under ``descent="lbfgs"``
+#: (:func:`bend`).
+BEND = 0.02
+
+
+def bend(u: np.ndarray, angle: float = BEND) -> np.ndarray:
+    """Planar controls ``u [T, 2]`` turned by ``+angle`` in the first half and ``-angle`` in the
+    second: the same speeds (limits kept), the end moved by ``O(angle^2)``.
+
+    The straight line to the goal is often a symmetric saddle of the variance (the line from a
+    corner to the opposite one is the unit square's axis of symmetry): its gradient has no
+    component across the line, and a quasi-Newton descent from it stays on it. A small bend
+    breaks the symmetry.
+    """
+    T = len(u)
+    a = np.where(np.arange(T) < T // 2, angle, -angle)
+    c, s = np.cos(a), np.sin(a)
+    return np.column_stack((c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1]))

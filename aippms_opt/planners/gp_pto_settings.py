@@ -208,5 +208,5 @@ class GPPTOSettings:
             return opt if max_iters is None else dataclasses.replace(opt, max_iters=max_iters)
         evals = self.first_evals if cold and self.first_evals is not None else opt.max_evals
         evals = evals if max_iters is None else max_iters
-        coarse = {} if cold else {"coarse_steps": 1, "coarse_evals": 0}
-        return dataclasses.replace(opt, max_iters=evals, max_evals=evals, **coarse)
+        out = dataclasses.replace(opt, max_iters=evals, max_evals=evals)
+        return out if cold else dataclasses.replace(out, coarse_steps=1, coarse_evals=0)
