@@ -26,7 +26,7 @@ import numpy as np
 from machine import describe_machine
 
 import aippms_opt.optim.pto as pto_module
-import aippms_opt.planners.gp_pto as gp_pto_module
+import aippms_opt.planners.gp_pto_drills as gp_pto_drills_module
 from aippms_opt.gp_integrated import IntegratedVarianceObjective
 from aippms_opt.gp_objective import TraceObjective
 from aippms_opt.optim import Objective
@@ -127,7 +127,7 @@ class Spy:
         self._patch(pto_module, "_optimize", keep)
         self._patch(pto_module, "armijo_search", self._context("search"))
         self._patch(pto_module, "armijo_search", self._moves)
-        self._patch(gp_pto_module, "refine_drills", self._context("refine"))
+        self._patch(gp_pto_drills_module, "refine_drills", self._context("refine"))
         self._patch(Objective, "term_values_and_gradient", self._context("gradient"))
         for cls in (TraceObjective, IntegratedVarianceObjective):
             self._patch(cls, "_ensure_forward", self._count)
