@@ -31,6 +31,7 @@ ORDER = [
     "reliability",
     "blas_spread",
     "performance",
+    "realtime",
     "performance_horizon",
 ]
 

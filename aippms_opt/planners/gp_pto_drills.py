@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import abc
 import math
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -242,6 +243,7 @@ class SelectionDrills(DrillStrategy):
                 lattice=np.asarray(f.lattice),
                 spec_var=world.noise[0],
                 drill_var=world.noise[1],
+                evaluate=world.value,
             )
 
         rounds = changes = evaluations = 0
@@ -250,16 +252,22 @@ class SelectionDrills(DrillStrategy):
         # The initial plan starts without drills on the longest horizon; its drill count comes
         # from the same selection rounds, after a first optimisation has spread the route (on the
         # straight line every reading is redundant with its neighbours and drills look too good).
-        J = objective.value(x, u)
-        used, history, statuses = 0, [J], []
-        while used < s.max_iters:
-            res = world.optimize(objective, u, max_iters=min(s.selection_every, s.max_iters - used))
-            used += max(res.iterations, 1)
+        # the start's value is the first optimisation's first record (no evaluation of its own)
+        J: float = math.inf
+        terms: Mapping[str, float] | None = None
+        used, history, statuses = 0, list[float](), list[PTOStatus]()
+        budget = world.budget  # iterations (evaluations under descent="lbfgs")
+        while used < budget:
+            res = world.optimize(objective, u, budget=min(s.selection_every, budget - used))
+            used += world.spent(res)
+            if not history:
+                J = res.history[0].value
+                history.append(J)
             history.extend(r.value for r in res.history[1:])
             statuses.append(res.status)
             improved = res.value < J - _TOL
-            x, u, objective, J = res.x, res.u, res.objective, min(res.value, J)
-            if used >= s.max_iters:
+            x, u, objective, terms, J = res.x, res.u, res.objective, res.terms, min(res.value, J)
+            if used >= budget:
                 break
             sel = select_in_loop(context(x, objective), method, belief)
             rounds += 1
@@ -270,15 +278,15 @@ class SelectionDrills(DrillStrategy):
                 trial = objective.replace(
                     "variance", variance_term(objective).with_drills(sel.drills)
                 )
-                n = min(s.selection_iters, s.max_iters - used)
+                n = min(s.selection_iters, budget - used)
                 if n >= 1:
-                    res2 = world.optimize(trial, sel.u, max_iters=n)
-                    used += max(res2.iterations, 1)
-                    cand = (res2.value, res2.x, res2.u, res2.objective)
+                    res2 = world.optimize(trial, sel.u, budget=n)
+                    used += world.spent(res2)
+                    cand: tuple[Any, ...] = (res2.value, res2.x, res2.u, res2.objective, res2.terms)
                 else:
-                    cand = (sel.value, sel.x, sel.u, trial)
+                    cand = (sel.value, sel.x, sel.u, trial, None)
                 if cand[0] < J - _TOL:
-                    J, x, u, objective = cand
+                    J, x, u, objective, terms = cand
                     changed = True
                     changes += 1
                     history.append(J)
@@ -296,7 +304,7 @@ class SelectionDrills(DrillStrategy):
             status=statuses[-1] if statuses else PTOStatus.MAX_ITERATIONS,
             iterations=used,
             history=tuple(history),
-            terms=objective.term_values(x, u),
+            terms=dict(terms) if terms is not None else world.term_values(objective, x, u),
             drill_proposals=rounds,
             drills_accepted=changes,
             selection=selection,

@@ -57,7 +57,7 @@ from aippms_opt.optim import ObjectiveTerm, PTOSettings, SingleIntegrator, optim
 from aippms_opt.optim.constraints import ConstraintTerm
 from aippms_opt.optim.pto import PTOResult
 from aippms_opt.planners.base import Plan, RoverState, noise_variances
-from aippms_opt.planners.budget import gp_pto_horizon, initial_plan, warm_start_plan
+from aippms_opt.planners.budget import bend, gp_pto_horizon, initial_plan, warm_start_plan
 from aippms_opt.planners.global_start import StartCandidate, choose_start, start_candidates
 from aippms_opt.planners.gp_pto_diagnostics import (
     START_KEPT,
@@ -205,18 +205,54 @@ class PlanWorld:
         """Steps affordable with ``n_drills`` drills from the energy left."""
         return gp_pto_horizon(self.left, n_drills, self.facts.step_cost, self.facts.drill_cost)
 
+    def cold(self) -> PlanWorld:
+        """This world for a plan from a cold start: the optimiser settings of
+        ``GPPTOSettings.pto(cold=True)`` (``first_evals`` and the coarse stage of
+        ``descent="lbfgs"``; the same settings otherwise)."""
+        return dataclasses.replace(
+            self, pto=scaled_pto(self.settings.pto(cold=True), self.facts.scale)
+        )
+
+    @property
+    def budget(self) -> int:
+        """The plan's optimiser budget: evaluations under ``descent="lbfgs"``, else
+        iterations."""
+        return self.pto.max_evals if self.pto.descent == "lbfgs" else self.pto.max_iters
+
+    def spent(self, result: PTOResult) -> int:
+        """What an optimiser run took of :attr:`budget` (at least 1)."""
+        used = result.evaluations if self.pto.descent == "lbfgs" else result.iterations
+        return max(used, 1)
+
+    def term_values(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> dict[str, float]:
+        """The terms of ``objective`` at the unit-step plan ``(x, u)`` as the plan's optimiser
+        sees them (here the objective's own; the receding horizon's coarse view overrides it)."""
+        return objective.term_values(x, u)
+
+    def value(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> float:
+        """The sum of :meth:`term_values` (what the drill strategies compare)."""
+        return objective.value(x, u)
+
     def optimize(
         self,
         objective: Objective,
         u: np.ndarray,
         *,
         max_iters: int | None = None,
+        budget: int | None = None,
         perturb: Any = None,
         dynamics: Dynamics | None = None,
     ) -> PTOResult:
         """Run the optimiser step from ``u`` with the plan's scaled settings and constraints
-        (``max_iters`` overrides the plan's iteration budget, ``dynamics`` the unit-step model)."""
-        pto = self.pto if max_iters is None else dataclasses.replace(self.pto, max_iters=max_iters)
+        (``max_iters`` overrides the plan's iteration cap, ``budget`` its :attr:`budget`,
+        ``dynamics`` the unit-step model)."""
+        pto = self.pto
+        if budget is not None and pto.descent == "lbfgs":
+            pto = dataclasses.replace(pto, max_iters=budget, max_evals=budget)
+        elif budget is not None:
+            max_iters = budget
+        if max_iters is not None:
+            pto = dataclasses.replace(pto, max_iters=max_iters)
         return self.step(
             self.dynamics if dynamics is None else dynamics,
             objective,
@@ -294,7 +330,8 @@ def cold_start(
     """The initial plan without a last plan (extension point): the constant-speed line to the
     goal with drills at ``fractions`` of it (:func:`~aippms_opt.planners.budget.initial_plan`);
     with obstacles (and ``route_obstacles``) fewer drills until the detour round them fits, and
-    the line bent round them."""
+    the line bent round them. Under ``descent="lbfgs"`` the line is slightly bent
+    (:func:`bend`)."""
     f, x0, goal = world.facts, world.x0, world.goal
     while True:
         u, drills = initial_plan(
@@ -307,7 +344,7 @@ def cold_start(
             max_speed=f.max_speed,
         )
         if not route_obstacles or not f.obstacles or len(u) == 0:
-            return u, drills
+            return (bend(u) if world.settings.descent == "lbfgs" else u), drills
         # round the obstacles: fewer drills until the detour fits, then bend the line
         detour = path_length(route(x0, goal, f))
         if not fractions or len(u) * f.max_speed >= detour - _TOL:
@@ -384,7 +421,8 @@ def plan_from_candidates(
     world: PlanWorld, candidates: Sequence[StartCandidate], run: RunPlan
 ) -> PlanOutcome:
     """The global start (:func:`~aippms_opt.planners.global_start.choose_start`): every
-    candidate valued on the plan's objective with its drills, ``run`` from the best
+    candidate valued on the plan's objective with its drills (``world.value``: the horizon's
+    view of the world, :meth:`PlanWorld.value`), ``run`` from the best
     ``init_keep``, the plan of lowest objective kept (the best candidate itself when no run
     improves on it). Its diagnostics' ``global_start`` says what was chosen."""
     objectives: dict[tuple[int, ...], Objective] = {}
@@ -395,11 +433,11 @@ def plan_from_candidates(
         return objectives[drills]
 
     def value(c: StartCandidate) -> float:
-        return objective(c.drills).value(world.dynamics.rollout(world.x0, c.u), c.u)
+        return world.value(objective(c.drills), world.dynamics.rollout(world.x0, c.u), c.u)
 
     def descend(c: StartCandidate) -> tuple[float, np.ndarray, PlanOutcome]:
         outcome = run(c.u, c.drills, c.label)
-        return objective(outcome.drills).value(outcome.x, outcome.u), outcome.u, outcome
+        return world.value(objective(outcome.drills), outcome.x, outcome.u), outcome.u, outcome
 
     choice = choose_start(candidates, value, descend, keep=world.settings.init_keep)
     if choice.descended:
@@ -407,7 +445,7 @@ def plan_from_candidates(
     else:
         c = choice.start
         x = world.dynamics.rollout(world.x0, c.u)
-        terms = objective(c.drills).term_values(x, c.u)
+        terms = world.term_values(objective(c.drills), x, c.u)
         kept = PlanDiagnostics(c.label, START_KEPT, 0, (choice.value,), terms)
         outcome = PlanOutcome(x, c.u, c.drills, kept)
     chosen = GlobalStartDiagnostics(

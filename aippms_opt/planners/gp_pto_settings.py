@@ -106,7 +106,7 @@ class GPPTOSettings:
         ``q * 121 / |domain|``: the lattice trace's weight at the paper's n = 11).
     selection_every : int
         Optimiser iterations between selection rounds, at most (25; a round also follows
-        convergence).
+        convergence). Under ``descent="lbfgs"`` evaluations, as are ``selection_iters``.
     selection_iters : int
         Re-optimisation iterations of a proposed drill set before it is judged (5).
     max_subsets : int
@@ -116,8 +116,9 @@ class GPPTOSettings:
         in detail and the rest of the affordable steps as ``tail_points`` macro-steps to the goal
         (:mod:`aippms_opt.planners.gp_pto_receding`); the budget rule is unchanged and with at most
         ``horizon`` steps left the planner is the full-horizon one. None (the default): always the
-        full horizon. Needs ``sensor_selection="perturbation"``, ``descent="unconstrained"`` and
-        ``drill_payment="end"``.
+        full horizon. Needs ``descent="unconstrained"`` or ``"lbfgs"`` (and, with
+        ``sensor_selection="perturbation"``, ``drill_payment="end"``); the selection rounds of
+        the other drill strategies value the coarse plan.
     tail_points : int
         Macro-steps of the tail with ``horizon`` (8).
     trace_update : str
@@ -126,12 +127,20 @@ class GPPTOSettings:
         readings) or ``"incremental"`` (a bordered update by the new readings,
         :meth:`~aippms_opt.gp_objective.TraceObjective.extended`, ``O(k^2 + k q)`` per reading;
         the same numbers to round-off). Lattice objective only.
+    first_evals : int or None
+        ``descent="lbfgs"``: evaluations of value and gradient of a plan from a cold start (None:
+        ``max_evals``, the budget of every other plan). Under ``descent="lbfgs"`` a plan's budget
+        is evaluations: ``max_iters`` is set to them (an iteration takes at least one), and the
+        optimiser's coarse stage (``coarse_steps``, ``coarse_evals``) runs in cold-start plans
+        only (:meth:`pto`).
     optimiser : PTOSettings
         The optimiser's settings (``max_iters``, ``solver``, ``solver_options``, ``descent``,
-        ``domain``, ``line_search``, ``min_move``, ...; see :class:`~aippms_opt.optim.PTOSettings`).
-        Under GP-PTO a constrained descent (``"constrained"``, ``"sqp"``) also puts the speed
-        limit and, with obstacles, the discs into the descent QP, so it needs a ``solver`` that
-        takes a norm ball, e.g. "osqp", "piqp".
+        ``domain``, ``line_search``, ``min_move``, ``max_evals``, ...; see
+        :class:`~aippms_opt.optim.PTOSettings`). Under GP-PTO a constrained descent
+        (``"constrained"``, ``"sqp"``) also puts the speed limit and, with obstacles, the discs
+        into the descent QP, so it needs a ``solver`` that takes a norm ball, e.g. "osqp",
+        "piqp". ``"lbfgs"`` (L-BFGS-B on the controls, the speed limit as bounds,
+        :mod:`aippms_opt.optim.quasi_newton`) also takes the receding horizon.
     """
 
     q: float = setting(1.0, Number(0.0, strict_min=True))
@@ -155,6 +164,7 @@ class GPPTOSettings:
     init: str = setting("line", Choice(INITS))
     init_keep: int = setting(3, Integer(1))
     init_every: int = setting(0, Integer(0))
+    first_evals: int | None = setting(None, Optional(Integer(1), "max_evals"))
     optimiser: PTOSettings = nested(PTOSettings)
 
     def __init__(self, **values: Any) -> None:
@@ -169,19 +179,12 @@ class GPPTOSettings:
         H = self.horizon
         if H is not None:
             require(
-                self.sensor_selection == "perturbation",
-                f"horizon={H} needs sensor_selection='perturbation' (got "
-                f"{self.sensor_selection!r}): the selection rounds plan the full horizon only. "
-                "Set sensor_selection='perturbation' (gp-pto-joint: -O "
-                "sensor_selection=perturbation) or leave horizon unset.",
+                self.descent in ("unconstrained", "lbfgs"),
+                f"horizon={H} needs descent='unconstrained' or 'lbfgs' (got {self.descent!r}); "
+                "the constrained descents know the unit-step integrator only.",
             )
             require(
-                self.descent == "unconstrained",
-                f"horizon={H} needs descent='unconstrained' (got {self.descent!r}); the "
-                "constrained descent knows the unit-step integrator only.",
-            )
-            require(
-                self.drill_payment == "end",
+                self.sensor_selection != "perturbation" or self.drill_payment == "end",
                 f"horizon={H} pays drills from the tail's end: use drill_payment='end' (got "
                 f"{self.drill_payment!r}).",
             )
@@ -192,8 +195,18 @@ class GPPTOSettings:
             "trace_update='rebuild'.",
         )
 
-    def pto(self, max_iters: int | None = None) -> PTOSettings:
-        """The optimiser settings (``max_iters`` overrides the plan's)."""
-        if max_iters is None:
-            return self.optimiser
-        return dataclasses.replace(self.optimiser, max_iters=max_iters)
+    def pto(self, max_iters: int | None = None, *, cold: bool = False) -> PTOSettings:
+        """The optimiser settings of a plan (``max_iters`` overrides the plan's; ``cold``: a
+        plan from a cold start).
+
+        Under ``descent="lbfgs"`` the budget is evaluations: ``max_evals`` (``first_evals`` when
+        ``cold``; ``max_iters`` overrides it), with the iteration cap set to it, and the coarse
+        stage in cold plans only. Other descents: the optimiser's settings as they are.
+        """
+        opt = self.optimiser
+        if opt.descent != "lbfgs":
+            return opt if max_iters is None else dataclasses.replace(opt, max_iters=max_iters)
+        evals = self.first_evals if cold and self.first_evals is not None else opt.max_evals
+        evals = evals if max_iters is None else max_iters
+        out = dataclasses.replace(opt, max_iters=evals, max_evals=evals)
+        return out if cold else dataclasses.replace(out, coarse_steps=1, coarse_evals=0)
