@@ -8,7 +8,8 @@ other spec: per case the mean variance reduction (VR, % of the prior's integrate
 evaluation grid) and final RMSE of both, the residual variance ratio ``(100 - VR_a) / (100 -
 VR_b)`` (mean, largest over the worlds, worlds where it exceeds 1.01), the paired Wilcoxon test
 of ``residual_a < 0.95 residual_b`` and of the RMSE (``rmse_a > rmse_b``, one-sided: a small p
-says A's RMSE is worse), the mean plan time per executed step, and the drills per run.
+says A's RMSE is worse), the mean plan time per executed step, and the drills per run; last a
+summary per spec and case (VR, RMSE, drills per run and their range, plan time, goal reached).
 
 Run (development worlds, then the report worlds)::
 
@@ -167,6 +168,30 @@ def table(rows: dict, a: str, b: str, budgets, sigmas, seeds) -> str:
     return "\n".join(out)
 
 
+def summary(rows: dict, specs, budgets, sigmas, seeds) -> str:
+    """Per spec and case: worlds, mean VR, RMSE, drills per run (mean, range), s/step, goal."""
+    head = ("spec", "case", "worlds", "VR", "RMSE", "drills per run", "range", "s/step", "goal")
+    out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for spec in specs:
+        for bb in budgets:
+            for s in sigmas:
+                got = [rows[(spec, bb, s, k)] for k in seeds if (spec, bb, s, k) in rows]
+                if not got:
+                    continue
+
+                def col(field: str, got=got) -> np.ndarray:
+                    return np.array([float(r[field]) for r in got])
+
+                d = col("drills")
+                out.append(
+                    f"| `{spec}` | b = {bb:g}, sigma_s = {s:g} | {len(got)} | "
+                    f"{col('vr').mean():.2f} | {col('rmse').mean():.3f} | {d.mean():.2f} | "
+                    f"{d.min():g}-{d.max():g} | {col('plan_s_per_step').mean():.4f} | "
+                    f"{int(col('goal').sum())}/{len(got)} |"
+                )
+    return "\n".join(out)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budgets", default="30,60,100")
@@ -191,6 +216,7 @@ def main() -> None:
         for other in args.methods
         if other != against
     ]
+    parts.append(summary(rows, args.methods, args.budgets, args.sigmas, args.seeds))
     command = " ".join([".venv/bin/python", *sys.argv])
     text = f"Command: `{command}`\n\n{describe_machine()}\n\n" + "\n\n".join(parts) + "\n"
     print(text)
