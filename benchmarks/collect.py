@@ -25,6 +25,7 @@ ORDER = [
     "optim",
     "gp_pto",
     "baselines",
+    "coverage",
     "problems",
     "experiments",
     "reliability",
