@@ -44,7 +44,6 @@ The kernel lives in :mod:`aippms_opt.kernels` and the building blocks
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import warnings
 
@@ -66,7 +65,7 @@ from aippms_opt.hyper import (
     gls_coefficients,
     mean_basis,
 )
-from aippms_opt.kernels import Kernel, SquaredExponential, se_kernel
+from aippms_opt.kernels import Kernel, SquaredExponential, StationaryKernel, se_kernel
 from aippms_opt.linalg import (
     check_points,
     check_scalar,
@@ -369,9 +368,15 @@ class GPBelief:
         c = check_scalar("scale", scale, minimum=0.0)
         if not c > 0:
             raise BeliefError(f"scale must be > 0, got {scale!r}.")
+        kernel = self.kernel
+        if not isinstance(kernel, StationaryKernel):
+            raise BeliefError(
+                "rescaled needs a stationary kernel (a length scale and a signal variance), got "
+                f"{type(kernel).__name__}; rescale the readings yourself for this kernel."
+            )
         c2 = c * c
         out = self.copy()
-        out.kernel = dataclasses.replace(self.kernel, variance=self.kernel.variance / c2)
+        out.kernel = kernel.with_parameters(kernel.length_scale, kernel.variance / c2)
         out.prior_mean, out.jitter = self.prior_mean / c, self.jitter / c2
         if self.learned_noise is not None:
             out.learned_noise = self.learned_noise / c2
