@@ -10,12 +10,11 @@ that are zero). Plan times are not compared.
 Episodes are bit for bit the same on the same machine and BLAS, not across CPUs: the floats went
 through OpenBLAS in iterative loops (Cholesky updates, the optimiser's descent), whose kernels round
 differently by CPU and build. Measured with ``benchmarks/bench_blas_spread.py`` (every method's
-episode under each OpenBLAS kernel an AMD EPYC runs, ``OPENBLAS_CORETYPE`` Haswell, Zen,
-Sandybridge, Nehalem, Prescott and the default, 1 and 2 threads; results in
+episode under each OpenBLAS kernel an AMD EPYC runs, ``OPENBLAS_CORETYPE`` SkylakeX (its
+default), Haswell, Zen, Sandybridge, Nehalem and Prescott, 1 and 2 threads; results in
 ``benchmarks/results/blas_spread.md``): the exact parts equal the stored ones in every run; the
-floats differ from the stored (Intel) episodes by at most 1.4e-10 relative and between kernels
-on one machine by at most 9e-11. :data:`RTOL` = 1e-8 keeps a margin of about 70 over the
-largest of them.
+floats differ from the stored episodes by at most 1.65e-10 relative, and between kernels on one
+machine by as much. :data:`RTOL` = 1e-8 keeps a margin of about 60 over the largest of them.
 
 A newly registered method gets its entry with ``python tests/test_replay_guard.py --add NAME``
 (existing entries are never rewritten unless ``--force`` is given: a changed number is a behaviour
