@@ -25,11 +25,14 @@ ORDER = [
     "optim",
     "gp_pto",
     "baselines",
+    "coverage",
+    "belief",
     "problems",
     "experiments",
     "reliability",
     "blas_spread",
     "performance",
+    "realtime",
     "performance_horizon",
 ]
 

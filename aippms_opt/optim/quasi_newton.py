@@ -18,7 +18,14 @@ would look stationary):
 * a ball on one control is the box ``[-cap, cap]``; the unicycle's speed and turn-rate box is
   its box.
 
-The minimiser is scipy's L-BFGS-B (limited-memory BFGS, ``memory`` pairs), stopped by
+The variables are the controls in the descent metric's units, ``sqrt(Rn) u`` (``Rn = 1``: the
+controls; on a domain ``L`` times the unit square the planners pass ``Rn = 1 / L^2``, so the
+iterates are the unit square's, scaled).
+
+The minimiser is a projected L-BFGS on the box of the bounds (:func:`projected_lbfgs`;
+limited-memory BFGS, ``memory`` pairs, on the variables not held at a bound; it replaced
+scipy's L-BFGS-B, whose fixed cost per call, about 20 ms on a loaded 2-core machine, exceeded
+the few evaluations of an online plan), stopped by
 
 * the projected gradient's largest entry below ``kkt_tol`` times that of the first gradient
   (at least 1) ("converged", a KKT point),
@@ -45,7 +52,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 
 from aippms_opt.errors import ProblemError
 from aippms_opt.optim.dynamics import (
@@ -66,7 +72,14 @@ from aippms_opt.optim.pto import (
     _adopt,
 )
 
-__all__ = ["ControlLimits", "control_limits", "lbfgs_descent", "adjoint_gradient"]
+__all__ = [
+    "ControlLimits",
+    "LBFGSResult",
+    "control_limits",
+    "lbfgs_descent",
+    "projected_lbfgs",
+    "adjoint_gradient",
+]
 
 #: Relative decrease of the objective per iteration below which L-BFGS-B stops ("stalled").
 FTOL = 1e-15
@@ -76,8 +89,9 @@ FTOL = 1e-15
 class ControlLimits:
     """The dynamics' control limits as the quasi-Newton descent takes them.
 
-    ``kind`` is ``"polar"`` (a speed ball on two controls, ``cap`` its radius), ``"box"``
-    (``|u_t[i]| <= cap[i]``, ``inf`` for no bound) or ``"none"``.
+    ``kind`` is ``"polar"`` (a speed ball on two controls, ``cap`` its radius, or ``"per step"``
+    for a model with a radius per step, its ``ball_radii(T)``), ``"box"`` (``|u_t[i]| <=
+    cap[i]``, ``inf`` for no bound) or ``"none"``.
     """
 
     kind: str
@@ -86,6 +100,9 @@ class ControlLimits:
 
 def control_limits(dynamics: Dynamics) -> ControlLimits:
     """The control limits of a built-in model (or none for a model without a clamp).
+
+    A planar model whose clamp is a ball of its own radius per step (e.g. the receding horizon's
+    macro-steps) declares it by a method ``ball_radii(T) -> array [T]``.
 
     Raises
     ------
@@ -105,6 +122,9 @@ def control_limits(dynamics: Dynamics) -> ControlLimits:
             f'PTOSettings(descent="lbfgs") takes a ball limit on 1 or 2 controls; {dynamics!r} '
             'has one on more: use descent="unconstrained" or "constrained".'
         )
+    radii = getattr(dynamics, "ball_radii", None)
+    if callable(radii) and dynamics.m == 2:
+        return ControlLimits("polar", "per step")
     if isinstance(dynamics, Unicycle):
         hi = np.array(dynamics._hi, dtype=float)
         return ControlLimits("box", hi) if np.isfinite(hi).any() else ControlLimits("none")
@@ -140,37 +160,50 @@ class _Problem:
         block: int,
         limits: Any,
         run: _Run,
+        scale: float,
     ) -> None:
         self.dynamics, self.objective, self.x0, self.T = dynamics, objective, x0, T
         self.block, self.limits, self.run = block, limits, run
         self.m = dynamics.m
         self.starts = np.arange(0, T, block)
         self.last: tuple | None = None  # (w, x, u, terms, J, gradient) of the last evaluation
+        self.scale = scale  # variables are scale * controls (sqrt(Rn), module docstring)
+        # the limits in the variables' units; the ball's radius per variable block (a block of
+        # steps takes its smallest radius)
+        self.cap: Any = limits.cap
+        if isinstance(limits.cap, str):  # "per step"
+            radii = np.asarray(getattr(dynamics, "ball_radii")(T), float)  # noqa: B009
+            self.cap = np.minimum.reduceat(radii, self.starts)
+        if self.cap is not None:
+            self.cap = self.cap * scale
 
     def variables(self, u: np.ndarray) -> np.ndarray:
         """``w`` of controls ``u [T, m]`` (block means first in a coarse stage)."""
+        u = u * self.scale
         if self.block > 1:
             counts = np.diff(np.append(self.starts, self.T))[:, None]
             u = np.add.reduceat(u, self.starts, axis=0) / counts
         if self.limits.kind == "polar":
-            cap = self.limits.cap
+            cap = self.cap
             speed = np.minimum(np.sqrt(np.einsum("ti,ti->t", u, u)), cap)
             return np.column_stack((speed, cap * np.arctan2(u[:, 1], u[:, 0]))).ravel()
         if self.limits.kind == "box":
-            u = np.clip(u, -self.limits.cap, self.limits.cap)
+            u = np.clip(u, -self.cap, self.cap)
         return np.array(u, dtype=float).ravel()
 
     def controls(self, w: np.ndarray) -> np.ndarray:
         W = w.reshape(-1, self.m)
         if self.limits.kind == "polar":
-            theta = W[:, 1] / self.limits.cap
+            theta = W[:, 1] / self.cap
             W = W[:, :1] * np.column_stack((np.cos(theta), np.sin(theta)))
+        W = W / self.scale
         return W if self.block == 1 else np.repeat(W, self.block, axis=0)[: self.T]
 
     def bounds(self) -> list[tuple[float | None, float | None]] | None:
-        kind, cap = self.limits.kind, self.limits.cap
+        kind, cap = self.limits.kind, self.cap
         if kind == "polar":
-            return [(-cap, cap), (None, None)] * len(self.starts)
+            caps = np.broadcast_to(self.cap, len(self.starts)).tolist()
+            return [b for c in caps for b in ((-c, c), (None, None))]
         if kind == "box":
             per = [(-c, c) if math.isfinite(c) else (None, None) for c in cap]
             return per * len(self.starts)
@@ -192,15 +225,15 @@ class _Problem:
         x = self.dynamics.rollout(self.x0, u)
         terms, gx, gu = self.objective.term_values_and_gradient(x, u)
         J = float(sum(terms.values()))
-        g = adjoint_gradient(self.dynamics, x, u, gx, gu)
+        g = adjoint_gradient(self.dynamics, x, u, gx, gu) / self.scale
         if self.block > 1:
             g = np.add.reduceat(g, self.starts, axis=0)
         if self.limits.kind == "polar":
             W = w.reshape(-1, 2)
-            theta = W[:, 1] / self.limits.cap
+            theta = W[:, 1] / self.cap
             c, s_ = np.cos(theta), np.sin(theta)
             ds = g[:, 0] * c + g[:, 1] * s_
-            dphi = (W[:, 0] / self.limits.cap) * (g[:, 1] * c - g[:, 0] * s_)
+            dphi = (W[:, 0] / self.cap) * (g[:, 1] * c - g[:, 0] * s_)
             g = np.column_stack((ds, dphi))
         run.n_evals += 1
         run.t_eval += time.perf_counter() - t0
@@ -234,6 +267,106 @@ class _Run:
             if it is None:
                 it = self.iteration + 1 if self.best is not None else 0
             self.best = (J, x, u, terms, objective, it)
+
+
+@dataclass(frozen=True)
+class LBFGSResult:
+    """The end of a :func:`projected_lbfgs` run: the last iterate ``x``, its gradient ``jac``
+    and why it stopped (``message``: "PROJECTED GRADIENT", "REDUCTION", "LINE SEARCH",
+    "ITERATIONS" or "CALLBACK")."""
+
+    x: np.ndarray
+    jac: np.ndarray
+    message: str
+
+
+def _limits(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
+    if bounds is None:
+        return np.full(n, -np.inf), np.full(n, np.inf)
+    lo = np.array([-np.inf if b[0] is None else b[0] for b in bounds], dtype=float)
+    hi = np.array([np.inf if b[1] is None else b[1] for b in bounds], dtype=float)
+    return lo, hi
+
+
+def projected_lbfgs(
+    fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    x0: np.ndarray,
+    bounds: Any,
+    *,
+    memory: int = 10,
+    gtol: float = 1e-6,
+    ftol: float = FTOL,
+    max_iters: int = 1000,
+    max_backtracks: int = 20,
+    callback: Callable[[np.ndarray], Any] | None = None,
+) -> LBFGSResult:
+    """Minimise ``fun(x) -> (value, gradient)`` over the box ``bounds`` (pairs, None for no
+    bound) by projected L-BFGS (Bertsekas' projected quasi-Newton step on the free variables).
+
+    Each iteration: the variables at a bound whose gradient points outwards are held; the
+    two-loop recursion over the last ``memory`` curvature pairs gives the direction on the
+    others (a steepest-descent step when it is not a descent direction, memory dropped); a
+    backtracking Armijo search along the projected path ``clip(x + t d)`` from ``t = 1`` (the
+    first iteration: a step of unit length, as scipy's L-BFGS-B) with quadratic interpolation.
+    Stops when the projected gradient's largest entry is at most ``gtol``, when an iteration
+    lowers the value by at most ``ftol`` relative, after ``max_iters`` iterations, when the
+    search fails, or when ``callback(x)`` raises ``StopIteration``. Exceptions of ``fun`` pass
+    through. Written for the budgets of online planning (a few evaluations a call), where
+    scipy's L-BFGS-B cost more outside the evaluations than the evaluations themselves.
+    """
+    lo, hi = _limits(bounds, len(x0))
+    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    f, g = fun(x)
+    pairs: list[tuple[np.ndarray, np.ndarray, float]] = []
+    for _ in range(max_iters):
+        if float(np.abs(np.clip(x - g, lo, hi) - x).max(initial=0.0)) <= gtol:
+            return LBFGSResult(x, g, "CONVERGENCE: NORM OF PROJECTED GRADIENT <= PGTOL")
+        held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+        q = np.where(held, 0.0, g)
+        alphas = []
+        for s_i, y_i, r_i in reversed(pairs):
+            a = r_i * float(s_i @ q)
+            alphas.append(a)
+            q = q - a * y_i
+        if pairs:
+            s_i, y_i, _ = pairs[-1]
+            q = q * (float(s_i @ y_i) / float(y_i @ y_i))
+        for (s_i, y_i, r_i), a in zip(pairs, reversed(alphas), strict=True):
+            q = q + (a - r_i * float(y_i @ q)) * s_i
+        d = -np.where(held, 0.0, q)
+        slope = float(g @ d)
+        if not pairs or slope >= 0.0:
+            pairs.clear()
+            d = -np.where(held, 0.0, g)
+            slope = float(g @ d)
+        t = 1.0 if pairs else 1.0 / max(float(np.linalg.norm(d)), 1e-300)
+        for _ in range(max_backtracks):
+            x_new = np.clip(x + t * d, lo, hi)
+            f_new, g_new = fun(x_new)
+            decrease = float(g @ (x_new - x))
+            if math.isfinite(f_new) and f_new <= f + 1e-4 * decrease:
+                break
+            # the minimiser of the quadratic through f, the slope and f_new, within [0.1, 0.5] t
+            curve = f_new - f - t * slope
+            step = -slope * t * t / (2.0 * curve) if math.isfinite(curve) and curve > 0 else 0.0
+            t = min(max(step, 0.1 * t), 0.5 * t)
+        else:
+            return LBFGSResult(x, g, "ABNORMAL: LINE SEARCH FAILED")
+        s_k, y_k = x_new - x, g_new - g
+        sy = float(s_k @ y_k)
+        if sy > 1e-10 * float(y_k @ y_k):
+            pairs.append((s_k, y_k, 1.0 / sy))
+            del pairs[:-memory]
+        f_old = f
+        x, f, g = x_new, f_new, g_new
+        if callback is not None:
+            try:
+                callback(x)
+            except StopIteration:
+                return LBFGSResult(x, g, "STOP: CALLBACK")
+        if f_old - f <= ftol * max(abs(f_old), abs(f), 1.0):
+            return LBFGSResult(x, g, "CONVERGENCE: REL_REDUCTION_OF_F <= FACTR*EPSMCH")
+    return LBFGSResult(x, g, "STOP: TOTAL NO. OF ITERATIONS REACHED LIMIT")
 
 
 def _projected_gradient(g: np.ndarray, w: np.ndarray, bounds: Any) -> float:
@@ -279,14 +412,24 @@ def lbfgs_descent(
     """
     s = settings
     limits = control_limits(dynamics)
+    scale = math.sqrt(s.Rn)
     clock = time.perf_counter
     t_start = clock()
     deadline = math.inf if s.time_limit is None else t_start + s.time_limit
     run = _Run(int(s.max_evals), deadline)
-    x = dynamics.rollout(x0, u)
+    stage_block = int(s.coarse_steps) if s.coarse_steps > 1 and u.shape[0] > s.coarse_steps else 1
+    coarse_left = int(s.coarse_evals) if stage_block > 1 else 0
     t0 = clock()
-    terms = objective.term_values(x, u)
-    J = float(sum(terms.values()))
+    first: _Problem | None = None
+    if stage_block == 1 and s.max_iters > 0 and s.time_limit is None:
+        # the start's value and gradient are the first stage's first evaluation (one, not two)
+        first = _Problem(dynamics, objective, x0, u.shape[0], 1, limits, run, scale)
+        first(first.variables(u))
+        _, x, u, terms, J, _ = first.last  # type: ignore[misc]
+    else:
+        x = dynamics.rollout(x0, u)
+        terms = objective.term_values(x, u)
+        J = float(sum(terms.values()))
     if not math.isfinite(J):
         raise ProblemError(f"optimize: the initial plan has a non-finite objective {terms}.")
     run.offer(J, x, u, terms, objective)
@@ -296,12 +439,14 @@ def lbfgs_descent(
              t_linesearch=0.0, t_projection=0.0)
     ]  # fmt: skip
     status, stat = "max_iterations", math.nan
-    stage_block = int(s.coarse_steps) if s.coarse_steps > 1 and u.shape[0] > s.coarse_steps else 1
-    coarse_left = int(s.coarse_evals) if stage_block > 1 else 0
     while True:
         coarse = stage_block > 1
-        prob = _Problem(dynamics, objective, x0, u.shape[0], stage_block, limits, run)
-        w = prob.variables(u)
+        if first is not None:
+            prob, first = first, None
+            w = prob.last[0]  # type: ignore[index]
+        else:
+            prob = _Problem(dynamics, objective, x0, u.shape[0], stage_block, limits, run, scale)
+            w = prob.variables(u)
         bounds = prob.bounds()
         stage_budget = run.n_evals + coarse_left if coarse else int(s.max_evals)
         run.budget = min(int(s.max_evals), stage_budget)
@@ -363,19 +508,16 @@ def lbfgs_descent(
         stop_status = None
         res = None
         try:
-            res = minimize(
+            res = projected_lbfgs(
                 prob,
                 w.ravel(),
-                jac=True,
-                method="L-BFGS-B",
-                bounds=bounds,
+                bounds,
+                memory=int(s.memory),
+                gtol=gtol,
+                ftol=FTOL,
+                max_iters=max(int(s.max_iters), 1),
                 callback=on_iteration if s.max_iters > 0 else None,
-                options=dict(
-                    maxcor=int(s.memory), ftol=FTOL, gtol=gtol,
-                    maxfun=max(run.budget - run.n_evals, 1) + 20, maxiter=max(int(s.max_iters), 1),
-                    maxls=20,
-                ),
-            )  # fmt: skip
+            )
         except _Stop as stop:
             stop_status = stop.status
         if s.max_iters == 0:
@@ -429,7 +571,7 @@ def lbfgs_descent(
     return PTOResult(
         x=bx, u=bu, value=float(sum(bterms.values())), terms=dict(bterms), history=history,
         status=PTOStatus(status), iterations=len(history) - 1, best_iteration=bit,
-        objective=bobj, stationarity=stat,
+        objective=bobj, stationarity=stat, evaluations=run.n_evals,
     )  # fmt: skip
 
 
