@@ -1,6 +1,7 @@
 """Guard: every registered method replays its stored episode (b = 30, sigma_s = 0.5, seed 1).
 
-``tests/data/replay_episodes.json`` holds one episode per method, written on an Intel Xeon. A
+``tests/data/replay_episodes.json`` holds one episode per method (the paper's methods written on
+an Intel Xeon, gp-pto-joint and the coverage baselines on an AMD EPYC). A
 change to the code must leave every faithful method's episode as stored: what is exact on any
 machine is compared exactly (status, goal reached, drill indices, the number of steps and of
 observations, each observation's sensor, integer metrics such as ``n_drills``), the floats

@@ -81,6 +81,9 @@ __all__ = [
     "adjoint_gradient",
 ]
 
+#: Relative distance to a bound within which a start is put on the bound (round-off only).
+_SNAP = 1e-12
+
 #: Relative decrease of the objective per iteration below which L-BFGS-B stops ("stalled").
 FTOL = 1e-15
 
@@ -316,6 +319,15 @@ def projected_lbfgs(
     """
     lo, hi = _limits(bounds, len(x0))
     x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    # a start within round-off of a bound starts on it: which variables are held at the first
+    # iteration must not hang on the last bit of how the start was computed (a speed at the cap
+    # comes out exactly at it or one rounding below, by CPU and BLAS kernel)
+    size = np.maximum(
+        np.abs(np.where(np.isfinite(lo), lo, 0.0)), np.abs(np.where(np.isfinite(hi), hi, 0.0))
+    )
+    near = _SNAP * np.maximum(size, 1.0)
+    x = np.where(hi - x <= near, hi, x)
+    x = np.where(x - lo <= near, lo, x)
     f, g = fun(x)
     pairs: list[tuple[np.ndarray, np.ndarray, float]] = []
     for _ in range(max_iters):
