@@ -435,9 +435,14 @@ def test_the_variance_weight_is_exactly_q_at_n_11():
 
 
 def test_a_run_that_ends_off_the_goal_says_so_in_its_status():
-    record = run_episode(RoverProblem(budget=30, seed=0), "test-stop")
+    """Without the goal guard (which would walk the stopped rover to the goal) a run that ends
+    off the goal is recorded as ``goal_missed``; with it, the walk finishes the mission."""
+    record = run_episode(RoverProblem(budget=30, seed=0), "test-stop", goal_guard=False)
     assert not record.goal_reached and record.status == "goal_missed"
     check_record(record.to_dict())
+    guarded = run_episode(RoverProblem(budget=30, seed=0), "test-stop")
+    assert guarded.goal_reached and guarded.goal_guard
+    check_record(guarded.to_dict())
 
 
 @pytest.mark.parametrize("method", ["random", "mcts-dpw"])
