@@ -237,6 +237,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             "record).",
             file=sys.stderr,
         )
+    if record.goal_guard:
+        first = record.goal_guard[0]
+        print(
+            f"aippms: note: the planner's plan would have missed the goal region (first at step "
+            f"{first['step']}, {first['action']}); the goal guard walked the rover to it "
+            f"{len(record.goal_guard)} time(s) ('goal_guard' in the record).",
+            file=sys.stderr,
+        )
     print(f"wrote {out / 'episode.json'}")
     if not args.no_plot:
         from aippms_opt.plotting import plot_episode, save_figure

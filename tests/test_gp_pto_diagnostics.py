@@ -21,6 +21,7 @@ PERTURBATION = OPTIMISER + ["drill_proposals", "drills_accepted", "refine_evalua
 SELECTION = ["history", "status", "iterations", "terms", "start", "sensor_selection"]
 SELECTION += ["selection_rounds", "selection_changes", "selection_evaluations"]
 SELECTION += ["drill_proposals", "drills_accepted"]
+KEPT = ["history", "status", "iterations", "terms", "start", "drill_proposals", "drills_accepted"]
 PLAN = ["trajectory", "drills"]
 FINISH = ["planned_cost", "planned_goal_distance"]
 FAST = {"max_iters": 8, "selection_every": 4, "selection_iters": 2}
@@ -32,7 +33,9 @@ CASES = [
     ("gp-pto-joint", {**FAST, "init": "line", "sensor_selection": "relaxed"},
      SELECTION + ["relaxed_bound", "relaxed_trace", "relaxed_drills", "relaxed_points"]),
     ("gp-pto-joint", {**FAST, "init": "line", "sensor_selection": "exact"}, SELECTION + ["exact"]),
-    ("gp-pto-joint", FAST, SELECTION + ["global_start"]),
+    ("gp-pto-joint", {**FAST, "descent": "unconstrained"}, SELECTION + ["global_start"]),
+    # one evaluation per descent cannot improve on the best candidate: the candidate is kept
+    ("gp-pto-joint", {**FAST, "max_iters": 1}, KEPT + ["global_start"]),
 ]  # fmt: skip
 
 

@@ -122,7 +122,9 @@ def test_gp_pto_episode_is_unchanged(monkeypatch):
     fast = run_episode(problem, GPPTOPlanner(), evaluate=False)
     orig = GPPTOSettings.pto
     monkeypatch.setattr(
-        GPPTOSettings, "pto", lambda self: dataclasses.replace(orig(self), fast_line_search=False)
+        GPPTOSettings,
+        "pto",
+        lambda self, *a, **k: dataclasses.replace(orig(self, *a, **k), fast_line_search=False),
     )
     ref = run_episode(problem, GPPTOPlanner(), evaluate=False)
     np.testing.assert_array_equal(fast.trajectory, ref.trajectory)

@@ -80,6 +80,7 @@ OWN_DEFAULTS = {
     "init": "line",
     "init_keep": 3,
     "init_every": 0,
+    "first_evals": None,
 }
 
 
@@ -226,8 +227,13 @@ def test_combined_rules_say_what_to_change():
         GPPTOSettings(descent="constrained")
     with pytest.raises(SettingsError, match="riccati' cannot take a norm ball"):
         GPPTOSettings(descent="sqp")
-    with pytest.raises(SettingsError, match="Set sensor_selection='perturbation'"):
-        GPPTOSettings(horizon=5, sensor_selection="greedy")
+    with pytest.raises(SettingsError, match="horizon=5 needs descent='unconstrained' or 'lbfgs'"):
+        GPPTOSettings(horizon=5, descent="constrained", solver="osqp")
+    with pytest.raises(SettingsError, match="use drill_payment='end'"):
+        GPPTOSettings(horizon=5, drill_payment="slack")
+    with pytest.raises(SettingsError, match="use variance_objective='lattice'"):
+        GPPTOSettings(trace_update="incremental", variance_objective="integrated")
+    GPPTOSettings(horizon=5, sensor_selection="greedy")  # the receding joint: allowed
 
 
 @pytest.mark.skipif("osqp" not in available_solvers(), reason="needs osqp")

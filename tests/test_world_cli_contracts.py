@@ -103,10 +103,13 @@ def test_a_drill_buys_no_extra_motion(dist, cost):
 
 
 def test_legal_drill_and_spectrometer_steps_still_pass():
+    """(The mover stops after its one step: the goal guard, which would walk it to the goal, is
+    off so that the one step is all the episode holds.)"""
+    world = RoverProblem(budget=30, seed=0)
     for sensor, cost in (("drill", 4.0), ("spectrometer", 1.0)):
-        rec = run_episode(RoverProblem(budget=30, seed=0), _Mover(0.1, sensor, cost))
+        rec = run_episode(world, _Mover(0.1, sensor, cost), goal_guard=False)
         assert len(rec.observations) == 1 and rec.observations[0].sensor == sensor
-    rec = run_episode(RoverProblem(budget=30, seed=0), _Mover(0.0, "drill", 3.0))
+    rec = run_episode(world, _Mover(0.0, "drill", 3.0), goal_guard=False)
     assert rec.n_drills == 1
 
 
@@ -170,15 +173,19 @@ def test_bad_run_arguments_do_not_create_the_out_folder(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_missed_goal_is_reported_on_stderr(tmp_path, capsys, sweep_planners):
-    """Bug in cli.py: a run that ends short of the goal was said so only in passing. (Random at
-    b = 14, below the grid path's 10 sqrt(2), is now refused before the run.)"""
+def test_goal_guard_is_reported_on_stderr(tmp_path, capsys, sweep_planners):
+    """A planner that stops at the start would miss the goal: the episode loop's goal guard walks
+    the rover there, and ``aippms run`` says so on stderr (the record keeps where it stepped in).
+    Without the guard the same run ends ``goal_missed`` (tests/test_reliability.py)."""
     argv = ["run", "--method", "test-stop", "--budget", "14", "--out", str(tmp_path), "--no-plot"]
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert "warning" in err and "goal" in err and "status goal_missed" in err
+    assert "goal guard walked the rover" in err and "step 0, stopped" in err
+    assert len(err.strip().splitlines()) == 1
     record = json.loads((tmp_path / "episode.json").read_text())
-    assert record["goal_reached"] is False and record["status"] == "goal_missed"
+    assert record["goal_reached"] is True and record["goal_guard"] == [
+        {"step": 0, "action": "stopped"}
+    ]
 
 
 def test_reached_goal_gives_no_warning(tmp_path, capsys):
