@@ -18,6 +18,7 @@ from aippms_opt.errors import ProblemError
 from aippms_opt.sensing.problem import (
     DrillProblem,
     DrillSelection,
+    finish_selection,
     single_threaded,
     trace_given_noise,
 )
@@ -75,13 +76,6 @@ def select_exact(problem: DrillProblem, *, max_subsets: int = MAX_SUBSETS) -> Dr
                 best = (value, subset)
     assert best is not None  # k = 0 is always feasible
     value, drills = best
-    return DrillSelection(
-        drills=tuple(drills),
-        trace=value,
-        bound=value,
-        method="exact",
-        n_keep=problem.n_keep(len(drills)),
-        energy=problem.energy(drills),
-        solve_time=time.perf_counter() - t0,
-        info={"evaluations": total, "prior_trace": problem.prior_trace},
+    return finish_selection(
+        problem, drills, value, bound=value, method="exact", t0=t0, info={"evaluations": total}
     )

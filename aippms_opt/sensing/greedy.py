@@ -15,15 +15,13 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable
 
-import numpy as np
-
 from aippms_opt.errors import ProblemError
-from aippms_opt.sensing.perturbation import refine_drills, snap_drills
+from aippms_opt.sensing.perturbation import cached_trace, refine_selection, snap_drills
 from aippms_opt.sensing.problem import (
     DrillProblem,
     DrillSelection,
+    finish_selection,
     single_threaded,
-    trace_given_noise,
 )
 
 __all__ = ["select_greedy"]
@@ -50,14 +48,7 @@ def select_greedy(
     if isinstance(refine_evals, bool) or not isinstance(refine_evals, int) or refine_evals < 0:
         raise ProblemError(f"refine_evals must be an integer >= 0, got {refine_evals!r}.")
     t0 = time.perf_counter()
-    cache: dict[tuple[int, ...], float] = {}
-
-    def evaluate(d: tuple[int, ...]) -> float:
-        if d not in cache:
-            noise = np.full(problem.n_keep(len(d)), problem.noise_var)
-            noise[list(d)] = problem.drill_var
-            cache[d] = trace_given_noise(problem, noise)
-        return cache[d]
+    evaluate, cache = cached_trace(problem)
 
     drills = problem.check(initial)
     value = evaluate(drills)
@@ -79,24 +70,13 @@ def select_greedy(
         if best is None or not best[0] < value:
             break
         value, drills = best
-    refine_used = 0
-    if refine_evals and drills:
-        allowed = [c for c in problem.candidates if c < problem.n_keep(len(drills))]
-        drills, value, refine_used = refine_drills(
-            drills, value, allowed, evaluate, max_evals=refine_evals
-        )
-    return DrillSelection(
-        drills=drills,
-        trace=value,
+    drills, value, refine_used = refine_selection(problem, drills, value, evaluate, refine_evals)
+    return finish_selection(
+        problem,
+        drills,
+        value,
         bound=None,
         method="greedy",
-        n_keep=problem.n_keep(len(drills)),
-        energy=problem.energy(drills),
-        solve_time=time.perf_counter() - t0,
-        info={
-            "rounds": rounds,
-            "refine_evaluations": refine_used,
-            "evaluations": len(cache),
-            "prior_trace": problem.prior_trace,
-        },
+        t0=t0,
+        info={"rounds": rounds, "refine_evaluations": refine_used, "evaluations": len(cache)},
     )

@@ -23,6 +23,7 @@ from aippms_opt.errors import ProblemError
 from aippms_opt.sensing.problem import (
     DrillProblem,
     DrillSelection,
+    finish_selection,
     single_threaded,
     trace_given_noise,
 )
@@ -100,6 +101,38 @@ def refine_drills(
     return tuple(sorted(current)), value, evals
 
 
+def cached_trace(
+    problem: DrillProblem,
+) -> tuple[Callable[[tuple[int, ...]], float], dict[tuple[int, ...], float]]:
+    """``F`` of a drill tuple, memoised: returns ``(evaluate, cache)``; ``len(cache)`` counts the
+    distinct selections evaluated."""
+    cache: dict[tuple[int, ...], float] = {}
+
+    def evaluate(d: tuple[int, ...]) -> float:
+        if d not in cache:
+            noise = np.full(problem.n_keep(len(d)), problem.noise_var)
+            noise[list(d)] = problem.drill_var
+            cache[d] = trace_given_noise(problem, noise)
+        return cache[d]
+
+    return evaluate, cache
+
+
+def refine_selection(
+    problem: DrillProblem,
+    drills: tuple[int, ...],
+    value: float,
+    evaluate: Callable[[tuple[int, ...]], float],
+    refine_evals: int,
+) -> tuple[tuple[int, ...], float, int]:
+    """:func:`refine_drills` over the points a selection of this size keeps (nothing to do without
+    drills or with ``refine_evals = 0``). Returns ``(drills, value, evaluations)``."""
+    if not (refine_evals and drills):
+        return drills, value, 0
+    allowed = [c for c in problem.candidates if c < problem.n_keep(len(drills))]
+    return refine_drills(drills, value, allowed, evaluate, max_evals=refine_evals)
+
+
 @single_threaded
 def select_perturbation(
     problem: DrillProblem,
@@ -144,14 +177,7 @@ def select_perturbation(
     elif not isinstance(rng, np.random.Generator):
         raise ProblemError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
     t0 = time.perf_counter()
-    cache: dict[tuple[int, ...], float] = {}
-
-    def evaluate(d: tuple[int, ...]) -> float:
-        if d not in cache:
-            noise = np.full(problem.n_keep(len(d)), problem.noise_var)
-            noise[list(d)] = problem.drill_var
-            cache[d] = trace_given_noise(problem, noise)
-        return cache[d]
+    evaluate, cache = cached_trace(problem)
 
     drills = problem.check(initial)
     value = evaluate(drills)
@@ -170,25 +196,18 @@ def select_perturbation(
         v = evaluate(trial)
         if v < value:
             drills, value, accepted = trial, v, accepted + 1
-    refine_used = 0
-    if refine_evals and drills:
-        allowed = [c for c in problem.candidates if c < problem.n_keep(len(drills))]
-        drills, value, refine_used = refine_drills(
-            drills, value, allowed, evaluate, max_evals=refine_evals
-        )
-    return DrillSelection(
-        drills=drills,
-        trace=value,
+    drills, value, refine_used = refine_selection(problem, drills, value, evaluate, refine_evals)
+    return finish_selection(
+        problem,
+        drills,
+        value,
         bound=None,
         method="perturbation",
-        n_keep=problem.n_keep(len(drills)),
-        energy=problem.energy(drills),
-        solve_time=time.perf_counter() - t0,
+        t0=t0,
         info={
             "proposals": proposals,
             "accepted": accepted,
             "refine_evaluations": refine_used,
             "evaluations": len(cache),
-            "prior_trace": problem.prior_trace,
         },
     )

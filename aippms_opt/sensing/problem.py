@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import InitVar, dataclass, field
@@ -336,6 +337,31 @@ class DrillSelection:
     def gap(self) -> float | None:
         """``trace - bound``: how far this selection can be from the best one (None: unknown)."""
         return None if self.bound is None else max(self.trace - self.bound, 0.0)
+
+
+def finish_selection(
+    problem: DrillProblem,
+    drills: Iterable[int],
+    value: float,
+    *,
+    bound: float | None,
+    method: str,
+    t0: float,
+    info: dict[str, Any],
+) -> DrillSelection:
+    """The :class:`DrillSelection` of ``drills`` with trace ``value``, timed from ``t0``
+    (``time.perf_counter``); ``info`` gains the problem's ``prior_trace``."""
+    drills = tuple(drills)
+    return DrillSelection(
+        drills=drills,
+        trace=value,
+        bound=bound,
+        method=method,
+        n_keep=problem.n_keep(len(drills)),
+        energy=problem.energy(drills),
+        solve_time=time.perf_counter() - t0,
+        info={**info, "prior_trace": problem.prior_trace},
+    )
 
 
 def _deprecated_spec_var(stacklevel: int) -> None:

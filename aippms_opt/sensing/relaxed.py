@@ -47,10 +47,11 @@ from scipy.optimize import linprog
 
 from aippms_opt.errors import ProblemError, SolverError, SolverNotAvailableError
 from aippms_opt.gp import cholesky_escalating, tri_solve
-from aippms_opt.sensing.perturbation import refine_drills
+from aippms_opt.sensing.perturbation import cached_trace, refine_selection
 from aippms_opt.sensing.problem import (
     DrillProblem,
     DrillSelection,
+    finish_selection,
     single_threaded,
     trace_given_noise,
 )
@@ -228,14 +229,7 @@ def _solve_cvxpy(problem: DrillProblem, poly: _Polytope, solver: str) -> np.ndar
 def _round(
     problem: DrillProblem, w: np.ndarray, refine_evals: int
 ) -> tuple[tuple[int, ...], float, int]:
-    cache: dict[tuple[int, ...], float] = {}
-
-    def evaluate(d: tuple[int, ...]) -> float:
-        if d not in cache:
-            noise = np.full(problem.n_keep(len(d)), problem.noise_var)
-            noise[list(d)] = problem.drill_var
-            cache[d] = trace_given_noise(problem, noise)
-        return cache[d]
+    evaluate, cache = cached_trace(problem)
 
     order = sorted(problem.candidates, key=lambda i: (-w[i], i))
     best: tuple[float, tuple[int, ...]] = (evaluate(()), ())
@@ -244,9 +238,7 @@ def _round(
         d = tuple(sorted([i for i in order if i < keep][:k]))
         best = min(best, (evaluate(d), d))
     value, drills = best
-    if drills and refine_evals:
-        allowed = [c for c in problem.candidates if c < problem.n_keep(len(drills))]
-        drills, value, _ = refine_drills(drills, value, allowed, evaluate, max_evals=refine_evals)
+    drills, value, _ = refine_selection(problem, drills, value, evaluate, refine_evals)
     return drills, value, len(cache)
 
 
@@ -305,14 +297,13 @@ def select_relaxed(
     spec = spectral_bound(problem)
     drills, value, evals = _round(problem, best_z[: problem.n_points], refine_evals)
     bound = max(best_bound, spec)
-    return DrillSelection(
-        drills=drills,
-        trace=value,
+    return finish_selection(
+        problem,
+        drills,
+        value,
         bound=bound,
         method="relaxed",
-        n_keep=problem.n_keep(len(drills)),
-        energy=problem.energy(drills),
-        solve_time=time.perf_counter() - t0,
+        t0=t0,
         info={
             "solver": solver,
             "relaxed_value": best_f,
@@ -321,6 +312,5 @@ def select_relaxed(
             "weights": best_z[: problem.n_points].copy(),
             "visited": best_z[problem.n_points :].copy() if problem.shorten else None,
             "evaluations": evals,
-            "prior_trace": problem.prior_trace,
         },
     )
