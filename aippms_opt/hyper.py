@@ -146,6 +146,25 @@ def _kernel_at(
     return kernel.with_parameters(length, float(np.exp(theta[p])) * var_scale)
 
 
+def _noise_diagonal(
+    theta: np.ndarray, noise: np.ndarray, noisy: np.ndarray | None, p: int
+) -> np.ndarray:
+    """The readings' noise variances at ``theta``: ``noise`` with the learned ones (``noisy``)
+    set to ``exp(theta[p + 1])``."""
+    diag = noise.copy()
+    if noisy is not None:
+        diag[noisy] = math.exp(theta[p + 1])
+    return diag
+
+
+def _gls_coefficients(L: np.ndarray, H: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The GLS estimate of the mean coefficients of ``r`` on ``H`` given the lower Cholesky factor
+    ``L`` of the covariance."""
+    AiH = cho_solve((L, True), H)
+    beta, *_ = np.linalg.lstsq(H.T @ AiH, AiH.T @ r, rcond=1e-10)
+    return beta
+
+
 def log_marginal_likelihood(
     theta: np.ndarray,
     X: np.ndarray,
@@ -165,19 +184,13 @@ def log_marginal_likelihood(
     """
     p = kernel.n_length_scales
     K, dK = _kernel_at(kernel, theta).parameter_gradients(X)
-    diag = noise.copy()
-    if noisy is not None:
-        diag[noisy] = math.exp(theta[p + 1])
-    A = K + np.diag(diag + jitter)
+    A = K + np.diag(_noise_diagonal(theta, noise, noisy, p) + jitter)
     try:
         L = np.linalg.cholesky(A)
     except np.linalg.LinAlgError:
         return -math.inf, np.zeros_like(theta)
     if H is not None and H.shape[1]:
-        Ly = (L, True)
-        AiH = cho_solve(Ly, H)
-        beta, *_ = np.linalg.lstsq(H.T @ AiH, AiH.T @ r, rcond=1e-10)
-        r = r - H @ beta
+        r = r - H @ _gls_coefficients(L, H, r)
     a = cho_solve((L, True), r)
     k = len(r)
     lml = -0.5 * float(r @ a) - float(np.log(np.diag(L)).sum()) - 0.5 * k * math.log(2 * math.pi)
@@ -363,13 +376,8 @@ def _profiled_beta(
 ) -> tuple[float, ...]:
     """The GLS coefficients at ``theta`` (in the units of ``r``)."""
     K = _kernel_at(kernel, theta).matrix(X, X)
-    diag = noise.copy()
-    if noisy is not None:
-        diag[noisy] = math.exp(theta[p + 1])
-    L = np.linalg.cholesky(K + np.diag(diag + jitter))
-    AiH = cho_solve((L, True), H)
-    beta, *_ = np.linalg.lstsq(H.T @ AiH, AiH.T @ r, rcond=1e-10)
-    return tuple(float(v) for v in beta)
+    L = np.linalg.cholesky(K + np.diag(_noise_diagonal(theta, noise, noisy, p) + jitter))
+    return tuple(float(v) for v in _gls_coefficients(L, H, r))
 
 
 _BOUND_NAMES = ("length_scale", "variance", "noise_var")
