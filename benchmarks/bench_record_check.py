@@ -28,19 +28,13 @@ from pathlib import Path
 
 from machine import describe_machine
 
+from aippms_opt.planners import BUILTIN_PLANNERS
 from aippms_opt.problems import Disc, RoverProblem
 from aippms_opt.record import check_record
 from aippms_opt.simulate import run_episode
 
-METHODS = (
-    "gp-pto",
-    "gp-pto-offline",
-    "gp-pto-joint",
-    "mcts-dpw",
-    "ergodic",
-    "ergodic-gp",
-    "random",
-)
+#: every built-in method but the coverage baselines
+METHODS = tuple(m for m in BUILTIN_PLANNERS if m not in ("lawnmower", "spiral"))
 FAST = {
     "gp-pto": {"max_iters": 10},
     "gp-pto-offline": {"max_iters": 10},

@@ -23,6 +23,7 @@ import numpy as np
 from machine import describe_machine
 
 import aippms_opt.planners.gp_pto as gp_pto
+from aippms_opt.planners import BUILTIN_PLANNERS
 from aippms_opt.problems import Disc, RoverProblem
 from aippms_opt.simulate import run_episode
 
@@ -82,17 +83,7 @@ def main() -> None:
 
 
 # ---------------------------------------------------------------------------------- the goal
-METHODS = (
-    "gp-pto",
-    "gp-pto-offline",
-    "gp-pto-joint",
-    "mcts-dpw",
-    "ergodic",
-    "ergodic-gp",
-    "random",
-    "lawnmower",
-    "spiral",
-)
+METHODS = BUILTIN_PLANNERS
 WORLDS = {
     "unit square": {},
     "one disc": {"obstacles": [Disc((0.5, 0.5), 0.1)]},

@@ -21,15 +21,10 @@ import numpy as np
 import pandas as pd
 from scipy.stats import wilcoxon
 
-METHODS = [
-    "gp-pto",
-    "gp-pto-offline",
-    "gp-pto-joint",
-    "mcts-dpw",
-    "ergodic",
-    "ergodic-gp",
-    "random",
-]
+from aippms_opt.planners import BUILTIN_PLANNERS
+
+#: every built-in method but the coverage baselines
+METHODS = [m for m in BUILTIN_PLANNERS if m not in ("lawnmower", "spiral")]
 FAITHFUL = ["gp-pto", "gp-pto-offline", "mcts-dpw", "ergodic", "ergodic-gp", "random"]
 CASES = [(b, s) for b in (30.0, 60.0, 100.0) for s in (0.1, 0.5, 1.0)]
 COMPARED = ["final_trace", "final_rmse", "final_ei", "variance_reduction", "n_drills",

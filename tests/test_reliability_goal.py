@@ -11,23 +11,13 @@ import numpy as np
 import pytest
 
 from aippms_opt.errors import ProblemError, RecordError
-from aippms_opt.planners import Plan, Planner, RoverState, Step
+from aippms_opt.planners import BUILTIN_PLANNERS, Plan, Planner, RoverState, Step
 from aippms_opt.planners.goal import GoalGuard
 from aippms_opt.problems import Disc, RoverProblem, path_length
 from aippms_opt.record import EpisodeRecord
 from aippms_opt.simulate import run_episode
 
-METHODS = (
-    "gp-pto",
-    "gp-pto-offline",
-    "gp-pto-joint",
-    "mcts-dpw",
-    "ergodic",
-    "ergodic-gp",
-    "random",
-    "lawnmower",
-    "spiral",
-)
+METHODS = BUILTIN_PLANNERS
 RECTANGLE = {"bounds": ((0.0, 5000.0), (0.0, 4000.0)), "max_speed": 500.0}
 
 

@@ -20,6 +20,7 @@ __all__ = [
     "RoverState",
     "Step",
     "PLANNERS",
+    "BUILTIN_PLANNERS",
     "available_planners",
     "make_planner",
     "register_planner",
@@ -36,6 +37,10 @@ PLANNERS: dict[str, str] = {
     "lawnmower": "aippms_opt.planners.coverage:LawnmowerPlanner",
     "spiral": "aippms_opt.planners.coverage:SpiralPlanner",
 }
+
+BUILTIN_PLANNERS: tuple[str, ...] = tuple(PLANNERS)
+"""The names this package registers itself, in the registry's order (without the planners added
+by :func:`register_planner`)."""
 
 
 def register_planner(name: str, target: str | type[Planner], *, replace: bool = False) -> None:
