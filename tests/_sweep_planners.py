@@ -14,6 +14,7 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -120,3 +121,24 @@ def registered() -> Iterator[None]:
         yield
     finally:
         planners.PLANNERS = saved
+
+
+def bench_argv(
+    out: Path, methods: str = "test-line", trials: int | str | None = 3, *extra: str
+) -> list[str]:
+    """``aippms bench`` of ``methods`` at b = 30, sigma_s = 0.5 into ``out``, without progress
+    output, with ``trials`` seeds (no ``--trials`` when None) and ``extra`` arguments."""
+    return [
+        "bench",
+        "--methods",
+        methods,
+        "--budgets",
+        "30",
+        "--sigmas",
+        "0.5",
+        *(["--trials", str(trials)] if trials is not None else []),
+        "--out",
+        str(out),
+        "--no-progress",
+        *extra,
+    ]

@@ -37,22 +37,7 @@ import _sweep_planners  # noqa: E402  (tests/ is on sys.path through conftest.py
 pytestmark = pytest.mark.usefixtures("sweep_planners")
 
 
-def bench_args(out: Path, methods: str = "test-line", trials: int = 3, *extra: str) -> list[str]:
-    return [
-        "bench",
-        "--methods",
-        methods,
-        "--budgets",
-        "30",
-        "--sigmas",
-        "0.5",
-        "--trials",
-        str(trials),
-        "--out",
-        str(out),
-        "--no-progress",
-        *extra,
-    ]
+bench_args = _sweep_planners.bench_argv
 
 
 @pytest.fixture(scope="module")

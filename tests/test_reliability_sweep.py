@@ -34,20 +34,7 @@ def _test_planners(monkeypatch):
 
 
 def bench(out: Path, *extra: str, methods: str = "test-line", trials: str = "2") -> list[str]:
-    return [
-        "bench",
-        "--methods",
-        methods,
-        "--budgets",
-        "30",
-        "--sigmas",
-        "0.5",
-        "--out",
-        str(out),
-        "--no-progress",
-        *(["--trials", trials] if "--seeds" not in extra else []),
-        *extra,
-    ]
+    return _sweep_planners.bench_argv(out, methods, None if "--seeds" in extra else trials, *extra)
 
 
 def one_line_error(capsys) -> str:
