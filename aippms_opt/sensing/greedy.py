@@ -16,11 +16,10 @@ import time
 from collections.abc import Iterable
 
 from aippms_opt.errors import ProblemError
-from aippms_opt.sensing.perturbation import cached_trace, refine_selection, snap_drills
+from aippms_opt.sensing.perturbation import cached_trace, finish_local_search, snap_drills
 from aippms_opt.sensing.problem import (
     DrillProblem,
     DrillSelection,
-    finish_selection,
     single_threaded,
 )
 
@@ -70,13 +69,13 @@ def select_greedy(
         if best is None or not best[0] < value:
             break
         value, drills = best
-    drills, value, refine_used = refine_selection(problem, drills, value, evaluate, refine_evals)
-    return finish_selection(
+    return finish_local_search(
         problem,
         drills,
         value,
-        bound=None,
+        (evaluate, cache),
+        refine_evals=refine_evals,
         method="greedy",
         t0=t0,
-        info={"rounds": rounds, "refine_evaluations": refine_used, "evaluations": len(cache)},
+        info={"rounds": rounds},
     )

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -133,6 +134,26 @@ def refine_selection(
     return refine_drills(drills, value, allowed, evaluate, max_evals=refine_evals)
 
 
+def finish_local_search(
+    problem: DrillProblem,
+    drills: tuple[int, ...],
+    value: float,
+    evaluator: tuple[Callable[[tuple[int, ...]], float], dict[tuple[int, ...], float]],
+    *,
+    refine_evals: int,
+    method: str,
+    t0: float,
+    info: dict[str, Any],
+) -> DrillSelection:
+    """The selection of a local search without a bound: ``drills`` refined
+    (:func:`refine_selection`) with the :func:`cached_trace` ``evaluator``; ``info`` gains
+    ``refine_evaluations`` and ``evaluations`` (distinct selections evaluated)."""
+    evaluate, cache = evaluator
+    drills, value, used = refine_selection(problem, drills, value, evaluate, refine_evals)
+    info = {**info, "refine_evaluations": used, "evaluations": len(cache)}
+    return finish_selection(problem, drills, value, bound=None, method=method, t0=t0, info=info)
+
+
 @single_threaded
 def select_perturbation(
     problem: DrillProblem,
@@ -196,18 +217,13 @@ def select_perturbation(
         v = evaluate(trial)
         if v < value:
             drills, value, accepted = trial, v, accepted + 1
-    drills, value, refine_used = refine_selection(problem, drills, value, evaluate, refine_evals)
-    return finish_selection(
+    return finish_local_search(
         problem,
         drills,
         value,
-        bound=None,
+        (evaluate, cache),
+        refine_evals=refine_evals,
         method="perturbation",
         t0=t0,
-        info={
-            "proposals": proposals,
-            "accepted": accepted,
-            "refine_evaluations": refine_used,
-            "evaluations": len(cache),
-        },
+        info={"proposals": proposals, "accepted": accepted},
     )
