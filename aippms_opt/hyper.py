@@ -342,8 +342,10 @@ def fit_hyperparameters(
     theta = best.x
     coefficients: tuple[float, ...] = ()
     if H is not None:
-        coefficients = _profiled_beta(theta, X, r, noise_n, jitter_n, noisy, kernel, H, p)
-        beta = np.asarray(coefficients) * spread
+        # the GLS coefficients at theta (in the units of r), then in the readings' units
+        K = _kernel_at(kernel, theta).matrix(X, X)
+        L = np.linalg.cholesky(K + np.diag(_noise_diagonal(theta, noise_n, noisy, p) + jitter_n))
+        beta = _gls_coefficients(L, H, r) * spread
         beta[0] += offset
         coefficients = tuple(float(v) for v in beta)
     at_bounds = _at_bounds(theta, log_bounds, p, s2)
@@ -361,23 +363,6 @@ def fit_hyperparameters(
         mean_coefficients=coefficients,
         at_bounds=at_bounds,
     )
-
-
-def _profiled_beta(
-    theta: np.ndarray,
-    X: np.ndarray,
-    r: np.ndarray,
-    noise: np.ndarray,
-    jitter: float,
-    noisy: np.ndarray | None,
-    kernel: StationaryKernel,
-    H: np.ndarray,
-    p: int,
-) -> tuple[float, ...]:
-    """The GLS coefficients at ``theta`` (in the units of ``r``)."""
-    K = _kernel_at(kernel, theta).matrix(X, X)
-    L = np.linalg.cholesky(K + np.diag(_noise_diagonal(theta, noise, noisy, p) + jitter))
-    return tuple(float(v) for v in _gls_coefficients(L, H, r))
 
 
 _BOUND_NAMES = ("length_scale", "variance", "noise_var")
