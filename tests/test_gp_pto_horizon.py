@@ -390,37 +390,3 @@ def test_lbfgs_on_macro_steps_reaches_the_socp_optimum_inside_each_steps_ball():
     assert abs(res.value - prob.value) <= 1e-6 * abs(prob.value)
     np.testing.assert_allclose(res.u, W.value, atol=1e-5)
     np.testing.assert_array_equal(dyn.ball_radii(len(h)), np.sqrt(h) * cap)
-
-
-def test_the_coarse_view_keeps_its_tail_readings_whatever_the_tail_drills():
-    """A tail drill closes its macro-step; the coarse view takes one group fewer for it, so a
-    drill never buys the plan a finer tail (the selection rounds would otherwise keep adding
-    drills for the resolution): the same number of coarse states with and without tail drills,
-    and the drills on unit states after the round trip."""
-    import numpy as np
-
-    from aippms_opt.gp import GPBelief
-    from aippms_opt.planners.base import RoverState
-    from aippms_opt.planners.gp_pto_pipeline import build_world
-    from aippms_opt.planners.gp_pto_receding import RecedingHorizon
-    from aippms_opt.planners.gp_pto_settings import GPPTOSettings as Settings
-
-    planner = GPPTOJointPlanner(horizon=10, tail_points=6)
-    problem = RoverProblem(budget=80.0, sigma_s=0.5, seed=1)
-    facts = problem.make_facts()
-    planner.reset(facts, np.random.default_rng(0))
-    belief = GPBelief()
-    state = RoverState(np.asarray(facts.start, float), 0.0, 80.0, 0, np.asarray(facts.start)[None])
-    world = build_world(
-        facts, belief, state, Settings(horizon=10, tail_points=6),
-        dynamics=SingleIntegrator(max_speed=facts.max_speed),
-        objective=lambda d: planner.build_objective(facts, belief, d), rng=np.random.default_rng(0),
-    )  # fmt: skip
-    view = RecedingHorizon(10, 6).view(world, 70)
-    u = np.tile([0.01, 0.01], (70, 1))
-    sizes = []
-    for drills in ((), (3,), (3, 25), (3, 25, 40, 61)):
-        c, coarse, dyn = view._coarse(world.objective(drills), u)
-        sizes.append(len(c.h))
-        assert c.h.sum() == 70 and tuple(int(c.ends[d - 1]) for d in c.drills) == drills
-    assert sizes == [16, 16, 16, 16]

@@ -188,12 +188,7 @@ class CoarseWorld(PlanWorld):
     def _coarse(
         self, objective: Objective, u: np.ndarray
     ) -> tuple[Coarse, Objective, StepwiseIntegrator]:
-        drills = variance_term(objective).drills
-        # a tail drill closes its macro-step: take one group fewer per tail drill, so that the
-        # tail keeps tail_points readings whatever the drills (else a drill bought the plan a
-        # finer tail, and the rounds kept adding drills for it)
-        points = max(self.tail_points - sum(d > self.window for d in drills), 1)
-        c = coarsen(u, drills, self.window, points)
+        c = coarsen(u, variance_term(objective).drills, self.window, self.tail_points)
         dyn = StepwiseIntegrator(c.h, self.facts.max_speed)
         return c, _objective(objective, c, float(self.noise[0])), dyn
 
