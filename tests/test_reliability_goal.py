@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from aippms_opt.cli import main
 from aippms_opt.errors import ProblemError, RecordError
 from aippms_opt.planners import Plan, Planner, RoverState, Step
 from aippms_opt.planners.goal import GoalGuard
@@ -227,3 +228,17 @@ def test_drilling_in_place_until_the_goal_is_lost_is_cut_by_the_guard():
     # 22 units: two drills (8) leave 14, enough for the walk (about 13.4); a third would not
     assert record.goal_guard == [{"step": 0, "action": "replaced"}]
     assert record.n_drills == 2 and record.status == "completed" and record.goal_reached
+
+
+def test_the_own_map_command_on_a_field_in_metres_ends_in_the_goal_region(tmp_path, capsys):
+    """The command line's own-map example (a 4000 x 4000 m field, hyperparameters learned) once
+    ended 282 m from its goal; the goal region is 0.05 of the longer side, 200 m."""
+    xx, yy = np.meshgrid(np.linspace(0, 1, 40), np.linspace(0, 1, 40), indexing="ij")
+    np.save(tmp_path / "dem.npy", 1200 + 300 * np.sin(3 * xx) * np.cos(2 * yy) + 50 * xx)
+    argv = ["run", "--field", str(tmp_path / "dem.npy"), "--bounds", "0,4000,0,4000"]
+    argv += ["--start", "200,200", "--goal", "3800,3800", "--hyperparameters", "learn"]
+    argv += ["--belief-mean", "constant", "--out", str(tmp_path / "run"), "--no-plot"]
+    assert main(argv) == 0, capsys.readouterr().err
+    record = EpisodeRecord.load(tmp_path / "run" / "episode.json")
+    assert record.status == "completed" and record.goal_reached
+    assert np.linalg.norm(record.trajectory[-1] - np.array([3800.0, 3800.0])) <= 200.0
