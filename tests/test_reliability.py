@@ -435,7 +435,8 @@ def test_the_variance_weight_is_exactly_q_at_n_11():
 
 
 def test_a_run_that_ends_off_the_goal_says_so_in_its_status():
-    record = run_episode(RoverProblem(budget=30, seed=0), "test-stop")
+    # without the goal guard (which would finish the walk to the goal for it)
+    record = run_episode(RoverProblem(budget=30, seed=0), "test-stop", goal_guard=False)
     assert not record.goal_reached and record.status == "goal_missed"
     check_record(record.to_dict())
 
