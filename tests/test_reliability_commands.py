@@ -87,24 +87,25 @@ def test_a_fifo_in_place_of_a_record_neither_hangs_report_nor_bench(sweep, tmp_p
 # --------------------------------------------------- JSON no record has, under every command
 DEEP = "[" * 100_000 + "]" * 100_000
 HUGE = '{"method": "test-line", "case": {"seed": ' + "9" * 5000 + "}}"
+UNREADABLE = pytest.mark.parametrize(
+    "text, reason",
+    [(DEEP, "nests its JSON too deeply"), (HUGE, "holds a value no record has")],
+    ids=["nested", "5000 digits"],
+)
 
 
-@pytest.mark.parametrize("text, reason", [(DEEP, "nests its JSON too deeply"),
-                                          (HUGE, "holds a value no record has")],
-                         ids=["nested", "5000 digits"])  # fmt: skip
+@UNREADABLE
 @pytest.mark.parametrize("command", ["report", "plot"])
 def test_report_and_plot_name_a_record_of_unreadable_json(sweep, capsys, command, text, reason):
     (sweep / REL).write_text(text)
     capsys.readouterr()
     assert main([command, str(sweep), *(["--dpi", "30"] if command == "plot" else [])]) == 2
     err = capsys.readouterr().err
-    assert f"1 corrupt record(s): {REL}" in err and "Traceback" not in err
+    assert f"1 corrupt record(s): {REL}" in err and reason in err and "Traceback" not in err
     assert not (sweep / "report.md").exists()
 
 
-@pytest.mark.parametrize("text, reason", [(DEEP, "nests its JSON too deeply"),
-                                          (HUGE, "holds a value no record has")],
-                         ids=["nested", "5000 digits"])  # fmt: skip
+@UNREADABLE
 def test_bench_names_a_record_of_unreadable_json_and_runs_it_again(sweep, capsys, text, reason):
     (sweep / REL).write_text(text)
     capsys.readouterr()
@@ -115,9 +116,7 @@ def test_bench_names_a_record_of_unreadable_json_and_runs_it_again(sweep, capsys
     check_record(load_record_dict(sweep / REL))
 
 
-@pytest.mark.parametrize("text, reason", [(DEEP, "nests its JSON too deeply"),
-                                          (HUGE, "holds a value no record has")],
-                         ids=["nested", "5000 digits"])  # fmt: skip
+@UNREADABLE
 def test_animate_names_an_episode_of_unreadable_json(tmp_path, capsys, text, reason):
     folder = tmp_path / "run"
     folder.mkdir()
