@@ -37,22 +37,7 @@ import _sweep_planners  # noqa: E402  (tests/ is on sys.path through conftest.py
 pytestmark = pytest.mark.usefixtures("sweep_planners")
 
 
-def bench_args(out: Path, methods: str = "test-line", trials: int = 3, *extra: str) -> list[str]:
-    return [
-        "bench",
-        "--methods",
-        methods,
-        "--budgets",
-        "30",
-        "--sigmas",
-        "0.5",
-        "--trials",
-        str(trials),
-        "--out",
-        str(out),
-        "--no-progress",
-        *extra,
-    ]
+bench_args = _sweep_planners.bench_argv
 
 
 @pytest.fixture(scope="module")
@@ -435,10 +420,14 @@ def test_the_variance_weight_is_exactly_q_at_n_11():
 
 
 def test_a_run_that_ends_off_the_goal_says_so_in_its_status():
-    # without the goal guard (which would finish the walk to the goal for it)
+    """Without the goal guard (which would walk the stopped rover to the goal) a run that ends
+    off the goal is recorded as ``goal_missed``; with it, the walk finishes the mission."""
     record = run_episode(RoverProblem(budget=30, seed=0), "test-stop", goal_guard=False)
     assert not record.goal_reached and record.status == "goal_missed"
     check_record(record.to_dict())
+    guarded = run_episode(RoverProblem(budget=30, seed=0), "test-stop")
+    assert guarded.goal_reached and guarded.goal_guard
+    check_record(guarded.to_dict())
 
 
 @pytest.mark.parametrize("method", ["random", "mcts-dpw"])

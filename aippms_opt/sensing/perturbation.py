@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from aippms_opt.errors import ProblemError
 from aippms_opt.sensing.problem import (
     DrillProblem,
     DrillSelection,
+    finish_selection,
     single_threaded,
     trace_given_noise,
 )
@@ -100,6 +102,58 @@ def refine_drills(
     return tuple(sorted(current)), value, evals
 
 
+def cached_trace(
+    problem: DrillProblem,
+) -> tuple[Callable[[tuple[int, ...]], float], dict[tuple[int, ...], float]]:
+    """``F`` of a drill tuple, memoised: returns ``(evaluate, cache)``; ``len(cache)`` counts the
+    distinct selections evaluated."""
+    cache: dict[tuple[int, ...], float] = {}
+
+    def evaluate(d: tuple[int, ...]) -> float:
+        if d not in cache:
+            noise = np.full(problem.n_keep(len(d)), problem.noise_var)
+            noise[list(d)] = problem.drill_var
+            cache[d] = trace_given_noise(problem, noise)
+        return cache[d]
+
+    return evaluate, cache
+
+
+def refine_selection(
+    problem: DrillProblem,
+    drills: tuple[int, ...],
+    value: float,
+    evaluate: Callable[[tuple[int, ...]], float],
+    refine_evals: int,
+) -> tuple[tuple[int, ...], float, int]:
+    """:func:`refine_drills` over the points a selection of this size keeps (nothing to do without
+    drills or with ``refine_evals = 0``). Returns ``(drills, value, evaluations)``."""
+    if not (refine_evals and drills):
+        return drills, value, 0
+    allowed = [c for c in problem.candidates if c < problem.n_keep(len(drills))]
+    return refine_drills(drills, value, allowed, evaluate, max_evals=refine_evals)
+
+
+def finish_local_search(
+    problem: DrillProblem,
+    drills: tuple[int, ...],
+    value: float,
+    evaluator: tuple[Callable[[tuple[int, ...]], float], dict[tuple[int, ...], float]],
+    *,
+    refine_evals: int,
+    method: str,
+    t0: float,
+    info: dict[str, Any],
+) -> DrillSelection:
+    """The selection of a local search without a bound: ``drills`` refined
+    (:func:`refine_selection`) with the :func:`cached_trace` ``evaluator``; ``info`` gains
+    ``refine_evaluations`` and ``evaluations`` (distinct selections evaluated)."""
+    evaluate, cache = evaluator
+    drills, value, used = refine_selection(problem, drills, value, evaluate, refine_evals)
+    info = {**info, "refine_evaluations": used, "evaluations": len(cache)}
+    return finish_selection(problem, drills, value, bound=None, method=method, t0=t0, info=info)
+
+
 @single_threaded
 def select_perturbation(
     problem: DrillProblem,
@@ -144,14 +198,7 @@ def select_perturbation(
     elif not isinstance(rng, np.random.Generator):
         raise ProblemError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}.")
     t0 = time.perf_counter()
-    cache: dict[tuple[int, ...], float] = {}
-
-    def evaluate(d: tuple[int, ...]) -> float:
-        if d not in cache:
-            noise = np.full(problem.n_keep(len(d)), problem.noise_var)
-            noise[list(d)] = problem.drill_var
-            cache[d] = trace_given_noise(problem, noise)
-        return cache[d]
+    evaluate, cache = cached_trace(problem)
 
     drills = problem.check(initial)
     value = evaluate(drills)
@@ -170,25 +217,13 @@ def select_perturbation(
         v = evaluate(trial)
         if v < value:
             drills, value, accepted = trial, v, accepted + 1
-    refine_used = 0
-    if refine_evals and drills:
-        allowed = [c for c in problem.candidates if c < problem.n_keep(len(drills))]
-        drills, value, refine_used = refine_drills(
-            drills, value, allowed, evaluate, max_evals=refine_evals
-        )
-    return DrillSelection(
-        drills=drills,
-        trace=value,
-        bound=None,
+    return finish_local_search(
+        problem,
+        drills,
+        value,
+        (evaluate, cache),
+        refine_evals=refine_evals,
         method="perturbation",
-        n_keep=problem.n_keep(len(drills)),
-        energy=problem.energy(drills),
-        solve_time=time.perf_counter() - t0,
-        info={
-            "proposals": proposals,
-            "accepted": accepted,
-            "refine_evaluations": refine_used,
-            "evaluations": len(cache),
-            "prior_trace": problem.prior_trace,
-        },
+        t0=t0,
+        info={"proposals": proposals, "accepted": accepted},
     )
