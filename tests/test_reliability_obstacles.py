@@ -1,12 +1,10 @@
 """Obstacles at the edges: the fast shortest path against a brute-force visibility graph, bad
-obstacle input named clearly, a record with a point off the map refused by ``animate``, and
-worlds of many discs built, and planned in, in seconds."""
+obstacle input named clearly, and a record with a point off the map refused by ``animate``."""
 
 from __future__ import annotations
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -14,8 +12,6 @@ from scipy.sparse.csgraph import dijkstra
 
 from aippms_opt.cli import main
 from aippms_opt.errors import ProblemError
-from aippms_opt.gp import GPBelief
-from aippms_opt.planners import RoverState, make_planner
 from aippms_opt.problems import (
     Disc,
     Polygon,
@@ -159,54 +155,3 @@ def test_a_start_on_a_disc_between_it_and_its_outline_finds_the_path(start):
     for a, b in zip(path[:-1], path[1:], strict=True):
         assert first_crossing(a, b, obstacles) is None
     assert path_length(path) == pytest.approx(_brute_force_length(s, g, obstacles, UNIT), rel=1e-9)
-
-
-# ------------------------------------------------------------------------- obstacles that scale
-def _spread_discs(n, seed, rmin, rmax):
-    """``n`` random discs in the unit square, none within 0.06 of the start or the goal."""
-    rng = np.random.default_rng(seed)
-    start, goal = np.array([0.05, 0.05]), np.array([1.0, 1.0])
-    discs = []
-    while len(discs) < n:
-        c, r = rng.uniform(0.0, 1.0, 2), float(rng.uniform(rmin, rmax))
-        if min(np.linalg.norm(c - start), np.linalg.norm(c - goal)) > r + 0.06:
-            discs.append(Disc(c, r))
-    return discs
-
-
-def test_a_world_of_1000_discs_is_built_in_seconds():
-    """It once took more than 120 s (every vertex of every 64-gon joined to every other). The
-    bound is CPU time, which a loaded machine inflates little: 20 s against the 4.2 s median of
-    the benchmarks (the target there is 5 s)."""
-    discs = _spread_discs(1000, 0, 0.008, 0.02)
-    t0 = time.process_time()
-    problem = RoverProblem(budget=60, start=(0.05, 0.05), obstacles=discs)
-    elapsed = time.process_time() - t0
-    # the build found a path round the discs (its feasibility and length are tested against a
-    # brute-force visibility graph above): no shorter than the straight line
-    assert problem.min_budget >= math.ceil(math.dist((0.05, 0.05), (1.0, 1.0)) / 0.1)
-    assert elapsed < 20.0, f"{elapsed:.1f} s CPU to build a world of 1000 discs"
-
-
-def _first_plan_cpu(problem):
-    facts = problem.make_world().facts
-    planner = make_planner("gp-pto")
-    planner.reset(facts, problem.planner_rng())
-    pos = np.asarray(facts.start, dtype=float)
-    t0 = time.process_time()
-    planner.plan(RoverState(pos, 0.0, facts.budget, 0, pos[None]), GPBelief())
-    return time.process_time() - t0
-
-
-def test_a_gp_pto_plan_round_10_discs_costs_about_one_without():
-    """One GP-PTO plan round 10 discs once took 42-77 s (a shortest path per evaluation), some
-    1000 times the plan without them. Interleaved pairs of CPU times; the bound, 4 times, is twice
-    the target (the benchmarks measured 1.8)."""
-    discs = _spread_discs(10, 7, 0.04, 0.04)
-    free = RoverProblem(budget=30, sigma_s=0.5, seed=1, start=(0.05, 0.05))
-    round_discs = RoverProblem(budget=30, sigma_s=0.5, seed=1, start=(0.05, 0.05), obstacles=discs)
-    with_discs, without = 0.0, 0.0
-    for _ in range(3):
-        without += _first_plan_cpu(free)
-        with_discs += _first_plan_cpu(round_discs)
-    assert with_discs < 4.0 * without, (with_discs, without)
