@@ -20,7 +20,7 @@ import argparse
 import json
 import time
 import warnings
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,20 +29,30 @@ from machine import describe_machine
 from aippms_opt.belief import LEGACY_KEYS, BeliefSettings
 from aippms_opt.experiments.spec import PAPER_METHODS
 from aippms_opt.metrics import belief_metrics
+from aippms_opt.planners.gp_pto import GPPTOJointPlanner
+from aippms_opt.planners.gp_pto_settings import GPPTOSettings
 from aippms_opt.problems import BENCHMARK_CASES, UNKNOWN_CASES, RoverProblem
 from aippms_opt.problems.fields import _jacksboro_elevation
 from aippms_opt.simulate import run_episode
 
 METHODS = (*PAPER_METHODS, "gp-pto-joint")
-#: Methods of this script that are a registered planner with other settings.
+#: Methods of this script that are a registered planner with other settings: gp-pto-joint
+#: planned once before the mission, with its own settings (every field that differs from
+#: GP-PTO's defaults) and ten times its cold-start evaluation budget (and the offline
+#: planner's 5000 iterations) for that one plan.
+_JOINT = GPPTOJointPlanner.default_settings
+_JOINT_OWN = {
+    f.name: getattr(_JOINT, f.name)
+    for f in fields(GPPTOSettings)
+    if getattr(_JOINT, f.name) != getattr(GPPTOSettings(), f.name)
+}
 ALIASES = {
     "gp-pto-joint-offline": (
         "gp-pto-offline",
         {
-            "sensor_selection": "greedy",
-            "variance_objective": "integrated",
-            "line_search": "expand",
-            "min_move": 1e-6,
+            **_JOINT_OWN,
+            "optimiser": replace(_JOINT.optimiser, max_iters=5000),
+            "first_evals": 10 * _JOINT.first_evals,
         },
     ),
 }
