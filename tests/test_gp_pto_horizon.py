@@ -13,8 +13,10 @@ from aippms_opt.errors import PlannerError, ProblemError
 from aippms_opt.gp import GPBelief, TraceObjective
 from aippms_opt.kernels import SquaredExponential
 from aippms_opt.optim import ControlTerm, SingleIntegrator
+from aippms_opt.optim.gp_terms import GPIntegratedVarianceTerm, GPVarianceTerm
 from aippms_opt.planners.gp_pto import GPPTOJointPlanner, GPPTOPlanner, GPPTOSettings
 from aippms_opt.planners.gp_pto_receding import (
+    Coarse,
     StepwiseIntegrator,
     coarsen,
     expand,
@@ -199,8 +201,9 @@ class _Checked(GPPTOPlanner):
             x = np.asarray(info["trajectory"])
             assert np.all(np.linalg.norm(np.diff(x, axis=0), axis=1) <= 0.1 + 1e-12)
             if "tail" in info:
-                # the goal is reachable in the steps the coarse plan stands for
-                assert steps * 0.1 >= np.linalg.norm(x[0] - self._goal) - 1e-9
+                # the goal region (0.05 round the goal) is reachable in the steps the coarse
+                # plan stands for (the goal term is soft: a plan's end may drift from the goal)
+                assert steps * 0.1 >= np.linalg.norm(x[0] - self._goal) - 0.05
                 assert sum(info["tail"]) + info["horizon"] == steps
                 self.coarse_plans += 1
         return plan
@@ -390,3 +393,144 @@ def test_lbfgs_on_macro_steps_reaches_the_socp_optimum_inside_each_steps_ball():
     assert abs(res.value - prob.value) <= 1e-6 * abs(prob.value)
     np.testing.assert_allclose(res.u, W.value, atol=1e-5)
     np.testing.assert_array_equal(dyn.ball_radii(len(h)), np.sqrt(h) * cap)
+
+
+def _spread_terms():
+    belief = GPBelief()
+    belief.add_many(np.array([[0.2, 0.3], [0.7, 0.6]]), np.zeros(2), np.full(2, 0.25))
+    lattice = lattice_points(11)
+    return (
+        GPIntegratedVarianceTerm(belief, bounds=([0.0, 0.0], [2.0, 1.0]), noise_var=0.25),
+        GPVarianceTerm(belief, lattice, noise_var=0.25),
+    )
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_spread_readings_gradient_against_finite_differences(which):
+    rng = np.random.default_rng(3)
+    x = 0.5 + np.cumsum(rng.uniform(-0.1, 0.1, (7, 2)), axis=0)
+    u = np.zeros((6, 2))
+    noise = 0.25 / np.array([1.0, 1.0, 3.0, 5.0, 2.0, 4.0])
+    term = _spread_terms()[which].with_noise(noise, (3,), spread=np.array([1, 1, 3, 4, 2, 2]))
+    _, gx, gu = term.value_and_gradient(x, u)
+    fd = np.zeros_like(x)
+    for i in range(1, 7):
+        for j in range(2):
+            e = np.zeros_like(x)
+            e[i, j] = 1e-6
+            fd[i, j] = (term.value(x + e, u) - term.value(x - e, u)) / 2e-6
+    np.testing.assert_allclose(gx, fd, rtol=1e-5, atol=1e-7 * np.abs(gx).max())
+    assert np.all(gx[0] == 0.0) and np.all(gu == 0.0)  # x[0] is the fixed start
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_spread_readings_on_a_point_are_one_reading_and_ones_change_nothing(which):
+    rng = np.random.default_rng(4)
+    x = rng.uniform(0.1, 0.9, (7, 2))
+    u = np.zeros((6, 2))
+    base = _spread_terms()[which]
+    plain = base.with_noise(np.full(6, 0.25), (2,))
+    ones = base.with_noise(np.full(6, 0.25), (2,), spread=np.ones(6))
+    assert ones.value(x, u) == plain.value(x, u)
+    x[4] = x[3]  # state 4's segment is a point: 3 readings of 3 x the noise are one reading
+    three = base.with_noise(np.full(6, 0.25), (2,), spread=np.array([1, 1, 1, 3, 1, 1]))
+    assert three.value(x, u) == pytest.approx(plain.value(x, u), rel=1e-9)
+    # a drilled state keeps its drill at its own place, the end of its segment
+    Xc, noise = base.with_noise(
+        np.full(6, 0.25), (4,), spread=np.array([1, 1, 1, 3, 1, 1])
+    )._candidates(x)
+    assert noise[5] == base.drill_var and np.all(Xc[5] == x[4]) and noise[3] == 0.75
+
+
+def test_spread_readings_bad_input():
+    base = _spread_terms()[0]
+    x, u = np.full((4, 2), 0.5), np.zeros((3, 2))
+    for bad in ([0, 1, 1], [1.5, 1, 1], [[1, 1, 1]]):
+        with pytest.raises(ProblemError, match="spread"):
+            base.with_noise(0.25, (), spread=np.array(bad))
+    with pytest.raises(ProblemError, match="spread has 2 entries"):
+        base.with_noise(0.25, (), spread=np.array([1, 2])).value(x, u)
+
+
+def test_coarse_spread_and_tail_readings_setting():
+    c = coarsen(np.zeros((30, 2)), (), window=5, points=4)
+    np.testing.assert_array_equal(c.spread(3), np.minimum(c.h, 3))
+    assert c.spread(3)[:5].tolist() == [1] * 5 and c.spread(1).max() == 1
+    s = GPPTOPlanner(**parse_options(["horizon=5", "tail_readings=4"])).settings
+    assert s.tail_readings == 4
+    with pytest.raises(PlannerError, match="tail_readings"):
+        GPPTOPlanner(tail_readings=0)
+    problem = RoverProblem(budget=40.0, sigma_s=0.5, seed=2)
+    fast = {"horizon": 8, "tail_points": 3, "max_evals": 10, "first_evals": 40}
+    one = run_episode(problem, "gp-pto-joint", planner_settings=fast)
+    four = run_episode(problem, "gp-pto-joint", planner_settings={**fast, "tail_readings": 4})
+    assert one.goal_reached and four.goal_reached
+    assert not np.array_equal(one.trajectory, four.trajectory)  # the tail is valued otherwise
+
+
+def _wiggly_plan(T, seed):
+    rng = np.random.default_rng(seed)
+    ang = np.cumsum(rng.normal(0.0, 0.6, T))
+    return 0.03 * np.column_stack([np.cos(ang), np.sin(ang)])
+
+
+@pytest.mark.parametrize(("H", "P", "drills"), [(4, 3, ()), (5, 4, (2, 17, 26))])
+def test_kept_route_with_a_reading_per_unit_step_is_the_unit_plans_objective(H, P, drills):
+    """tail_route="kept" with as many readings as unit steps values the coarse plan exactly as
+    the full planner values the unit plan it came from (same readings, same places, same
+    drills), for the integrated and the lattice objectives."""
+    from aippms_opt.optim import Objective
+    from aippms_opt.planners.gp_pto_receding import _objective
+
+    u = _wiggly_plan(30, 5)
+    x0 = np.array([0.6, 0.5])
+    x_unit = SingleIntegrator(1.0, 0.1).rollout(x0, u)
+    c = coarsen(u, drills, window=H, points=P)
+    dyn = StepwiseIntegrator(c.h, 0.1)
+    w = dyn.controls(c.u)
+    xc = dyn.rollout(x0, w)
+    for term in _spread_terms():
+        base = Objective([term.with_drills(drills)])
+        coarse = _objective(base, c, 0.25, readings=30, x_unit=x_unit)
+        assert coarse.value(xc, w) == pytest.approx(base.value(x_unit, u), rel=1e-9)
+        straight = _objective(base, c, 0.25, readings=30)  # the chords: another value
+        assert straight.value(xc, w) != pytest.approx(base.value(x_unit, u), rel=1e-3)
+
+
+def test_route_offsets_and_kept_expansion():
+    from aippms_opt.planners.gp_pto_receding import expand_kept, route_offsets
+
+    x0 = np.array([0.2, 0.3])
+    straight = np.tile([0.03, -0.02], (25, 1))
+    c = coarsen(straight, (), window=5, points=4)
+    x_line = SingleIntegrator(1.0, 0.1).rollout(x0, straight)
+    np.testing.assert_allclose(route_offsets(c, x_line, 3), 0.0, atol=1e-15)
+    u = _wiggly_plan(25, 6)
+    c = coarsen(u, (), window=5, points=4)
+    out, _ = expand_kept(c, u, 0.1)  # the macro-controls unchanged: the plan itself
+    np.testing.assert_allclose(out, u, atol=1e-15)
+    shift = np.where(np.arange(len(c.h))[:, None] < c.window, 0.0, 0.004)  # the tail moved
+    moved = Coarse(c.u + shift, c.h, c.drills, c.window)
+    out, _ = expand_kept(moved, u, 1.0)  # no speed limit met: each macro-step moves h_j w_j
+    ends = np.concatenate([[0], c.ends])
+    disp = [out[a:b].sum(axis=0) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+    np.testing.assert_allclose(disp, moved.u * c.h[:, None], atol=1e-12)
+    w_max = np.linalg.norm(moved.u, axis=1).max()
+    a_max = np.linalg.norm(u[c.window :] + 0.004, axis=1).max()  # the moved reference's speed
+    assert a_max > w_max
+    for limit in (w_max, 0.5 * (w_max + a_max)):  # held to the limit, the same displacement
+        out, _ = expand_kept(moved, u, limit)
+        assert np.linalg.norm(out, axis=1).max() <= limit * (1 + 1e-12)
+        disp = [out[a:b].sum(axis=0) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+        np.testing.assert_allclose(disp, moved.u * c.h[:, None], atol=1e-12)
+
+
+def test_kept_tail_route_episode():
+    problem = RoverProblem(budget=40.0, sigma_s=0.5, seed=2)
+    fast = {"horizon": 8, "tail_points": 3, "tail_readings": 4, "max_evals": 10}
+    kept = run_episode(problem, "gp-pto-joint", planner_settings={**fast, "tail_route": "kept"})
+    assert kept.status == "completed" and kept.goal_reached
+    gp = run_episode(problem, "gp-pto", planner_settings={**fast, "tail_route": "kept"})
+    assert gp.status == "completed" and gp.goal_reached
+    with pytest.raises(PlannerError, match="tail_route"):
+        GPPTOPlanner(tail_route="curved")

@@ -49,6 +49,8 @@ class _CandidateTerm(ObjectiveTerm):
         include_x0: bool,
         position_dims: Sequence[int],
         dim: int,
+        spread: np.ndarray | None = None,
+        offsets: np.ndarray | None = None,
     ) -> None:
         what = type(self).__name__
         self.position_dims = _check_dims(position_dims, what)
@@ -78,6 +80,49 @@ class _CandidateTerm(ObjectiveTerm):
         self._start = 0 if self.include_x0 else 1
         self._idx = list(self.position_dims)
         self._noise_cache: dict[int, np.ndarray] = {}
+        self.spread = self._check_spread(spread)
+        self.offsets = self._check_offsets(offsets, dim)
+        self._segments: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def _check_offsets(self, offsets: np.ndarray | None, dim: int) -> np.ndarray | None:
+        """``None`` or one fixed displacement ``[dim]`` per spread reading."""
+        if offsets is None:
+            return None
+        what = type(self).__name__
+        o = np.array(offsets, dtype=float)
+        n = None if self.spread is None else int(self.spread.sum())
+        if o.ndim != 2 or o.shape[1] != dim or not np.all(np.isfinite(o)) or n != o.shape[0]:
+            raise ProblemError(
+                f"{what}: offsets must be finite, one [{dim}] displacement per spread reading "
+                f"({n if n is not None else 'give spread with them'}), got shape "
+                f"{getattr(o, 'shape', None)}."
+            )
+        o.flags.writeable = False
+        return o
+
+    def _check_spread(self, spread: np.ndarray | None) -> np.ndarray | None:
+        """``None`` or one reading count ``>= 1`` per observed state (see :meth:`with_noise`)."""
+        if spread is None:
+            return None
+        what = type(self).__name__
+        r = np.asarray(spread)
+        if r.ndim != 1 or r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 1):
+            raise ProblemError(
+                f"{what}: spread must give one reading count >= 1 per observed state, got "
+                f"{spread!r}."
+            )
+        if np.any(r != np.round(r)):
+            raise ProblemError(f"{what}: spread must be whole reading counts, got {spread!r}.")
+        r = r.astype(int)
+        if self.include_x0 and r[0] != 1:
+            raise ProblemError(
+                f"{what}: the first observed state x[0] has no segment before it; its spread "
+                f"must be 1 (got {r[0]})."
+            )
+        if np.all(r == 1):
+            return None
+        r.flags.writeable = False
+        return r
 
     def _check_drills(self, drills: Iterable[int]) -> tuple[int, ...]:
         out = []
@@ -120,21 +165,58 @@ class _CandidateTerm(ObjectiveTerm):
                 f"last state {T1 - 1}; rebuild the term with with_drills() after shortening."
             )
         noise = self._noise_cache.get(T1)
+        mc = T1 - self._start
         if noise is None:
-            mc = T1 - self._start
             if self.noise_var.ndim == 1 and self.noise_var.shape[0] != mc:
                 raise ProblemError(
                     f"{type(self).__name__}: noise_var has {self.noise_var.shape[0]} entries but "
                     f"the trajectory has {mc} observed states; pass a scalar or one per state."
                 )
+            if self.spread is not None and self.spread.shape[0] != mc:
+                raise ProblemError(
+                    f"{type(self).__name__}: spread has {self.spread.shape[0]} entries but "
+                    f"the trajectory has {mc} observed states; give one per state."
+                )
             noise = np.broadcast_to(self.noise_var, (mc,)).copy()
-            noise[[d - self._start for d in self.drills]] = self.drill_var
+            if self.spread is not None:
+                noise = np.repeat(noise * self.spread, self.spread)
+                ends = np.cumsum(self.spread) - 1  # a state's own reading: its segment's last
+                noise[ends[[d - self._start for d in self.drills]]] = self.drill_var
+            else:
+                noise[[d - self._start for d in self.drills]] = self.drill_var
             self._noise_cache[T1] = noise
-        return x[self._start :, self._idx], noise
+        if self.spread is None:
+            return x[self._start :, self._idx], noise
+        prev, cur, frac = self._segment(T1)
+        p = x[:, self._idx]
+        Xc = p[prev] + frac[:, None] * (p[cur] - p[prev])
+        return (Xc if self.offsets is None else Xc + self.offsets), noise
+
+    def _segment(self, T1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per spread reading: the states its segment runs between and its fraction along it."""
+        seg = self._segments.get(T1)
+        if seg is None:
+            assert self.spread is not None
+            r = self.spread
+            cur = np.repeat(np.arange(self._start, T1), r)
+            first = np.cumsum(r) - r  # index of each state's first reading
+            frac = (np.arange(len(cur)) - np.repeat(first, r) + 1) / np.repeat(r, r)
+            seg = (np.maximum(cur - 1, 0), cur, frac.astype(float))
+            self._segments[T1] = seg
+        return seg
 
     def _scatter(self, x: np.ndarray, d_x: np.ndarray, scale: float) -> np.ndarray:
         gx = np.zeros_like(x)
-        gx[self._start :, self._idx] = scale * d_x
+        if self.spread is None:
+            gx[self._start :, self._idx] = scale * d_x
+            return gx
+        prev, cur, frac = self._segment(x.shape[0])
+        g = np.zeros((x.shape[0], len(self._idx)))
+        np.add.at(g, cur, (scale * frac)[:, None] * d_x)
+        np.add.at(g, prev, (scale * (1.0 - frac))[:, None] * d_x)
+        if not self.include_x0:
+            g[0] = 0.0  # x[0] is not observed: it is where the first segment starts
+        gx[:, self._idx] = g
         return gx
 
     def gradient(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -170,12 +252,34 @@ class _VarianceTerm(_CandidateTerm):
         out._noise_cache = {}
         return out
 
-    def with_noise(self: _V, noise_var: float | np.ndarray, drills: Iterable[int] = ()) -> _V:
+    def with_noise(
+        self: _V,
+        noise_var: float | np.ndarray,
+        drills: Iterable[int] = (),
+        spread: np.ndarray | None = None,
+        offsets: np.ndarray | None = None,
+    ) -> _V:
         """The same term with other spectrometer noises (scalar or one per observed state) and
-        drills (shares the precomputed objective; the receding horizon's tail readings)."""
+        drills (shares the precomputed objective; the receding horizon's tail readings).
+
+        ``spread`` (one count ``r_i >= 1`` per observed state, or None: all 1) spreads state
+        ``i``'s reading over ``r_i`` readings on the segment from the state before it, at the
+        fractions ``1/r_i, 2/r_i, ..., 1``, each of noise ``r_i`` times the state's (the same
+        information as one reading at the state when they coincide); a drilled state's own
+        reading (the last) is the drill. The gradient moves both ends of every segment.
+        ``offsets`` (one fixed displacement per spread reading, with ``spread``) moves each
+        reading off its segment: a route of that shape between the same two states.
+        """
         out = copy.copy(self)
         out._setup_candidates(
-            noise_var, drills, self.drill_var, self.include_x0, self.position_dims, len(self._idx)
+            noise_var,
+            drills,
+            self.drill_var,
+            self.include_x0,
+            self.position_dims,
+            len(self._idx),
+            spread,
+            offsets,
         )
         return out
 

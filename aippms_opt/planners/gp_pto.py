@@ -318,9 +318,12 @@ class GPPTOJointPlanner(GPPTOPlanner):
     evaluations between selection rounds (so the first plan chooses the drills once its route
     has spread, and the later plans keep them, shifted), and the global start (``init =
     "coverage"``). The boundary penalty weighs ``boundary_c = 1000`` (the paper's 1e5 is too
-    stiff for the curvature pairs; the plans still stay in the domain). Chosen on the
-    development worlds 1-8; BENCHMARKS.md ("Real-time GP-PTO") measures it against the paper's
-    descent (``-O descent=unconstrained -O selection_every=25 -O boundary_c=1e5``) on others.
+    stiff for the curvature pairs; the plans still stay in the domain). With a receding
+    ``horizon`` the tail keeps the shape of the route it came from and each macro-step is
+    valued by up to 16 readings along it (``tail_route = "kept"``, ``tail_readings = 16``).
+    Chosen on the development worlds 1-8; BENCHMARKS.md ("Real-time GP-PTO") measures it
+    against the paper's descent (``-O descent=unconstrained -O selection_every=25 -O
+    boundary_c=1e5``) on others.
     Drills are paid by resampling the route (``drill_payment`` is not used). Every setting can
     be overridden (``-O``).
     """
@@ -337,4 +340,6 @@ class GPPTOJointPlanner(GPPTOPlanner):
         line_search="expand",
         min_move=1e-6,
         init="coverage",
+        tail_readings=16,
+        tail_route="kept",
     )

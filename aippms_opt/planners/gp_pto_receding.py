@@ -116,6 +116,11 @@ class Coarse:
         """Spectrometer noise per coarse state: ``sigma^2 / h_t`` (``sigma^2`` in the window)."""
         return spec_var / self.h
 
+    def spread(self, readings: int) -> np.ndarray:
+        """Readings per coarse state along its segment: 1 in the window, ``min(h_t, readings)``
+        in the tail (:meth:`~aippms_opt.optim.gp_terms.GPVarianceTerm.with_noise`)."""
+        return np.minimum(self.h, max(int(readings), 1)).astype(int)
+
     def with_tail(self, h_tail: np.ndarray, u_tail: np.ndarray) -> Coarse:
         return Coarse(
             np.vstack([self.u[: self.window], u_tail]),
@@ -149,6 +154,60 @@ def expand(c: Coarse) -> tuple[np.ndarray, tuple[int, ...]]:
     return np.repeat(c.u, reps, axis=0), tuple(int(ends[d - 1]) for d in c.drills)
 
 
+def route_offsets(c: Coarse, x_unit: np.ndarray, readings: int) -> np.ndarray:
+    """Where the unit route ``x_unit [sum h + 1, d]`` (the plan ``c`` was coarsened from) runs
+    at each spread reading of ``c`` (:meth:`Coarse.spread`), relative to the straight segment of
+    its macro-step: ``x(a + f h) - (x(a) + f (x(a + h) - x(a)))`` at fraction ``f`` of the
+    macro-step from unit state ``a`` of duration ``h`` (the route between unit states is straight).
+    Zero in the window and wherever the route is straight."""
+    r = c.spread(readings)
+    h = np.repeat(c.h.astype(int), r)
+    a = np.repeat(c.ends - c.h.astype(int), r)
+    first = np.repeat(np.cumsum(r) - r, r)
+    f = (np.arange(int(r.sum())) - first + 1) / np.repeat(r, r)
+    s = a + f * h
+    lo = np.minimum(np.floor(s).astype(int), len(x_unit) - 1)
+    hi = np.minimum(lo + 1, len(x_unit) - 1)
+    p = x_unit[lo] + (s - lo)[:, None] * (x_unit[hi] - x_unit[lo])
+    chord = x_unit[a] + f[:, None] * (x_unit[a + h] - x_unit[a])
+    return p - chord
+
+
+def expand_kept(
+    c: Coarse, u_ref: np.ndarray, max_speed: float
+) -> tuple[np.ndarray, tuple[int, ...]]:
+    """Like :func:`expand`, but each macro-step keeps the shape of the unit controls ``u_ref``
+    it was coarsened from, with the same displacement ``h_j w_j`` exactly.
+
+    Macro-step ``j``'s unit controls are ``(1 - l_j) (u_ref_t + w_j - mean_j u_ref) + l_j w_j``:
+    the reference moved by the macro-control's change, blended towards the constant ``w_j`` by
+    the smallest ``l_j`` in ``[0, 1]`` that holds every one to ``|u_t| <= max_speed`` (at
+    ``l_j = 1`` the straight expansion, within the limit since ``|w_j|`` is). Every blend sums
+    to ``h_j w_j``, so the macro-states, and with them the goal's reachability, are the coarse
+    plan's."""
+    reps = c.h.astype(int)
+    n = int(reps.sum())
+    ref = np.asarray(u_ref, dtype=float)[:n]
+    starts = np.concatenate([[0], np.cumsum(reps)[:-1]])
+    means = np.add.reduceat(ref, starts, axis=0) / reps[:, None]
+    a = ref + np.repeat(c.u - means, reps, axis=0)
+    b = np.repeat(c.u, reps, axis=0)
+    d = b - a
+    v2 = max_speed**2
+    aa, ad, dd = np.sum(a * a, axis=1), np.sum(a * d, axis=1), np.sum(d * d, axis=1)
+    over = aa > v2
+    lam = np.zeros(n)
+    if np.any(over):  # the smaller root of |a + l d|^2 = v^2, in (0, 1] where |a| > v
+        disc = np.maximum(ad[over] ** 2 - dd[over] * (aa[over] - v2), 0.0)
+        lam[over] = np.clip((-ad[over] - np.sqrt(disc)) / np.maximum(dd[over], 1e-300), 0.0, 1.0)
+    lam = np.repeat(np.maximum.reduceat(lam, starts), reps)
+    u = a + lam[:, None] * d
+    norm = np.linalg.norm(u, axis=1)  # round-off only: the blend is within the limit
+    u *= np.minimum(1.0, max_speed / np.maximum(norm, 1e-300))[:, None]
+    ends = c.ends
+    return u, tuple(int(ends[d - 1]) for d in c.drills)
+
+
 def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
     """``c`` with its last ``n_pay`` unit steps removed from the tail (None if the tail is too
     short or a drilled macro-step would shrink or go: its drill would move); macro-controls keep
@@ -169,10 +228,26 @@ def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
     return c.with_tail(h[:k].astype(float), u[:k])
 
 
-def _objective(base: Objective, c: Coarse, spec_var: float) -> Objective:
-    """``base`` (the full planner's objective) with the tail's noises (its control term, on the
-    scaled controls of :class:`StepwiseIntegrator`, is already the unit steps' control cost)."""
-    return base.replace("variance", variance_term(base).with_noise(c.noise(spec_var), c.drills))
+def _objective(
+    base: Objective,
+    c: Coarse,
+    spec_var: float,
+    readings: int,
+    x_unit: np.ndarray | None = None,
+) -> Objective:
+    """``base`` (the full planner's objective) with the tail's noises, each macro-step's readings
+    spread over ``min(n_j, readings)`` points of its segment, and with ``x_unit`` (the unit route
+    ``c`` came from: ``tail_route="kept"``) where that route runs (:func:`route_offsets`). Its
+    control term, on the scaled controls of :class:`StepwiseIntegrator`, is already the unit
+    steps' control cost."""
+    offsets = None if x_unit is None else route_offsets(c, x_unit, readings)
+    spread = c.spread(readings)
+    if offsets is not None and np.all(spread == 1):
+        offsets = None
+    term = variance_term(base).with_noise(
+        c.noise(spec_var), c.drills, spread=spread, offsets=offsets
+    )
+    return base.replace("variance", term)
 
 
 @dataclass(frozen=True)
@@ -184,13 +259,17 @@ class CoarseWorld(PlanWorld):
 
     window: int = 1
     tail_points: int = 8
+    tail_readings: int = 1
+    tail_route: str = "straight"
 
     def _coarse(
         self, objective: Objective, u: np.ndarray
     ) -> tuple[Coarse, Objective, StepwiseIntegrator]:
         c = coarsen(u, variance_term(objective).drills, self.window, self.tail_points)
         dyn = StepwiseIntegrator(c.h, self.facts.max_speed)
-        return c, _objective(objective, c, float(self.noise[0])), dyn
+        x_unit = self.dynamics.rollout(self.x0, u) if self.tail_route == "kept" else None
+        coarse = _objective(objective, c, float(self.noise[0]), self.tail_readings, x_unit)
+        return c, coarse, dyn
 
     def term_values(self, objective: Objective, x: np.ndarray, u: np.ndarray) -> dict[str, float]:
         c, coarse, dyn = self._coarse(objective, u)
@@ -216,7 +295,11 @@ class CoarseWorld(PlanWorld):
         res = PlanWorld.optimize(
             self, coarse, dyn.controls(c.u), max_iters=max_iters, budget=budget, dynamics=dyn
         )
-        u_out, _ = expand(Coarse(dyn.velocities(res.u), c.h, c.drills, c.window))
+        c_out = Coarse(dyn.velocities(res.u), c.h, c.drills, c.window)
+        if self.tail_route == "kept":
+            u_out, _ = expand_kept(c_out, u, self.facts.max_speed)
+        else:
+            u_out, _ = expand(c_out)
         x_out = self.dynamics.rollout(self.x0, u_out)
         return dataclasses.replace(res, x=x_out, u=u_out, objective=objective)
 
@@ -254,8 +337,11 @@ class RecedingHorizon:
 
     name = "receding"
 
-    def __init__(self, window: int, tail_points: int) -> None:
+    def __init__(
+        self, window: int, tail_points: int, tail_readings: int = 1, tail_route: str = "straight"
+    ) -> None:
         self.window, self.tail_points = int(window), int(tail_points)
+        self.tail_readings, self.tail_route = int(tail_readings), str(tail_route)
 
     def view(self, world: PlanWorld, T: int) -> PlanWorld:
         """The world as plans of ``T`` steps are valued: its coarse view (:class:`CoarseWorld`)
@@ -263,7 +349,13 @@ class RecedingHorizon:
         if T <= self.window:
             return world
         fields = {f.name: getattr(world, f.name) for f in dataclasses.fields(PlanWorld)}
-        return CoarseWorld(**fields, window=self.window, tail_points=self.tail_points)
+        return CoarseWorld(
+            **fields,
+            window=self.window,
+            tail_points=self.tail_points,
+            tail_readings=self.tail_readings,
+            tail_route=self.tail_route,
+        )
 
     def plan(
         self,
@@ -288,7 +380,9 @@ class RecedingHorizon:
         spec_var = float(world.noise[0])
         c = coarsen(u, drills, self.window, self.tail_points)
         base = world.objective(c.drills)
-        objective = _objective(base, c, spec_var)
+        kept = self.tail_route == "kept"
+        x_unit = world.dynamics.rollout(x0, u) if kept else None
+        objective = _objective(base, c, spec_var, self.tail_readings, x_unit)
         dyn = StepwiseIntegrator(c.h, f.max_speed)
         res = world.optimize(objective, dyn.controls(c.u), dynamics=dyn)
         c = Coarse(dyn.velocities(res.u), c.h, c.drills, c.window)
@@ -311,7 +405,7 @@ class RecedingHorizon:
                 if len(trial) != len(c.drills) + 1:
                     continue
                 trial_c = Coarse(trial_c.u, trial_c.h, trial, c.window)
-                trial_obj = _objective(base, trial_c, spec_var)
+                trial_obj = _objective(base, trial_c, spec_var, self.tail_readings, x_unit)
                 trial_dyn = StepwiseIntegrator(trial_c.h, f.max_speed)
                 w_new = trial_dyn.controls(trial_c.u)
                 x_new = trial_dyn.rollout(x0, w_new)
@@ -325,7 +419,7 @@ class RecedingHorizon:
                 world, obj, x, w, c.drills, variance_term(obj).value(x, w), window
             )
             c = Coarse(c.u, c.h, d, c.window)
-        u_out, drills_out = expand(c)
+        u_out, drills_out = expand_kept(c, u, f.max_speed) if kept else expand(c)
         x_out = world.dynamics.rollout(x0, u_out)
         receding = RecedingDiagnostics(
             c.window, tuple(c.h[c.window :].astype(int).tolist()), points(x)
@@ -346,4 +440,6 @@ def horizon_part(settings: GPPTOSettings) -> FullHorizon | RecedingHorizon:
     """The horizon part of ``settings``: receding with ``horizon`` set, else full."""
     if settings.horizon is None:
         return FullHorizon()
-    return RecedingHorizon(settings.horizon, settings.tail_points)
+    return RecedingHorizon(
+        settings.horizon, settings.tail_points, settings.tail_readings, settings.tail_route
+    )

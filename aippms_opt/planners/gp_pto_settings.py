@@ -39,6 +39,7 @@ VARIANCE_OBJECTIVES = ("lattice", "integrated")
 TRACE_UPDATES = ("rebuild", "incremental")
 DRILL_TESTS = ("variance", "objective")
 INITS = ("line", "coverage")
+TAIL_ROUTES = ("straight", "kept")
 
 
 @dataclass(frozen=True, init=False)
@@ -121,6 +122,15 @@ class GPPTOSettings:
         the other drill strategies value the coarse plan.
     tail_points : int
         Macro-steps of the tail with ``horizon`` (8).
+    tail_readings : int
+        With ``horizon``: the readings of a tail macro-step of ``n_j`` unit steps are valued at
+        ``min(n_j, tail_readings)`` points spread evenly along its segment (1: one reading of
+        ``sigma^2 / n_j`` at its end).
+    tail_route : str
+        With ``horizon``: how a tail macro-step's route is drawn. ``"straight"``: the segment at
+        its mean control (each plan re-draws the tail as ``tail_points`` straight segments);
+        ``"kept"``: the route within each macro-step keeps the shape of the plan it came from
+        (the optimiser moves the macro-steps' ends; readings are valued where that route runs).
     trace_update : str
         How the lattice-variance objective's precomputation follows the belief from one plan to
         the next: ``"rebuild"`` (the default: from scratch, ``O(k^3 + k^2 q)`` with ``k`` past
@@ -159,6 +169,8 @@ class GPPTOSettings:
     max_subsets: int = setting(2000, Integer(1))
     horizon: int | None = setting(None, Optional(Integer(1), "the full horizon"))
     tail_points: int = setting(8, Integer(1))
+    tail_readings: int = setting(1, Integer(1))
+    tail_route: str = setting("straight", Choice(TAIL_ROUTES))
     trace_update: str = setting("rebuild", Choice(TRACE_UPDATES))
     drill_test: str = setting("variance", Choice(DRILL_TESTS))
     init: str = setting("line", Choice(INITS))
