@@ -14,6 +14,7 @@ from aippms_opt.optim import CallableTerm, SingleIntegrator
 from aippms_opt.planners import make_planner
 from aippms_opt.planners.base import RoverState
 from aippms_opt.planners.gp_pto import (
+    GPPTOJointPlanner,
     GPPTOPlanner,
     GPPTOSettings,
     gp_pto_horizon,
@@ -280,3 +281,46 @@ def test_a_joint_plan_keeps_its_evaluation_budget():
     assert record.goal_reached
     assert 0 < per_plan[0] <= 60 and per_plan[0] > 5
     assert all(0 < n <= 5 for n in per_plan[1:-1] if n)
+
+
+def test_reselect_gives_a_later_plan_a_round_when_the_learned_model_moves():
+    """gp-pto-joint's later plans (3 evaluations, below its 30 between rounds) run no selection
+    round with the paper's fixed belief, so ``reselect`` changes nothing there; with a learned
+    belief a refit moves the model and the next plan gets a round (the drills follow the model:
+    at sigma_s = 1 the first plan's prior sees precise readings and drills nothing)."""
+    from aippms_opt.belief import BeliefSettings
+    from aippms_opt.planners.gp_pto_pipeline import PlanMemory
+
+    memory = PlanMemory()
+    assert not memory.model_moved((0.1, 0.01), 0.1)  # no round yet: nothing to compare
+    memory.model = (0.1, 0.01)
+    assert not memory.model_moved((0.105, 0.0105), 0.1)
+    assert memory.model_moved((0.1, 0.02), 0.1) and memory.model_moved((0.2, 0.01), 0.1)
+    assert not memory.model_moved((0.2, 0.02), None)
+
+    rounds: dict[str, list[int]] = {}
+
+    class Counting(GPPTOJointPlanner):
+        def plan(self, state, belief):
+            plan = super().plan(state, belief)
+            rounds.setdefault(self.label, []).append(int(plan.info.get("selection_rounds", 0)))
+            return plan
+
+    def run(label, belief=None, **settings):
+        planner = Counting(**settings)
+        planner.label = label
+        return run_episode(
+            RoverProblem(budget=40.0, sigma_s=1.0, seed=3), planner, belief_settings=belief
+        )
+
+    fixed = run("fixed")
+    never = run("fixed, never", reselect=None)
+    np.testing.assert_array_equal(fixed.trajectory, never.trajectory)
+    assert fixed.drills == never.drills and sum(rounds["fixed"][1:]) == 0
+    learn = BeliefSettings(hyperparameters="learn", mean="constant")
+    run("learn", learn)
+    run("learn, never", learn, reselect=None)
+    assert sum(rounds["learn, never"][1:]) == 0
+    assert sum(rounds["learn"][1:]) >= 2  # refits every 5 readings moved the model
+    with pytest.raises(PlannerError, match="reselect"):
+        GPPTOJointPlanner(reselect=-1.0)

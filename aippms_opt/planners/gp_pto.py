@@ -40,6 +40,7 @@ cached ``threadpoolctl`` limit; docs/method.md §7).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -74,6 +75,7 @@ from aippms_opt.planners.gp_pto_pipeline import (
     PlanMemory,
     PlanOutcome,
     after_optimisation,
+    belief_model,
     build_world,
     finish_plan,
     noise_variances,
@@ -254,6 +256,9 @@ class GPPTOPlanner(Planner):
             objective=lambda drills: self.build_objective(f, belief, drills),
             rng=rng,
         )
+        model = belief_model(world)
+        if memory.model_moved(model, s.reselect):
+            world = dataclasses.replace(world, reselect=True)
         strategy = drill_strategy(s.sensor_selection, s.drill_test)
         fractions, routes = strategy.initial_fractions(world), strategy.routes_start(world)
         u, drills, start = start_plan(world, memory, fractions, route_obstacles=routes)
@@ -275,6 +280,9 @@ class GPPTOPlanner(Planner):
         outcome = after_optimisation(world, outcome)
         plan = finish_plan(world, outcome, open_loop=self.open_loop)
         memory.u, memory.drills, memory.last_step = outcome.u, outcome.drills, state.step
+        selection = outcome.diagnostics.selection
+        if memory.model is None or (selection is not None and selection.rounds > 0):
+            memory.model = model
         if self.open_loop:
             memory.done = True
         return plan
@@ -321,6 +329,8 @@ class GPPTOJointPlanner(GPPTOPlanner):
     stiff for the curvature pairs; the plans still stay in the domain). With a receding
     ``horizon`` the tail keeps the shape of the route it came from and each macro-step is
     valued by up to 16 readings along it (``tail_route = "kept"``, ``tail_readings = 16``).
+    With a learned belief a later plan gets a selection round whenever a refit has moved the
+    model by more than 10 % (``reselect = 0.1``).
     Chosen on the development worlds 1-8; BENCHMARKS.md ("Real-time GP-PTO") measures it
     against the paper's descent (``-O descent=unconstrained -O selection_every=25 -O
     boundary_c=1e5``) on others.
@@ -342,4 +352,5 @@ class GPPTOJointPlanner(GPPTOPlanner):
         init="coverage",
         tail_readings=16,
         tail_route="kept",
+        reselect=0.1,
     )

@@ -267,7 +267,8 @@ class SelectionDrills(DrillStrategy):
             statuses.append(res.status)
             improved = res.value < J - _TOL
             x, u, objective, terms, J = res.x, res.u, res.objective, res.terms, min(res.value, J)
-            if used >= budget:
+            due = world.reselect and rounds == 0  # the model moved: one round whatever the budget
+            if used >= budget and not due:
                 break
             sel = select_in_loop(context(x, objective), method, belief)
             rounds += 1
@@ -278,7 +279,7 @@ class SelectionDrills(DrillStrategy):
                 trial = objective.replace(
                     "variance", variance_term(objective).with_drills(sel.drills)
                 )
-                n = min(s.selection_iters, budget - used)
+                n = s.selection_iters if due else min(s.selection_iters, budget - used)
                 if n >= 1:
                     res2 = world.optimize(trial, sel.u, budget=n)
                     used += world.spent(res2)

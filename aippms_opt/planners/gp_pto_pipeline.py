@@ -91,6 +91,7 @@ __all__ = [
     "optimiser_step",
     "start_plan",
     "cold_start",
+    "belief_model",
     "uses_global_start",
     "start_family",
     "plan_from_candidates",
@@ -184,6 +185,9 @@ class PlanWorld:
         The optimiser.
     rng : numpy.random.Generator
         The planner's random source.
+    reselect : bool
+        Whether a selection round is due even if the plan's budget ends before one
+        (``GPPTOSettings.reselect``: the belief's model moved since the last round).
     """
 
     facts: WorldFacts
@@ -200,6 +204,7 @@ class PlanWorld:
     objective: Callable[[tuple[int, ...]], Objective]
     step: OptimiserStep
     rng: np.random.Generator
+    reselect: bool = False
 
     def horizon(self, n_drills: int) -> int:
         """Steps affordable with ``n_drills`` drills from the energy left."""
@@ -301,6 +306,15 @@ class PlanMemory:
     drills: tuple[int, ...] = ()
     last_step: int = -1
     done: bool = False
+    #: the planning belief's model at the last selection round (:func:`belief_model`)
+    model: tuple[float, float] | None = None
+
+    def model_moved(self, model: tuple[float, float], tol: float | None) -> bool:
+        """Whether ``model`` differs from the last selection round's by more than ``tol``
+        (relative, either part; ``tol=None``: never)."""
+        if tol is None or self.model is None:
+            return False
+        return any(abs(a - b) > tol * abs(b) for a, b in zip(model, self.model, strict=True))
 
     def can_warm_start(self, settings: GPPTOSettings, step: int) -> bool:
         """Whether the plan made one step ago can warm-start this one."""
@@ -322,6 +336,15 @@ class PlanOutcome:
     u: np.ndarray
     drills: tuple[int, ...]
     diagnostics: PlanDiagnostics
+
+
+def belief_model(world: PlanWorld) -> tuple[float, float]:
+    """The planning belief's model as the drill selection sees it: its mean length scale and
+    its spectrometer noise-to-signal variance ratio."""
+    kernel = world.belief.kernel
+    length = float(np.mean(np.atleast_1d(getattr(kernel, "length_scale", 1.0))))
+    signal = float(getattr(kernel, "variance", 1.0))
+    return length, float(world.noise[0]) / signal
 
 
 def cold_start(

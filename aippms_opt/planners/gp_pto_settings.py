@@ -110,6 +110,12 @@ class GPPTOSettings:
         convergence). Under ``descent="lbfgs"`` evaluations, as are ``selection_iters``.
     selection_iters : int
         Re-optimisation iterations of a proposed drill set before it is judged (5).
+    reselect : float or None
+        Selection rules other than ``"perturbation"``: a plan whose budget ends before a selection
+        round (a later plan of ``descent="lbfgs"``) still gets one when the planning belief's
+        model has moved since the last round by more than this relative change of its length
+        scale or of its noise-to-signal variance ratio (a refit of a learned belief). None (the
+        default): never; gp-pto-joint: 0.1. With the paper's fixed belief nothing changes.
     max_subsets : int
         ``"exact"``: enumerate when a round has at most this many drill sets (2000), else greedy.
     horizon : int or None
@@ -166,6 +172,7 @@ class GPPTOSettings:
     variance_objective: str = setting("lattice", Choice(VARIANCE_OBJECTIVES))
     selection_every: int = setting(25, Integer(1))
     selection_iters: int = setting(5, Integer(0))
+    reselect: float | None = setting(None, Optional(Number(0.0), "never"))
     max_subsets: int = setting(2000, Integer(1))
     horizon: int | None = setting(None, Optional(Integer(1), "the full horizon"))
     tail_points: int = setting(8, Integer(1))
