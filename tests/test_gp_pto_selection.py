@@ -194,8 +194,21 @@ def test_resample_controls_keeps_start_end_and_speed():
     assert u.shape == (10, 2)
     np.testing.assert_allclose(u.sum(axis=0), [0.3, 0.4], atol=1e-12)
     assert np.all(np.linalg.norm(u, axis=1) <= 0.1 + 1e-12)
-    short = resample_controls(x, 5, 0.1)  # 0.7 long, only 0.5 affordable: clamped
+    # 0.7 long, 0.6 affordable: drawn towards the line (0.5 long) until it fits, the end kept
+    short = resample_controls(x, 6, 0.1)
     assert np.all(np.linalg.norm(short, axis=1) <= 0.1 + 1e-12)
+    np.testing.assert_allclose(short.sum(axis=0), [0.3, 0.4], atol=1e-12)
+    # the smallest blend that fits: steps at the speed limit (but the one that cuts the
+    # corner), the corner still off the straight line
+    steps = np.linalg.norm(short, axis=1)
+    assert np.sum(np.isclose(steps, 0.1, rtol=1e-9)) == 5
+    path = np.cumsum(short, axis=0)
+    off_line = np.abs(path[:, 0] * 0.4 - path[:, 1] * 0.3) / 0.5
+    assert off_line.max() > 0.05
+    # the straight line itself too long (0.5 against 0.4 affordable): clamped, as far as it goes
+    far = resample_controls(x, 4, 0.1)
+    assert np.all(np.linalg.norm(far, axis=1) <= 0.1 + 1e-12)
+    np.testing.assert_allclose(far.sum(axis=0), [0.24, 0.32], atol=1e-12)
 
 
 def test_perturbation_default_is_the_paper_rule():

@@ -10,8 +10,9 @@ Budget coupling. With ``left`` the energy left, ``k`` drills leave ``T(k) = floo
 drill_cost) / step_cost)`` steps (:func:`~aippms_opt.planners.gp_pto.gp_pto_horizon`), so every
 selection is affordable by construction. The path that a ``k``-drill plan would follow is the
 current plan's route *resampled* to ``T(k)`` steps at equal arc length (same start, same end,
-faster or slower; clamped at the speed limit): paying for a drill this way keeps the route and
-the goal, as the re-optimised trajectory does, where cutting the end steps would not.
+faster or slower; a route too long for ``T(k)`` steps at the speed limit drawn towards the
+straight line until it fits): paying for a drill this way keeps the route and the goal, as the
+re-optimised trajectory does, where cutting the end steps would not.
 
 Selection methods (each evaluates the planner's own objective, every term included, on the
 resampled path of each drill count):
@@ -70,17 +71,41 @@ _TOL = 1e-9
 def resample_controls(x: np.ndarray, T: int, max_speed: float) -> np.ndarray:
     """Controls ``[T, d]`` that follow the polyline ``x`` (``[N+1, d]``) at equal arc length.
 
-    Same start and (speed permitting) same end; steps faster than ``max_speed`` are clamped, so
-    a path too long for ``T`` steps is followed as far as it goes.
+    Same start and same end. A path longer than ``T`` steps at ``max_speed`` is first drawn
+    towards the straight line from its start to its end, ``(1 - l) x + l line`` with the line at
+    the same arc-length fractions, by the smallest ``l`` (bisection) whose length fits: the
+    ``k``-drill path keeps the goal and as much of the route's shape as the budget allows,
+    where following the route as far as it goes would stop short of the goal. Only when the
+    straight line itself is too long are the steps clamped at the speed limit (as far as it
+    goes).
     """
     x = np.asarray(x, dtype=float)
     if T < 1:
         return np.zeros((0, x.shape[1]))
     seg = np.linalg.norm(np.diff(x, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    total = float(cum[-1])
+    total = float(seg.sum())
     if total <= 1e-12:
         return np.zeros((T, x.shape[1]))
+    reach = T * max_speed
+    if total > reach:
+        frac = np.concatenate([[0.0], np.cumsum(seg)]) / total
+        line = x[0] + frac[:, None] * (x[-1] - x[0])
+
+        def length(lam: float) -> float:
+            y = (1.0 - lam) * x + lam * line
+            return float(np.linalg.norm(np.diff(y, axis=0), axis=1).sum())
+
+        if length(1.0) < reach:
+            lo, hi = 0.0, 1.0
+            for _ in range(50):  # the length is convex in lam: bisection on "fits"
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if length(mid) <= reach * (1.0 - 1e-12) else (mid, hi)
+            x = (1.0 - hi) * x + hi * line
+        else:
+            x = line
+        seg = np.linalg.norm(np.diff(x, axis=0), axis=1)
+        total = float(seg.sum())
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
     s = total * np.arange(T + 1) / T
     pts = np.column_stack([np.interp(s, cum, x[:, j]) for j in range(x.shape[1])])
     u = np.diff(pts, axis=0)
