@@ -257,7 +257,7 @@ class GPPTOPlanner(Planner):
             rng=rng,
         )
         model = belief_model(world)
-        if memory.model_moved(model, s.reselect):
+        if belief.n_obs >= s.reselect_after and memory.model_moved(model, s.reselect):
             world = dataclasses.replace(world, reselect=True)
         strategy = drill_strategy(s.sensor_selection, s.drill_test)
         fractions, routes = strategy.initial_fractions(world), strategy.routes_start(world)

@@ -116,6 +116,9 @@ class GPPTOSettings:
         model has moved since the last round by more than this relative change of its length
         scale or of its noise-to-signal variance ratio (a refit of a learned belief). None (the
         default): never; gp-pto-joint: 0.1. With the paper's fixed belief nothing changes.
+    reselect_after : int
+        With ``reselect``: the readings the belief needs before a moved model gives a round (10;
+        a fit to the first few readings, close together, underestimates the signal's variance).
     max_subsets : int
         ``"exact"``: enumerate when a round has at most this many drill sets (2000), else greedy.
     horizon : int or None
@@ -173,6 +176,7 @@ class GPPTOSettings:
     selection_every: int = setting(25, Integer(1))
     selection_iters: int = setting(5, Integer(0))
     reselect: float | None = setting(None, Optional(Number(0.0), "never"))
+    reselect_after: int = setting(10, Integer(0))
     max_subsets: int = setting(2000, Integer(1))
     horizon: int | None = setting(None, Optional(Integer(1), "the full horizon"))
     tail_points: int = setting(8, Integer(1))
