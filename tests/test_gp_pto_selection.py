@@ -302,14 +302,13 @@ def test_reselect_gives_a_later_plan_a_round_when_the_learned_model_moves():
     belief a refit moves the model and the next plan gets a round (the drills follow the model:
     at sigma_s = 1 the first plan's prior sees precise readings and drills nothing)."""
     from aippms_opt.belief import BeliefSettings
-    from aippms_opt.planners.gp_pto_pipeline import PlanMemory
+    from aippms_opt.planners.gp_pto_drills import model_moved
 
-    memory = PlanMemory()
-    assert not memory.model_moved((0.1, 0.01), 0.1)  # no round yet: nothing to compare
-    memory.model = (0.1, 0.01)
-    assert not memory.model_moved((0.105, 0.0105), 0.1)
-    assert memory.model_moved((0.1, 0.02), 0.1) and memory.model_moved((0.2, 0.01), 0.1)
-    assert not memory.model_moved((0.2, 0.02), None)
+    assert not model_moved(None, (0.1, 0.01), 0.1)  # no round yet: nothing to compare
+    last = (0.1, 0.01)
+    assert not model_moved(last, (0.105, 0.0105), 0.1)
+    assert model_moved(last, (0.1, 0.02), 0.1) and model_moved(last, (0.2, 0.01), 0.1)
+    assert not model_moved(last, (0.2, 0.02), None)
 
     rounds: dict[str, list[int]] = {}
 

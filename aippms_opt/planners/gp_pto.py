@@ -70,12 +70,11 @@ from aippms_opt.planners.budget import (
     straight_controls,
     variance_weight,
 )
-from aippms_opt.planners.gp_pto_drills import drill_strategy
+from aippms_opt.planners.gp_pto_drills import belief_model, drill_strategy, model_moved
 from aippms_opt.planners.gp_pto_pipeline import (
     PlanMemory,
     PlanOutcome,
     after_optimisation,
-    belief_model,
     build_world,
     finish_plan,
     noise_variances,
@@ -257,7 +256,7 @@ class GPPTOPlanner(Planner):
             rng=rng,
         )
         model = belief_model(world)
-        if belief.n_obs >= s.reselect_after and memory.model_moved(model, s.reselect):
+        if belief.n_obs >= s.reselect_after and model_moved(memory.model, model, s.reselect):
             world = dataclasses.replace(world, reselect=True)
         strategy = drill_strategy(s.sensor_selection, s.drill_test)
         fractions, routes = strategy.initial_fractions(world), strategy.routes_start(world)

@@ -313,6 +313,25 @@ class SelectionDrills(DrillStrategy):
         return PlanOutcome(x, u, variance_term(objective).drills, diagnostics)
 
 
+def belief_model(world: PlanWorld) -> tuple[float, float]:
+    """The planning belief's model as the drill selection sees it: its mean length scale and
+    its spectrometer noise-to-signal variance ratio (``GPPTOSettings.reselect``)."""
+    kernel = world.belief.kernel
+    length = float(np.mean(np.atleast_1d(getattr(kernel, "length_scale", 1.0))))
+    signal = float(getattr(kernel, "variance", 1.0))
+    return length, float(world.noise[0]) / signal
+
+
+def model_moved(
+    last: tuple[float, float] | None, model: tuple[float, float], tol: float | None
+) -> bool:
+    """Whether ``model`` differs from ``last`` (the model at the last selection round) by more
+    than ``tol``, relative, in either part (never with ``tol=None`` or no last round)."""
+    if tol is None or last is None:
+        return False
+    return any(abs(a - b) > tol * abs(b) for a, b in zip(model, last, strict=True))
+
+
 def drill_strategy(name: str, drill_test: str = "variance") -> DrillStrategy:
     """The strategy of a ``sensor_selection`` value (validated by the settings); ``drill_test``
     is the perturbation strategy's acceptance test."""

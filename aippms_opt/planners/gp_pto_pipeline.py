@@ -91,7 +91,6 @@ __all__ = [
     "optimiser_step",
     "start_plan",
     "cold_start",
-    "belief_model",
     "uses_global_start",
     "start_family",
     "plan_from_candidates",
@@ -306,15 +305,9 @@ class PlanMemory:
     drills: tuple[int, ...] = ()
     last_step: int = -1
     done: bool = False
-    #: the planning belief's model at the last selection round (:func:`belief_model`)
+    #: the planning belief's model at the last selection round
+    #: (:func:`~aippms_opt.planners.gp_pto_drills.belief_model`)
     model: tuple[float, float] | None = None
-
-    def model_moved(self, model: tuple[float, float], tol: float | None) -> bool:
-        """Whether ``model`` differs from the last selection round's by more than ``tol``
-        (relative, either part; ``tol=None``: never)."""
-        if tol is None or self.model is None:
-            return False
-        return any(abs(a - b) > tol * abs(b) for a, b in zip(model, self.model, strict=True))
 
     def can_warm_start(self, settings: GPPTOSettings, step: int) -> bool:
         """Whether the plan made one step ago can warm-start this one."""
@@ -336,15 +329,6 @@ class PlanOutcome:
     u: np.ndarray
     drills: tuple[int, ...]
     diagnostics: PlanDiagnostics
-
-
-def belief_model(world: PlanWorld) -> tuple[float, float]:
-    """The planning belief's model as the drill selection sees it: its mean length scale and
-    its spectrometer noise-to-signal variance ratio."""
-    kernel = world.belief.kernel
-    length = float(np.mean(np.atleast_1d(getattr(kernel, "length_scale", 1.0))))
-    signal = float(getattr(kernel, "variance", 1.0))
-    return length, float(world.noise[0]) / signal
 
 
 def cold_start(
