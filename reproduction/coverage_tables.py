@@ -127,16 +127,12 @@ def summary(runs: pd.DataFrame, baseline: str) -> str:
     rows = [r for b, s in CASES if (r := paired(runs, METHOD, baseline, b, s))["n"]]
     met = sum(r["p_residual"] < 0.05 for r in rows)
     worse = sum(r["p_rmse_worse"] < 0.05 for r in rows)
-    joint = runs[runs.method == METHOD].plan_per_step
-    return "\n".join([
+    return (
         f"{METHOD} against {baseline}: residual at most 0.95x at 5 % in {met} of {len(rows)} "
-        "cases; "
-        f"largest per-world ratio {max(r['ratio_max'] for r in rows):.3f}, "
+        f"cases; largest per-world ratio {max(r['ratio_max'] for r in rows):.3f}, "
         f"{sum(r['above'] for r in rows)} of {sum(r['n'] for r in rows)} worlds above 1.01; "
-        f"final RMSE worse at 5 % in {worse} of {len(rows)} cases.",
-        "",
-        f"{METHOD}: mean plan time per step {1e3 * joint.mean():.1f} ms over {len(joint)} runs.",
-    ])  # fmt: skip
+        f"final RMSE worse at 5 % in {worse} of {len(rows)} cases."
+    )
 
 
 def main() -> None:
@@ -150,6 +146,10 @@ def main() -> None:
         print(pair_table(runs, baseline))
         print()
         print(summary(runs, baseline))
+    joint = runs[runs.method == METHOD].plan_per_step
+    print(
+        f"\n{METHOD}: mean plan time per step {1e3 * joint.mean():.1f} ms over {len(joint)} runs."
+    )
 
 
 if __name__ == "__main__":

@@ -23,8 +23,8 @@ from scipy.stats import wilcoxon
 
 from aippms_opt.planners import BUILTIN_PLANNERS
 
-#: every built-in method but the coverage baselines
-METHODS = [m for m in BUILTIN_PLANNERS if m not in ("lawnmower", "spiral")]
+#: every built-in method, the coverage baselines last
+METHODS = list(BUILTIN_PLANNERS)
 FAITHFUL = ["gp-pto", "gp-pto-offline", "mcts-dpw", "ergodic", "ergodic-gp", "random"]
 CASES = [(b, s) for b in (30.0, 60.0, 100.0) for s in (0.1, 0.5, 1.0)]
 COMPARED = ["final_trace", "final_rmse", "final_ei", "variance_reduction", "n_drills",
@@ -109,10 +109,18 @@ def wall_times(runs: pd.DataFrame, methods: list[str]) -> str:
 
 
 def against_previous(runs: pd.DataFrame, old: pd.DataFrame) -> str:
+    """The faithful methods run by run against an earlier sweep of the same worlds.
+
+    A metric's difference is relative to the larger of the two values, and none below 1e-12
+    absolute (a goal distance of 0 against 1e-14 is the same run); a metric that became or stopped
+    being NaN is an infinite difference.
+    """
     key = ["method", "budget", "sigma_s", "seed"]
     both = runs.merge(old, on=key, suffixes=("", "_old"))
     lines = ["| method | runs compared | runs with every metric equal (1e-9 relative) | "
-             "largest relative difference |", "| --- | --- | --- | --- |"]  # fmt: skip
+             "largest relative difference | largest variance-reduction difference (points) | "
+             "runs with another drill count |",
+             "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
     for m in FAITHFUL:
         sel = both[both.method == m]
         if sel.empty:
@@ -124,14 +132,18 @@ def against_previous(runs: pd.DataFrame, old: pd.DataFrame) -> str:
                 a, b = float(row[c]), float(row[c + "_old"])
                 if math.isnan(a) and math.isnan(b):
                     continue
-                # a metric that became or stopped being NaN is an (infinite) difference
-                rel = (
-                    math.inf if math.isnan(a) or math.isnan(b) else abs(a - b) / max(abs(b), 1e-300)
-                )
+                if math.isnan(a) or math.isnan(b):
+                    rel = math.inf
+                elif abs(a - b) <= 1e-12:
+                    rel = 0.0
+                else:
+                    rel = abs(a - b) / max(abs(a), abs(b))
                 worst = max(worst, rel)
-                ok &= rel <= 1e-9 or a == b
+                ok &= rel <= 1e-9
             equal += ok
-        lines.append(f"| {m} | {len(sel)} | {equal} | {worst:.2g} |")
+        vr = 100 * (sel.variance_reduction - sel.variance_reduction_old).abs().max()
+        drills = int((sel.n_drills != sel.n_drills_old).sum())
+        lines.append(f"| {m} | {len(sel)} | {equal} | {worst:.2g} | {vr:.2g} | {drills} |")
     return "\n".join(lines)
 
 

@@ -81,7 +81,6 @@ def test_tables_and_summary_print_those_figures(tmp_path):
     text = mod.summary(runs, "lawnmower")
     assert "in 0 of 1 cases" in text and "1.020" in text and "1 of 5 worlds above 1.01" in text
     assert "final RMSE worse at 5 % in 1 of 1 cases" in text
-    assert "20.0 ms over 5 runs" in text
 
 
 def test_a_missing_table_or_method_is_a_one_line_error(tmp_path):
