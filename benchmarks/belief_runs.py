@@ -38,8 +38,8 @@ from aippms_opt.simulate import run_episode
 METHODS = (*PAPER_METHODS, "gp-pto-joint")
 #: Methods of this script that are a registered planner with other settings: gp-pto-joint
 #: planned once before the mission, with its own settings (every field that differs from
-#: GP-PTO's defaults) and ten times its cold-start evaluation budget (and the offline
-#: planner's 5000 iterations) for that one plan.
+#: GP-PTO's defaults) and ten times its cold-start evaluation budget for that one plan (under
+#: descent="lbfgs" the budget is evaluations; the iteration cap is set to it).
 _JOINT = GPPTOJointPlanner.default_settings
 _JOINT_OWN = {
     f.name: getattr(_JOINT, f.name)
@@ -51,7 +51,6 @@ ALIASES = {
         "gp-pto-offline",
         {
             **_JOINT_OWN,
-            "optimiser": replace(_JOINT.optimiser, max_iters=5000),
             "first_evals": 10 * _JOINT.first_evals,
         },
     ),

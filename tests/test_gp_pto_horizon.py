@@ -201,9 +201,11 @@ class _Checked(GPPTOPlanner):
             x = np.asarray(info["trajectory"])
             assert np.all(np.linalg.norm(np.diff(x, axis=0), axis=1) <= 0.1 + 1e-12)
             if "tail" in info:
-                # the goal region (0.05 round the goal) is reachable in the steps the coarse
-                # plan stands for (the goal term is soft: a plan's end may drift from the goal)
-                assert steps * 0.1 >= np.linalg.norm(x[0] - self._goal) - 0.05
+                # the goal is reachable in the steps the coarse plan stands for; with the kept
+                # tail (the joint's) the soft goal term lets the plans' ends drift a few
+                # hundredths, so there the goal region (0.05 round the goal) is
+                slack = 0.05 if self.settings.tail_route == "kept" else 1e-9
+                assert steps * 0.1 >= np.linalg.norm(x[0] - self._goal) - slack
                 assert sum(info["tail"]) + info["horizon"] == steps
                 self.coarse_plans += 1
         return plan
@@ -445,11 +447,20 @@ def test_spread_readings_on_a_point_are_one_reading_and_ones_change_nothing(whic
 def test_spread_readings_bad_input():
     base = _spread_terms()[0]
     x, u = np.full((4, 2), 0.5), np.zeros((3, 2))
-    for bad in ([0, 1, 1], [1.5, 1, 1], [[1, 1, 1]]):
+    for bad in ([0, 1, 1], [1.5, 1, 1], [[1, 1, 1]], ["a", 1, 1], [True, 2, 1]):
         with pytest.raises(ProblemError, match="spread"):
-            base.with_noise(0.25, (), spread=np.array(bad))
+            base.with_noise(0.25, (), spread=bad)
     with pytest.raises(ProblemError, match="spread has 2 entries"):
         base.with_noise(0.25, (), spread=np.array([1, 2])).value(x, u)
+    with pytest.raises(ProblemError, match="spread has 2 entries"):  # all ones: still checked
+        base.with_noise(0.25, (), spread=np.ones(2)).value(x, u)
+    with pytest.raises(ProblemError, match="offsets"):
+        base.with_noise(0.25, (), spread=np.array([1, 2, 1]), offsets=[[0.0, 0.0], [0.0]])
+    with pytest.raises(ProblemError, match="offsets has 2 rows but spread gives 4"):
+        base.with_noise(0.25, (), spread=np.array([1, 2, 1]), offsets=np.zeros((2, 2)))
+    # offsets with every spread 1 move the readings at the states themselves
+    moved = base.with_noise(0.25, (), spread=np.ones(3), offsets=np.full((3, 2), 0.1))
+    assert moved.value(x, u) == pytest.approx(base.with_noise(0.25).value(x + 0.1, u), rel=1e-12)
 
 
 def test_coarse_spread_and_tail_readings_setting():
@@ -530,6 +541,10 @@ def test_kept_tail_route_episode():
     fast = {"horizon": 8, "tail_points": 3, "tail_readings": 4, "max_evals": 10}
     kept = run_episode(problem, "gp-pto-joint", planner_settings={**fast, "tail_route": "kept"})
     assert kept.status == "completed" and kept.goal_reached
+    straight = run_episode(
+        problem, "gp-pto-joint", planner_settings={**fast, "tail_route": "straight"}
+    )
+    assert not np.array_equal(kept.trajectory, straight.trajectory)  # the setting is used
     gp = run_episode(problem, "gp-pto", planner_settings={**fast, "tail_route": "kept"})
     assert gp.status == "completed" and gp.goal_reached
     with pytest.raises(PlannerError, match="tail_route"):

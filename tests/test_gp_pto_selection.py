@@ -334,5 +334,7 @@ def test_reselect_gives_a_later_plan_a_round_when_the_learned_model_moves():
     run("learn, never", learn, reselect=None)
     assert sum(rounds["learn, never"][1:]) == 0
     assert sum(rounds["learn"][1:]) >= 2  # refits every 5 readings moved the model
+    run("learn, late", learn, reselect_after=1000)  # never 1000 readings: no later round
+    assert sum(rounds["learn, late"][1:]) == 0
     with pytest.raises(PlannerError, match="reselect"):
         GPPTOJointPlanner(reselect=-1.0)

@@ -85,30 +85,52 @@ class _CandidateTerm(ObjectiveTerm):
         self._segments: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def _check_offsets(self, offsets: np.ndarray | None, dim: int) -> np.ndarray | None:
-        """``None`` or one fixed displacement ``[dim]`` per spread reading."""
+        """``None`` or one fixed displacement ``[dim]`` per spread reading (per observed state
+        without ``spread``); the count is checked against the trajectory in :meth:`_candidates`."""
         if offsets is None:
             return None
         what = type(self).__name__
-        o = np.array(offsets, dtype=float)
-        n = None if self.spread is None else int(self.spread.sum())
-        if o.ndim != 2 or o.shape[1] != dim or not np.all(np.isfinite(o)) or n != o.shape[0]:
+        try:
+            o = np.array(offsets, dtype=float)
+        except (TypeError, ValueError) as exc:
             raise ProblemError(
-                f"{what}: offsets must be finite, one [{dim}] displacement per spread reading "
-                f"({n if n is not None else 'give spread with them'}), got shape "
-                f"{getattr(o, 'shape', None)}."
+                f"{what}: offsets must be an array [n, {dim}] of finite displacements, one per "
+                f"spread reading, got {offsets!r}."
+            ) from exc
+        n = None if self.spread is None else int(self.spread.sum())
+        if o.ndim != 2 or o.shape[1] != dim or not np.all(np.isfinite(o)):
+            raise ProblemError(
+                f"{what}: offsets must be an array [n, {dim}] of finite displacements, one per "
+                f"spread reading, got shape {o.shape}."
+            )
+        if n is not None and o.shape[0] != n:
+            raise ProblemError(
+                f"{what}: offsets has {o.shape[0]} rows but spread gives {n} readings; give one "
+                "displacement per reading."
             )
         o.flags.writeable = False
         return o
 
     def _check_spread(self, spread: np.ndarray | None) -> np.ndarray | None:
-        """``None`` or one reading count ``>= 1`` per observed state (see :meth:`with_noise`)."""
+        """``None`` or one reading count ``>= 1`` per observed state (see :meth:`with_noise`);
+        all ones is stored as None (the readings at the states) with its length kept for the
+        check against the trajectory."""
+        self._spread_len: int | None = None
         if spread is None:
             return None
         what = type(self).__name__
-        r = np.asarray(spread)
-        if r.ndim != 1 or r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 1):
+        try:
+            r = np.asarray(spread, dtype=float)
+        except (TypeError, ValueError) as exc:
             raise ProblemError(
-                f"{what}: spread must give one reading count >= 1 per observed state, got "
+                f"{what}: spread must give one whole reading count >= 1 per observed state, got "
+                f"{spread!r}."
+            ) from exc
+        listed = spread if isinstance(spread, (list, tuple)) else ()
+        bools = np.asarray(spread).dtype == bool or any(isinstance(v, bool) for v in listed)
+        if bools or r.ndim != 1 or r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 1):
+            raise ProblemError(
+                f"{what}: spread must give one whole reading count >= 1 per observed state, got "
                 f"{spread!r}."
             )
         if np.any(r != np.round(r)):
@@ -119,6 +141,7 @@ class _CandidateTerm(ObjectiveTerm):
                 f"{what}: the first observed state x[0] has no segment before it; its spread "
                 f"must be 1 (got {r[0]})."
             )
+        self._spread_len = len(r)
         if np.all(r == 1):
             return None
         r.flags.writeable = False
@@ -172,10 +195,15 @@ class _CandidateTerm(ObjectiveTerm):
                     f"{type(self).__name__}: noise_var has {self.noise_var.shape[0]} entries but "
                     f"the trajectory has {mc} observed states; pass a scalar or one per state."
                 )
-            if self.spread is not None and self.spread.shape[0] != mc:
+            if self._spread_len is not None and self._spread_len != mc:
                 raise ProblemError(
-                    f"{type(self).__name__}: spread has {self.spread.shape[0]} entries but "
+                    f"{type(self).__name__}: spread has {self._spread_len} entries but "
                     f"the trajectory has {mc} observed states; give one per state."
+                )
+            if self.offsets is not None and self.spread is None and len(self.offsets) != mc:
+                raise ProblemError(
+                    f"{type(self).__name__}: offsets has {len(self.offsets)} rows but the "
+                    f"trajectory has {mc} observed states; give one per reading."
                 )
             noise = np.broadcast_to(self.noise_var, (mc,)).copy()
             if self.spread is not None:
@@ -186,7 +214,8 @@ class _CandidateTerm(ObjectiveTerm):
                 noise[[d - self._start for d in self.drills]] = self.drill_var
             self._noise_cache[T1] = noise
         if self.spread is None:
-            return x[self._start :, self._idx], noise
+            Xs = x[self._start :, self._idx]
+            return (Xs if self.offsets is None else Xs + self.offsets), noise
         prev, cur, frac = self._segment(T1)
         p = x[:, self._idx]
         Xc = p[prev] + frac[:, None] * (p[cur] - p[prev])
@@ -266,9 +295,11 @@ class _VarianceTerm(_CandidateTerm):
         ``i``'s reading over ``r_i`` readings on the segment from the state before it, at the
         fractions ``1/r_i, 2/r_i, ..., 1``, each of noise ``r_i`` times the state's (the same
         information as one reading at the state when they coincide); a drilled state's own
-        reading (the last) is the drill. The gradient moves both ends of every segment.
-        ``offsets`` (one fixed displacement per spread reading, with ``spread``) moves each
-        reading off its segment: a route of that shape between the same two states.
+        reading (the last) is the drill. The gradient moves both ends of every segment but
+        x[0]'s: x[0] is the fixed start of the plan, its gradient is left at zero (with
+        ``include_x0=False``). ``offsets`` (one fixed displacement per reading: per spread
+        reading, or per observed state without ``spread``) moves each reading off its segment:
+        a route of that shape between the same two states.
         """
         out = copy.copy(self)
         out._setup_candidates(

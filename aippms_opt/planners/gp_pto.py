@@ -329,7 +329,8 @@ class GPPTOJointPlanner(GPPTOPlanner):
     ``horizon`` the tail keeps the shape of the route it came from and each macro-step is
     valued by up to 16 readings along it (``tail_route = "kept"``, ``tail_readings = 16``).
     With a learned belief a later plan gets a selection round whenever a refit has moved the
-    model by more than 10 % (``reselect = 0.1``).
+    model by more than 10 % and the belief has 10 readings (``reselect = 0.1``,
+    ``reselect_after = 10``).
     Chosen on the development worlds 1-8; BENCHMARKS.md ("Real-time GP-PTO") measures it
     against the paper's descent (``-O descent=unconstrained -O selection_every=25 -O
     boundary_c=1e5``) on others.

@@ -279,7 +279,7 @@ class SelectionDrills(DrillStrategy):
                 trial = objective.replace(
                     "variance", variance_term(objective).with_drills(sel.drills)
                 )
-                n = s.selection_iters if due else min(s.selection_iters, budget - used)
+                n = s.selection_iters if used >= budget else min(s.selection_iters, budget - used)
                 if n >= 1:
                     res2 = world.optimize(trial, sel.u, budget=n)
                     used += world.spent(res2)

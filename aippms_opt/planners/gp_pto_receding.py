@@ -24,12 +24,18 @@ rule is unchanged) but the optimiser sees them coarsened:
   metric is that of the repeated unit controls;
 * each tail macro-state is one reading of noise ``sigma^2 / n_j`` (``n`` readings at one point are
   one reading of ``1/n`` the variance; the ``n_j`` readings of a macro-step lie on a segment ending
-  at that point, so the tail's variance reduction is approximated, the window's is exact). A
-  drilled macro-state is a drill reading.
+  at that point, so the tail's variance reduction is approximated, the window's is exact); with
+  ``tail_readings = r`` the macro-step is valued by ``min(n_j, r)`` readings of noise
+  ``sigma^2 min(n_j, r) / n_j`` spread along its segment. A drilled macro-state's own reading is
+  a drill reading;
+* with ``tail_route = "kept"`` (gp-pto-joint's) the readings lie where the unit route the plan was
+  coarsened from runs (:func:`route_offsets`) and the expansion keeps that route's shape
+  (:func:`expand_kept`); with ``"straight"`` a macro-step is the segment at its mean control.
 
 After optimisation the plan is expanded back to unit steps (each macro-step's control repeated
-``n_j`` times), so the executed plan and its cost are those of a full-horizon plan of ``T``
-steps: ``T step_cost + k drill_cost <= energy left``. The next plan warm-starts from the rest of
+``n_j`` times, or its kept route moved to the same displacement), so the executed plan and its
+cost are those of a full-horizon plan of ``T`` steps: ``T step_cost + k drill_cost <= energy
+left``. The next plan warm-starts from the rest of
 the expanded plan and coarsens it again (the window moves one step on; the first macro-step gives
 up its first unit step; macro-controls are the means of their unit controls, which keeps every
 displacement). When ``T <= H`` nothing is coarsened: the planner is then exactly the
@@ -333,6 +339,10 @@ class RecedingHorizon:
     ----------
     window, tail_points : int
         ``GPPTOSettings.horizon`` and ``tail_points``.
+    tail_readings : int
+        ``GPPTOSettings.tail_readings``: readings a tail macro-step is valued by.
+    tail_route : str
+        ``GPPTOSettings.tail_route``: ``"straight"`` or ``"kept"``.
     """
 
     name = "receding"
