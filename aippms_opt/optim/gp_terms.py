@@ -126,7 +126,7 @@ class _CandidateTerm(ObjectiveTerm):
                 f"{what}: spread must give one whole reading count >= 1 per observed state, got "
                 f"{spread!r}."
             ) from exc
-        listed = spread if isinstance(spread, (list, tuple)) else ()
+        listed: tuple[object, ...] = tuple(spread) if isinstance(spread, (list, tuple)) else ()
         bools = np.asarray(spread).dtype == bool or any(isinstance(v, bool) for v in listed)
         if bools or r.ndim != 1 or r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 1):
             raise ProblemError(
