@@ -5,7 +5,7 @@ document has, and no tracked file speaks of what a user cannot see: a specificat
 does not ship, tracker issues and their numbered targets, briefs, reviews, working sessions,
 engineers, "before these fixes", or a path that exists on one machine only (see
 :data:`FORBIDDEN`; the words in their ordinary senses, e.g. "in brief", a sweep's sessions in
-``sweep.json``, a review of settings, stay allowed).
+``sweep.json``, going over one's settings, stay allowed).
 """
 
 from __future__ import annotations
