@@ -38,6 +38,14 @@ from aippms_opt.optim.objectives import (
 __all__ = ["GPVarianceTerm", "GPIntegratedVarianceTerm", "ExpectedImprovementTerm"]
 
 
+def _float_array(value: object, message: str) -> np.ndarray:
+    """``value`` as a float array, or a :class:`ProblemError` with ``message``."""
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(message) from exc
+
+
 class _CandidateTerm(ObjectiveTerm):
     """Shared mapping from a trajectory to candidate observations ``(Xc [mc, d], noise [mc])``."""
 
@@ -80,7 +88,11 @@ class _CandidateTerm(ObjectiveTerm):
         self._start = 0 if self.include_x0 else 1
         self._idx = list(self.position_dims)
         self._noise_cache: dict[int, np.ndarray] = {}
-        self.spread = self._check_spread(spread)
+        r = self._check_spread(spread)
+        # all ones is stored as None (the readings at the states), its length kept for the check
+        # against the trajectory in _candidates
+        self._spread_len = None if r is None else len(r)
+        self.spread = None if r is None or np.all(r == 1) else r
         self.offsets = self._check_offsets(offsets, dim)
         self._segments: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
@@ -90,19 +102,14 @@ class _CandidateTerm(ObjectiveTerm):
         if offsets is None:
             return None
         what = type(self).__name__
-        try:
-            o = np.array(offsets, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ProblemError(
-                f"{what}: offsets must be an array [n, {dim}] of finite displacements, one per "
-                f"spread reading, got {offsets!r}."
-            ) from exc
+        bad = (
+            f"{what}: offsets must be an array [n, {dim}] of finite displacements, one per "
+            f"spread reading, got {offsets!r}."
+        )
+        o = _float_array(offsets, bad)
         n = None if self.spread is None else int(self.spread.sum())
         if o.ndim != 2 or o.shape[1] != dim or not np.all(np.isfinite(o)):
-            raise ProblemError(
-                f"{what}: offsets must be an array [n, {dim}] of finite displacements, one per "
-                f"spread reading, got shape {o.shape}."
-            )
+            raise ProblemError(bad)
         if n is not None and o.shape[0] != n:
             raise ProblemError(
                 f"{what}: offsets has {o.shape[0]} rows but spread gives {n} readings; give one "
@@ -112,27 +119,20 @@ class _CandidateTerm(ObjectiveTerm):
         return o
 
     def _check_spread(self, spread: np.ndarray | None) -> np.ndarray | None:
-        """``None`` or one reading count ``>= 1`` per observed state (see :meth:`with_noise`);
-        all ones is stored as None (the readings at the states) with its length kept for the
-        check against the trajectory."""
-        self._spread_len: int | None = None
+        """``None`` or one whole reading count ``>= 1`` per observed state (see
+        :meth:`with_noise`), as an int array."""
         if spread is None:
             return None
         what = type(self).__name__
-        try:
-            r = np.asarray(spread, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ProblemError(
-                f"{what}: spread must give one whole reading count >= 1 per observed state, got "
-                f"{spread!r}."
-            ) from exc
+        bad = (
+            f"{what}: spread must give one whole reading count >= 1 per observed state, got "
+            f"{spread!r}."
+        )
+        r = _float_array(spread, bad)
         listed: tuple[object, ...] = tuple(spread) if isinstance(spread, (list, tuple)) else ()
         bools = np.asarray(spread).dtype == bool or any(isinstance(v, bool) for v in listed)
         if bools or r.ndim != 1 or r.size == 0 or not np.all(np.isfinite(r)) or np.any(r < 1):
-            raise ProblemError(
-                f"{what}: spread must give one whole reading count >= 1 per observed state, got "
-                f"{spread!r}."
-            )
+            raise ProblemError(bad)
         if np.any(r != np.round(r)):
             raise ProblemError(f"{what}: spread must be whole reading counts, got {spread!r}.")
         r = r.astype(int)
@@ -141,9 +141,6 @@ class _CandidateTerm(ObjectiveTerm):
                 f"{what}: the first observed state x[0] has no segment before it; its spread "
                 f"must be 1 (got {r[0]})."
             )
-        self._spread_len = len(r)
-        if np.all(r == 1):
-            return None
         r.flags.writeable = False
         return r
 

@@ -214,6 +214,19 @@ def expand_kept(
     return u, tuple(int(ends[d - 1]) for d in c.drills)
 
 
+def _reference(route: str, dynamics: Dynamics, x0: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+    """The unit route the tail's readings follow: ``u``'s states with ``tail_route="kept"``,
+    None (the straight segments) otherwise."""
+    return dynamics.rollout(x0, u) if route == "kept" else None
+
+
+def _expand_as(
+    route: str, c: Coarse, u_ref: np.ndarray, max_speed: float
+) -> tuple[np.ndarray, tuple[int, ...]]:
+    """:func:`expand_kept` with ``tail_route="kept"``, else :func:`expand`."""
+    return expand_kept(c, u_ref, max_speed) if route == "kept" else expand(c)
+
+
 def _pay_tail(c: Coarse, n_pay: int) -> Coarse | None:
     """``c`` with its last ``n_pay`` unit steps removed from the tail (None if the tail is too
     short or a drilled macro-step would shrink or go: its drill would move); macro-controls keep
@@ -273,7 +286,7 @@ class CoarseWorld(PlanWorld):
     ) -> tuple[Coarse, Objective, StepwiseIntegrator]:
         c = coarsen(u, variance_term(objective).drills, self.window, self.tail_points)
         dyn = StepwiseIntegrator(c.h, self.facts.max_speed)
-        x_unit = self.dynamics.rollout(self.x0, u) if self.tail_route == "kept" else None
+        x_unit = _reference(self.tail_route, self.dynamics, self.x0, u)
         coarse = _objective(objective, c, float(self.noise[0]), self.tail_readings, x_unit)
         return c, coarse, dyn
 
@@ -302,10 +315,7 @@ class CoarseWorld(PlanWorld):
             self, coarse, dyn.controls(c.u), max_iters=max_iters, budget=budget, dynamics=dyn
         )
         c_out = Coarse(dyn.velocities(res.u), c.h, c.drills, c.window)
-        if self.tail_route == "kept":
-            u_out, _ = expand_kept(c_out, u, self.facts.max_speed)
-        else:
-            u_out, _ = expand(c_out)
+        u_out, _ = _expand_as(self.tail_route, c_out, u, self.facts.max_speed)
         x_out = self.dynamics.rollout(self.x0, u_out)
         return dataclasses.replace(res, x=x_out, u=u_out, objective=objective)
 
@@ -390,8 +400,7 @@ class RecedingHorizon:
         spec_var = float(world.noise[0])
         c = coarsen(u, drills, self.window, self.tail_points)
         base = world.objective(c.drills)
-        kept = self.tail_route == "kept"
-        x_unit = world.dynamics.rollout(x0, u) if kept else None
+        x_unit = _reference(self.tail_route, world.dynamics, x0, u)
         objective = _objective(base, c, spec_var, self.tail_readings, x_unit)
         dyn = StepwiseIntegrator(c.h, f.max_speed)
         res = world.optimize(objective, dyn.controls(c.u), dynamics=dyn)
@@ -429,7 +438,7 @@ class RecedingHorizon:
                 world, obj, x, w, c.drills, variance_term(obj).value(x, w), window
             )
             c = Coarse(c.u, c.h, d, c.window)
-        u_out, drills_out = expand_kept(c, u, f.max_speed) if kept else expand(c)
+        u_out, drills_out = _expand_as(self.tail_route, c, u, f.max_speed)
         x_out = world.dynamics.rollout(x0, u_out)
         receding = RecedingDiagnostics(
             c.window, tuple(c.h[c.window :].astype(int).tolist()), points(x)
